@@ -1,0 +1,524 @@
+//! 2D encoder/decoder kernels (`SPEC.md` section 3, rows 1 and 2, and "2D padding").
+//!
+//! - [`conv2d_erp`]: 3x3 conv on an equirectangular feature map, padding 1, circular along W
+//!   (the panorama wraps) and zero along H, stride 1 or 2, bias, fused activation.
+//! - [`upsample_bilinear2x`]: `F.interpolate(scale_factor=2, mode="bilinear",
+//!   align_corners=True)`, which ignores the wrap.
+//! - [`conv2d_erp_up_concat`]: the decoder's first conv, whose input is `[up2(deep); skip]`,
+//!   with the upsample computed on the fly (no concat buffer, `SPEC.md` section 12).
+
+use super::activation::Act;
+use super::row::axpy_wrap;
+
+/// Geometry of a 3x3 [`conv2d_erp`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dErp {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Input height (rows, zero-padded).
+    pub h: usize,
+    /// Input width (columns, circular).
+    pub w: usize,
+    /// 1 or 2 (with stride 2, `h` and `w` are even).
+    pub stride: usize,
+}
+
+impl Conv2dErp {
+    /// Output height, `h / stride`.
+    pub const fn out_h(&self) -> usize {
+        self.h / self.stride
+    }
+    /// Output width, `w / stride`.
+    pub const fn out_w(&self) -> usize {
+        self.w / self.stride
+    }
+    /// Input length, `cin * h * w`.
+    pub const fn input_len(&self) -> usize {
+        self.cin * self.h * self.w
+    }
+    /// Output length, `cout * out_h * out_w`.
+    pub const fn output_len(&self) -> usize {
+        self.cout * self.out_h() * self.out_w()
+    }
+    /// Weight length, `cout * cin * 9`.
+    pub const fn weight_len(&self) -> usize {
+        self.cout * self.cin * 9
+    }
+}
+
+/// 3x3 convolution over `cin x h x w` with padding 1: circular along W, zeros along H.
+///
+/// `out[o, i, j] = act(bias[o] + sum_c sum_{kh, kw} w[o, c, kh, kw] * x[c, s*i + kh - 1,
+/// (s*j + kw - 1) mod w])`, rows outside `0..h` reading zero. Accumulated in that order (bias,
+/// then input channel, then taps row-major). Equals PyTorch's `Conv2d(3, padding=0)` applied to
+/// `F.pad(F.pad(x, (1, 1, 0, 0), mode="circular"), (0, 0, 1, 1))`.
+///
+/// # Shapes
+/// - `input`: `cin x h x w`
+/// - `weight`: `[cout, cin, 3, 3]` (PyTorch layout); `bias`: `cout`
+/// - `output`: `cout x h/s x w/s`
+///
+/// # Panics
+/// Debug builds assert the slice lengths, `stride` in {1, 2}, even `h` and `w` for stride 2 and
+/// `w >= 2`; the pipeline guarantees them from the fixed preset. A release build with a too-short
+/// slice panics on an out-of-bounds index.
+pub fn conv2d_erp(
+    shape: Conv2dErp,
+    input: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    act: Act,
+    output: &mut [f32],
+) {
+    check(&shape, weight, bias);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let (h, w) = (shape.h, shape.w);
+    let (oh, ow) = (shape.out_h(), shape.out_w());
+    for (o, out_c) in output.chunks_exact_mut(oh * ow).enumerate() {
+        out_c.fill(bias[o]);
+        for c in 0..shape.cin {
+            let x = &input[c * h * w..][..h * w];
+            let wk = &weight[(o * shape.cin + c) * 9..][..9];
+            for (i, out_row) in out_c.chunks_exact_mut(ow).enumerate() {
+                for kh in 0..3 {
+                    let Some(r) = tap_row(shape.stride * i + kh, h) else { continue };
+                    accumulate_row3(out_row, &x[r * w..][..w], &wk[kh * 3..][..3], shape.stride);
+                }
+            }
+        }
+        act.apply_slice(out_c);
+    }
+}
+
+/// Input row read by padded row index `padded` (= `s*i + kh`, one above the real row), or
+/// `None` in the zero padding.
+#[inline]
+fn tap_row(padded: usize, h: usize) -> Option<usize> {
+    let r = padded.checked_sub(1)?;
+    (r < h).then_some(r)
+}
+
+/// The three taps of one kernel row on one output row, wrapping along W.
+#[inline]
+fn accumulate_row3(out_row: &mut [f32], in_row: &[f32], wk: &[f32], stride: usize) {
+    for (kw, &wt) in wk.iter().enumerate() {
+        axpy_wrap(out_row, in_row, wt, stride, kw as isize - 1);
+    }
+}
+
+fn check(shape: &Conv2dErp, weight: &[f32], bias: &[f32]) {
+    debug_assert!(shape.stride == 1 || shape.stride == 2, "stride {}", shape.stride);
+    debug_assert!(shape.stride == 1 || (shape.h % 2 == 0 && shape.w % 2 == 0), "odd map, stride 2");
+    debug_assert!(shape.w >= 2, "circular padding needs w >= 2");
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(bias.len(), shape.cout);
+}
+
+/// Geometry of a bilinear x2 upsample with `align_corners=True`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Upsample2x {
+    /// Channels.
+    pub c: usize,
+    /// Input height; the output has `2 * h` rows.
+    pub h: usize,
+    /// Input width; the output has `2 * w` columns.
+    pub w: usize,
+}
+
+impl Upsample2x {
+    /// Input length, `c * h * w`.
+    pub const fn input_len(&self) -> usize {
+        self.c * self.h * self.w
+    }
+    /// Output length, `c * 2h * 2w`.
+    pub const fn output_len(&self) -> usize {
+        4 * self.input_len()
+    }
+}
+
+/// Source sample of one output index along one axis: `(i0, i1, lambda)` as PyTorch's CPU
+/// kernel computes it in f32: `scale = (in - 1) / (out - 1)`, `src = scale * i`,
+/// `i0 = min(floor(src), in - 1)`, `i1 = min(i0 + 1, in - 1)`, `lambda = clamp(src - i0, 0, 1)`.
+#[inline]
+fn source(i: usize, n_in: usize, n_out: usize) -> (usize, usize, f32) {
+    let scale = if n_out > 1 { (n_in - 1) as f32 / (n_out - 1) as f32 } else { 0.0 };
+    let src = scale * i as f32;
+    let i0 = (libm::floorf(src) as usize).min(n_in - 1);
+    let i1 = (i0 + 1).min(n_in - 1);
+    let lambda = (src - i0 as f32).clamp(0.0, 1.0);
+    (i0, i1, lambda)
+}
+
+/// Output row `y` (of `2h`) of the upsample of one channel map `x` (`h x w`) into `out` (`2w`).
+///
+/// `value = (1 - lh) * ((1 - lw) * a + lw * b) + lh * ((1 - lw) * c + lw * d)`, PyTorch's
+/// order (W innermost, then H).
+#[inline]
+fn upsample_row(x: &[f32], h: usize, w: usize, y: usize, out: &mut [f32]) {
+    let (r0, r1, lh) = source(y, h, 2 * h);
+    let (top, bottom) = (&x[r0 * w..][..w], &x[r1 * w..][..w]);
+    for (j, o) in out.iter_mut().enumerate() {
+        let (c0, c1, lw) = source(j, w, 2 * w);
+        let t = (1.0 - lw) * top[c0] + lw * top[c1];
+        let b = (1.0 - lw) * bottom[c0] + lw * bottom[c1];
+        *o = (1.0 - lh) * t + lh * b;
+    }
+}
+
+/// Bilinear x2 upsample, `F.interpolate(x, scale_factor=2, mode="bilinear",
+/// align_corners=True)`, per channel; no wrap-around (the corners align to the map edges).
+///
+/// # Shapes
+/// - `input`: `c x h x w`
+/// - `output`: `c x 2h x 2w`
+///
+/// # Panics
+/// Debug builds assert the slice lengths and `h, w >= 1`; the pipeline guarantees them from the
+/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+pub fn upsample_bilinear2x(shape: Upsample2x, input: &[f32], output: &mut [f32]) {
+    debug_assert!(shape.h >= 1 && shape.w >= 1);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let (h, w) = (shape.h, shape.w);
+    let in_plane = h * w;
+    for (c, out_c) in output.chunks_exact_mut(4 * in_plane).enumerate() {
+        let x = &input[c * in_plane..][..in_plane];
+        for (y, out_row) in out_c.chunks_exact_mut(2 * w).enumerate() {
+            upsample_row(x, h, w, y, out_row);
+        }
+    }
+}
+
+/// Geometry of [`conv2d_erp_up_concat`]: a stride-1 3x3 ERP conv on `[up2(deep); skip]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpConcatConv2dErp {
+    /// Channels of the deeper map (first in the concat).
+    pub c_deep: usize,
+    /// Channels of the skip map (second in the concat).
+    pub c_skip: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Height of the skip map and of the output; the deep map has `h / 2` rows.
+    pub h: usize,
+    /// Width of the skip map and of the output; the deep map has `w / 2` columns.
+    pub w: usize,
+}
+
+impl UpConcatConv2dErp {
+    /// The equivalent plain conv on the concatenated input.
+    pub const fn conv(&self) -> Conv2dErp {
+        Conv2dErp { cin: self.c_deep + self.c_skip, cout: self.cout, h: self.h, w: self.w, stride: 1 }
+    }
+    /// Deep map length, `c_deep * h/2 * w/2`.
+    pub const fn deep_len(&self) -> usize {
+        self.c_deep * (self.h / 2) * (self.w / 2)
+    }
+    /// Skip map length, `c_skip * h * w`.
+    pub const fn skip_len(&self) -> usize {
+        self.c_skip * self.h * self.w
+    }
+    /// Scratch length, three upsampled rows: `3 * w`.
+    pub const fn scratch_len(&self) -> usize {
+        3 * self.w
+    }
+}
+
+/// Stride-1 3x3 ERP conv ([`conv2d_erp`]) whose input is the channel concat
+/// `[up2(deep); skip]`, `up2` being [`upsample_bilinear2x`], without materialising the concat.
+///
+/// The upsampled rows of one deep channel are produced three at a time into `scratch` (a
+/// rolling window of rows `i - 1, i, i + 1`), each exactly once. Per output element the
+/// accumulation order is that of [`conv2d_erp`] on the concat: bias, deep channels, skip
+/// channels, taps row-major; the result equals `conv2d_erp(concat(upsample(deep), skip))` bit
+/// for bit.
+///
+/// # Shapes
+/// - `deep`: `c_deep x h/2 x w/2`; `skip`: `c_skip x h x w`
+/// - `weight`: `[cout, c_deep + c_skip, 3, 3]`; `bias`: `cout`
+/// - `scratch`: `3 * w` (contents on entry ignored, on exit unspecified)
+/// - `output`: `cout x h x w`
+///
+/// # Panics
+/// Debug builds assert the slice lengths and even `h`, `w` with `w >= 2`; the pipeline
+/// guarantees them from the fixed preset. A release build with a too-short slice panics on an
+/// out-of-bounds index.
+#[allow(clippy::too_many_arguments)] // two inputs, weights, bias, activation, scratch, output
+pub fn conv2d_erp_up_concat(
+    shape: UpConcatConv2dErp,
+    deep: &[f32],
+    skip: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    act: Act,
+    scratch: &mut [f32],
+    output: &mut [f32],
+) {
+    let conv = shape.conv();
+    check(&conv, weight, bias);
+    debug_assert!(shape.h % 2 == 0 && shape.w % 2 == 0, "up2 output must have even size");
+    debug_assert_eq!(deep.len(), shape.deep_len());
+    debug_assert_eq!(skip.len(), shape.skip_len());
+    debug_assert_eq!(scratch.len(), shape.scratch_len());
+    debug_assert_eq!(output.len(), conv.output_len());
+    let (h, w) = (shape.h, shape.w);
+    let (dh, dw) = (h / 2, w / 2);
+    let plane = h * w;
+    let cin = conv.cin;
+    let tap = |o: usize, c: usize| &weight[(o * cin + c) * 9..][..9];
+
+    for (o, out_c) in output.chunks_exact_mut(plane).enumerate() {
+        out_c.fill(bias[o]);
+    }
+    // Deep channels first: channel-outer so each upsampled row is computed once and serves
+    // every output channel. For a fixed output element this still adds channel by channel.
+    for c in 0..shape.c_deep {
+        let x = &deep[c * dh * dw..][..dh * dw];
+        for i in 0..h {
+            // Keep rows i - 1, i, i + 1 of up2(x) in scratch slot (row mod 3).
+            let first_new = if i == 0 { 0 } else { i + 1 };
+            for y in first_new..(i + 2).min(h) {
+                upsample_row(x, dh, dw, y, &mut scratch[(y % 3) * w..][..w]);
+            }
+            for o in 0..shape.cout {
+                let out_row = &mut output[o * plane + i * w..][..w];
+                let wk = tap(o, c);
+                for kh in 0..3 {
+                    let Some(r) = tap_row(i + kh, h) else { continue };
+                    accumulate_row3(out_row, &scratch[(r % 3) * w..][..w], &wk[kh * 3..][..3], 1);
+                }
+            }
+        }
+    }
+    for (o, out_c) in output.chunks_exact_mut(plane).enumerate() {
+        for c in 0..shape.c_skip {
+            let x = &skip[c * plane..][..plane];
+            let wk = tap(o, shape.c_deep + c);
+            for (i, out_row) in out_c.chunks_exact_mut(w).enumerate() {
+                for kh in 0..3 {
+                    let Some(r) = tap_row(i + kh, h) else { continue };
+                    accumulate_row3(out_row, &x[r * w..][..w], &wk[kh * 3..][..3], 1);
+                }
+            }
+        }
+        act.apply_slice(out_c);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::testutil::*;
+
+    /// Textbook conv on an explicitly padded input: circular columns, zero rows.
+    fn conv_oracle(s: Conv2dErp, x: &[f32], wt: &[f32], b: &[f32], act: Act, wrap: bool) -> Vec<f32> {
+        let (h, w) = (s.h, s.w);
+        let (ph, pw) = (h + 2, w + 2);
+        let mut padded = vec![0.0f32; s.cin * ph * pw];
+        for c in 0..s.cin {
+            for r in 0..h {
+                for q in 0..pw {
+                    let src = q as isize - 1;
+                    let col = if wrap { Some(src.rem_euclid(w as isize)) } else { Some(src) }
+                        .filter(|&c| (0..w as isize).contains(&c));
+                    if let Some(col) = col {
+                        padded[(c * ph + r + 1) * pw + q] = x[(c * h + r) * w + col as usize];
+                    }
+                }
+            }
+        }
+        let (oh, ow) = (s.out_h(), s.out_w());
+        let mut out = vec![0.0f32; s.cout * oh * ow];
+        for o in 0..s.cout {
+            for i in 0..oh {
+                for j in 0..ow {
+                    let mut acc = b[o];
+                    for c in 0..s.cin {
+                        for kh in 0..3 {
+                            for kw in 0..3 {
+                                let v = padded[(c * ph + s.stride * i + kh) * pw + s.stride * j + kw];
+                                acc += wt[((o * s.cin + c) * 3 + kh) * 3 + kw] * v;
+                            }
+                        }
+                    }
+                    out[(o * oh + i) * ow + j] = act.apply(acc);
+                }
+            }
+        }
+        out
+    }
+
+    /// PyTorch's align_corners=True bilinear, written per output pixel.
+    fn upsample_oracle(s: Upsample2x, x: &[f32]) -> Vec<f32> {
+        let (h, w) = (s.h, s.w);
+        let (oh, ow) = (2 * h, 2 * w);
+        let mut out = vec![0.0f32; s.output_len()];
+        let axis = |i: usize, n_in: usize, n_out: usize| {
+            let scale = if n_out > 1 { (n_in - 1) as f32 / (n_out - 1) as f32 } else { 0.0 };
+            let src = scale * i as f32;
+            let i0 = (src.floor() as usize).min(n_in - 1);
+            let i1 = if i0 < n_in - 1 { i0 + 1 } else { i0 };
+            (i0, i1, (src - i0 as f32).clamp(0.0, 1.0))
+        };
+        for c in 0..s.c {
+            for y in 0..oh {
+                let (y0, y1, lh) = axis(y, h, oh);
+                for xo in 0..ow {
+                    let (x0, x1, lw) = axis(xo, w, ow);
+                    let at = |r: usize, q: usize| x[(c * h + r) * w + q];
+                    let v = (1.0 - lh) * ((1.0 - lw) * at(y0, x0) + lw * at(y0, x1))
+                        + lh * ((1.0 - lw) * at(y1, x0) + lw * at(y1, x1));
+                    out[(c * oh + y) * ow + xo] = v;
+                }
+            }
+        }
+        out
+    }
+
+    fn random_conv(rng: &mut Rng) -> Conv2dErp {
+        let stride = rng.range(1, 3);
+        let (h, w) = if stride == 2 {
+            (2 * rng.range(1, 6), 2 * rng.range(1, 8))
+        } else {
+            (rng.range(1, 9), rng.range(2, 14))
+        };
+        Conv2dErp { cin: rng.range(1, 6), cout: rng.range(1, 6), h, w, stride }
+    }
+
+    #[test]
+    fn conv2d_erp_matches_padded_oracle_on_random_shapes() {
+        let mut rng = Rng::new(21);
+        for case in 0..300 {
+            let s = random_conv(&mut rng);
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let wt = rng.vec(s.weight_len(), -1.0, 1.0);
+            let b = rng.vec(s.cout, -1.0, 1.0);
+            let mut got = vec![f32::NAN; s.output_len()];
+            conv2d_erp(s, &x, &wt, &b, act, &mut got);
+            let want = conv_oracle(s, &x, &wt, &b, act, true);
+            assert_close(&got, &want, RTOL, ATOL, &std::format!("case {case}: {s:?} {act:?}"));
+        }
+    }
+
+    #[test]
+    fn conv2d_erp_wraps_along_w_only() {
+        // One channel, one tap: a kernel that reads only the left neighbour (kh = 1, kw = 0)
+        // shifts the map right by one column with wrap; one that reads the row above shifts it
+        // down with a zero row on top.
+        let s = Conv2dErp { cin: 1, cout: 1, h: 2, w: 4, stride: 1 };
+        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let mut left = [0.0; 9];
+        left[3] = 1.0;
+        let mut out = [0.0; 8];
+        conv2d_erp(s, &x, &left, &[0.0], Act::Identity, &mut out);
+        assert_eq!(out, [4.0, 1.0, 2.0, 3.0, 8.0, 5.0, 6.0, 7.0]);
+        let mut up = [0.0; 9];
+        up[1] = 1.0;
+        conv2d_erp(s, &x, &up, &[0.5], Act::Identity, &mut out);
+        assert_eq!(out, [0.5, 0.5, 0.5, 0.5, 1.5, 2.5, 3.5, 4.5]);
+        // Stride 2: output column 0 reads input columns w-1, 0, 1.
+        let s2 = Conv2dErp { stride: 2, ..s };
+        let mut out2 = [0.0; 2];
+        conv2d_erp(s2, &x, &left, &[0.0], Act::Identity, &mut out2);
+        assert_eq!(out2, [4.0, 2.0]);
+        // And the zero-padded oracle would have given something else.
+        let mut rng = Rng::new(22);
+        let s = Conv2dErp { cin: 2, cout: 2, h: 4, w: 6, stride: 1 };
+        let x = rng.vec(s.input_len(), -1.0, 1.0);
+        let wt = rng.vec(s.weight_len(), -1.0, 1.0);
+        let mut got = vec![0.0; s.output_len()];
+        conv2d_erp(s, &x, &wt, &[0.0, 0.0], Act::Identity, &mut got);
+        let zero = conv_oracle(s, &x, &wt, &[0.0, 0.0], Act::Identity, false);
+        assert!(max_abs_diff(&got, &zero) > 1e-2);
+    }
+
+    #[test]
+    fn relu_is_fused() {
+        let s = Conv2dErp { cin: 1, cout: 1, h: 1, w: 3, stride: 1 };
+        let mut centre = [0.0; 9];
+        centre[4] = -1.0;
+        let mut out = [0.0; 3];
+        conv2d_erp(s, &[1.0, -2.0, 3.0], &centre, &[0.0], Act::Relu, &mut out);
+        assert_eq!(out, [0.0, 2.0, 0.0]);
+    }
+
+    #[test]
+    fn upsample_known_values() {
+        // F.interpolate(torch.tensor([[[[0., 1.], [2., 3.]]]]), scale_factor=2,
+        //               mode="bilinear", align_corners=True)
+        let s = Upsample2x { c: 1, h: 2, w: 2 };
+        let mut out = [0.0f32; 16];
+        upsample_bilinear2x(s, &[0.0, 1.0, 2.0, 3.0], &mut out);
+        let third = 1.0 / 3.0;
+        let want = [
+            [0.0, third, 2.0 * third, 1.0],
+            [2.0 * third, 1.0, 4.0 * third, 5.0 * third],
+            [4.0 * third, 5.0 * third, 2.0, 7.0 * third],
+            [2.0, 7.0 / 3.0, 8.0 / 3.0, 3.0],
+        ];
+        assert_close(&out, want.as_flattened(), 1e-6, 1e-6, "2x2");
+        // Corners are copied exactly (align_corners) and a 1x1 map is broadcast.
+        assert_eq!([out[0], out[3], out[12], out[15]], [0.0, 1.0, 2.0, 3.0]);
+        let mut one = [0.0f32; 4];
+        upsample_bilinear2x(Upsample2x { c: 1, h: 1, w: 1 }, &[7.0], &mut one);
+        assert_eq!(one, [7.0; 4]);
+    }
+
+    #[test]
+    fn upsample_matches_oracle_on_random_shapes() {
+        let mut rng = Rng::new(23);
+        for case in 0..300 {
+            let s = Upsample2x { c: rng.range(1, 4), h: rng.range(1, 13), w: rng.range(1, 30) };
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let mut got = vec![f32::NAN; s.output_len()];
+            upsample_bilinear2x(s, &x, &mut got);
+            let want = upsample_oracle(s, &x);
+            assert_close(&got, &want, RTOL, ATOL, &std::format!("case {case}: {s:?}"));
+        }
+        // The source coordinates of the preset sizes (6 -> 12, 24 -> 48, ... 96 -> 192) come out
+        // as PyTorch's f32 arithmetic gives them, last index clamped.
+        for n in [6usize, 12, 24, 48, 96] {
+            assert_eq!(source(0, n, 2 * n), (0, 1, 0.0));
+            let (i0, i1, _) = source(2 * n - 1, n, 2 * n);
+            assert!(i0 >= n - 2 && i1 == n - 1);
+        }
+    }
+
+    /// The fused kernel against its definition: materialise up2(deep), concat, plain conv.
+    #[test]
+    fn up_concat_equals_upsample_concat_conv() {
+        let mut rng = Rng::new(24);
+        for case in 0..200 {
+            let s = UpConcatConv2dErp {
+                c_deep: rng.range(1, 5),
+                c_skip: rng.range(0, 5),
+                cout: rng.range(1, 5),
+                h: 2 * rng.range(1, 6),
+                w: 2 * rng.range(1, 9),
+            };
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let conv = s.conv();
+            let deep = rng.vec(s.deep_len(), -1.0, 1.0);
+            let skip = rng.vec(s.skip_len(), -1.0, 1.0);
+            let wt = rng.vec(conv.weight_len(), -1.0, 1.0);
+            let b = rng.vec(s.cout, -1.0, 1.0);
+            let mut scratch = vec![f32::NAN; s.scratch_len()];
+            let mut got = vec![f32::NAN; conv.output_len()];
+            conv2d_erp_up_concat(s, &deep, &skip, &wt, &b, act, &mut scratch, &mut got);
+
+            let up_shape = Upsample2x { c: s.c_deep, h: s.h / 2, w: s.w / 2 };
+            let mut concat = upsample_oracle(up_shape, &deep);
+            concat.extend_from_slice(&skip);
+            let want = conv_oracle(conv, &concat, &wt, &b, act, true);
+            let what = std::format!("case {case}: {s:?} {act:?}");
+            assert_close(&got, &want, RTOL, ATOL, &what);
+            // Same accumulation order as the unfused kernel: identical bits.
+            let mut unfused = vec![0.0; conv.output_len()];
+            conv2d_erp(conv, &concat, &wt, &b, act, &mut unfused);
+            assert_eq!(got, unfused, "{what}");
+        }
+    }
+}

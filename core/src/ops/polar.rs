@@ -1,0 +1,322 @@
+//! Depthwise 3x3 convolutions on the polar BEV grid (`SPEC.md` sections 3 "Polar grid" and 4:
+//! the P-SMamba `dw3x3`s, the strided polar down of row 6 and the state-fusion stencils).
+//!
+//! Boundaries are index maps, not padding values: every tap's ring index is clamped,
+//! `r -> clamp(r, 0, R - 1)` (the centre ring and the outer ring repeat), and its azimuth index
+//! wraps, `p -> p mod P`. With stride `s` and dilation `d`, output `(i, j)` reads
+//! `(s*i + d*dr, s*j + d*dp)` for `dr, dp` in {-1, 0, 1}; the output is `ceil(R/s) x ceil(P/s)`
+//! (32 x 90 -> 16 x 45 at stride 2).
+//!
+//! [`polar_dw3x3_window_acc`] evaluates a band of output rings from a ring-buffer window of the
+//! input, so the state fusion `h' = sum_k dw_k(h)` can run on an 11-ring window of `h`
+//! (`SPEC.md` section 4) without storing `h` or `h'` whole.
+
+use super::activation::Act;
+use super::row::axpy_wrap;
+
+/// Geometry of a depthwise polar 3x3 conv.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PolarDw3x3 {
+    /// Channels (groups = in = out).
+    pub c: usize,
+    /// Rings of the input (clamped axis).
+    pub r: usize,
+    /// Azimuth bins of the input (circular axis).
+    pub p: usize,
+    /// Tap spacing, `1 <= dilation < p` (1, 3 and 5 are used).
+    pub dilation: usize,
+    /// 1 or 2.
+    pub stride: usize,
+}
+
+impl PolarDw3x3 {
+    /// Output rings, `ceil(r / stride)`.
+    pub const fn out_r(&self) -> usize {
+        self.r.div_ceil(self.stride)
+    }
+    /// Output azimuth bins, `ceil(p / stride)`.
+    pub const fn out_p(&self) -> usize {
+        self.p.div_ceil(self.stride)
+    }
+    /// Input length, `c * r * p`.
+    pub const fn input_len(&self) -> usize {
+        self.c * self.r * self.p
+    }
+    /// Output length, `c * out_r * out_p`.
+    pub const fn output_len(&self) -> usize {
+        self.c * self.out_r() * self.out_p()
+    }
+    /// Weight length, `c * 9` (PyTorch's depthwise `[c, 1, 3, 3]`).
+    pub const fn weight_len(&self) -> usize {
+        self.c * 9
+    }
+}
+
+/// Depthwise 3x3 conv on a polar map with clamped rings and wrapped azimuth:
+/// `out[c, i, j] = act(bias[c] + sum_{dr, dp} w[c, dr + 1, dp + 1] *
+/// x[c, clamp(s*i + d*dr, 0, R-1), (s*j + d*dp) mod P])`, accumulated in that order (0 when
+/// there is no bias; taps row-major).
+///
+/// # Shapes
+/// - `input`: `c x r x p`
+/// - `weight`: `[c, 1, 3, 3]`; `bias`: `c`, or `None`
+/// - `output`: `c x ceil(r/s) x ceil(p/s)`
+///
+/// # Panics
+/// Debug builds assert the slice lengths, `stride` in {1, 2}, `r >= 1` and
+/// `1 <= dilation < p`; the pipeline guarantees them from the fixed preset. A release build with
+/// a too-short slice panics on an out-of-bounds index.
+pub fn polar_dw3x3(
+    shape: PolarDw3x3,
+    input: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    output: &mut [f32],
+) {
+    check(&shape, weight);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    debug_assert!(bias.is_none_or(|b| b.len() == shape.c));
+    let plane = shape.out_r() * shape.out_p();
+    for (c, out_c) in output.chunks_exact_mut(plane).enumerate() {
+        out_c.fill(bias.map_or(0.0, |b| b[c]));
+    }
+    let rings = OutRings { first: 0, count: shape.out_r() };
+    accumulate(shape, shape.r, rings, input, weight, output);
+    act.apply_slice(output);
+}
+
+/// The band of output rings a windowed call computes, and where its input lives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RingWindow {
+    /// Ring slots of the input buffer (`c x slots x p`): input ring `r` lives at slot
+    /// `r % slots`.
+    pub slots: usize,
+    /// First output ring computed.
+    pub first: usize,
+    /// Number of output rings computed; the output buffer is `c x count x p`.
+    pub count: usize,
+}
+
+/// Stride-1 [`polar_dw3x3`] over output rings `first .. first + count`, read from a ring-buffer
+/// window of the input and **added** to `output` (no bias, no activation: the state-fusion
+/// convs have neither, and summing the three dilations needs accumulation).
+///
+/// The input rings read, `clamp(first - d) ..= clamp(first + count - 1 + d)`, must all be
+/// resident in the window at their slots; with `slots >= count + 2d` (11 for `count = 1`,
+/// `d = 5`) a window filled ring by ring holds them. Per output element the taps add in
+/// [`polar_dw3x3`]'s order, so the result equals the matching rings of the full conv (with
+/// `output` zeroed first) bit for bit.
+///
+/// # Shapes
+/// - `input`: `c x slots x p`
+/// - `weight`: `[c, 1, 3, 3]`
+/// - `output`: `c x count x p`, accumulated into
+///
+/// # Panics
+/// Debug builds assert the slice lengths, `stride == 1`, `1 <= dilation < p`, that the band lies
+/// inside `0..r` and that the rings it reads fit in `slots`; the pipeline guarantees them from
+/// the fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+pub fn polar_dw3x3_window_acc(
+    shape: PolarDw3x3,
+    window: RingWindow,
+    input: &[f32],
+    weight: &[f32],
+    output: &mut [f32],
+) {
+    check(&shape, weight);
+    debug_assert_eq!(shape.stride, 1, "windowed polar conv is stride 1");
+    debug_assert!(window.first + window.count <= shape.r);
+    debug_assert_eq!(input.len(), shape.c * window.slots * shape.p);
+    debug_assert_eq!(output.len(), shape.c * window.count * shape.p);
+    if window.count > 0 {
+        let lo = window.first.saturating_sub(shape.dilation);
+        let hi = (window.first + window.count - 1 + shape.dilation).min(shape.r - 1);
+        debug_assert!(hi - lo < window.slots, "rings {lo}..={hi} do not fit {} slots", window.slots);
+    }
+    let rings = OutRings { first: window.first, count: window.count };
+    accumulate(shape, window.slots, rings, input, weight, output);
+}
+
+/// Output rings `first .. first + count` of one call.
+#[derive(Clone, Copy)]
+struct OutRings {
+    first: usize,
+    count: usize,
+}
+
+/// Adds the taps of output rings `rings` into `output` (`c x count x out_p`), reading input
+/// ring `q` of channel `c` at `input[(c * slots + q % slots) * p ..]`.
+fn accumulate(
+    shape: PolarDw3x3,
+    slots: usize,
+    rings: OutRings,
+    input: &[f32],
+    weight: &[f32],
+    output: &mut [f32],
+) {
+    let (p, d, s) = (shape.p, shape.dilation, shape.stride);
+    let out_p = shape.out_p();
+    let last = shape.r as isize - 1;
+    for c in 0..shape.c {
+        let wk = &weight[c * 9..][..9];
+        let out_c = &mut output[c * rings.count * out_p..][..rings.count * out_p];
+        for (k, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
+            let i = rings.first + k;
+            for dr in 0..3 {
+                let q = ((s * i + d * dr) as isize - d as isize).clamp(0, last) as usize;
+                let in_row = &input[(c * slots + q % slots) * p..][..p];
+                for dp in 0..3 {
+                    let off = (d * dp) as isize - d as isize;
+                    axpy_wrap(out_row, in_row, wk[dr * 3 + dp], s, off);
+                }
+            }
+        }
+    }
+}
+
+fn check(shape: &PolarDw3x3, weight: &[f32]) {
+    debug_assert!(shape.stride == 1 || shape.stride == 2, "stride {}", shape.stride);
+    debug_assert!(shape.r >= 1);
+    debug_assert!(shape.dilation >= 1 && shape.dilation < shape.p, "dilation {}", shape.dilation);
+    debug_assert_eq!(weight.len(), shape.weight_len());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::testutil::*;
+
+    /// Definition: explicit index maps per tap, one output at a time.
+    fn oracle(s: PolarDw3x3, x: &[f32], w: &[f32], b: Option<&[f32]>, act: Act) -> Vec<f32> {
+        let (r, p, d) = (s.r as isize, s.p as isize, s.dilation as isize);
+        let (or, op) = (s.out_r(), s.out_p());
+        let mut out = vec![0.0; s.output_len()];
+        for c in 0..s.c {
+            for i in 0..or {
+                for j in 0..op {
+                    let mut acc = b.map_or(0.0, |b| b[c]);
+                    for dr in -1..=1isize {
+                        for dp in -1..=1isize {
+                            let q = ((s.stride * i) as isize + d * dr).clamp(0, r - 1);
+                            let a = ((s.stride * j) as isize + d * dp).rem_euclid(p);
+                            let wt = w[c * 9 + ((dr + 1) * 3 + dp + 1) as usize];
+                            acc += wt * x[(c * s.r + q as usize) * s.p + a as usize];
+                        }
+                    }
+                    out[(c * or + i) * op + j] = act.apply(acc);
+                }
+            }
+        }
+        out
+    }
+
+    fn random_shape(rng: &mut Rng) -> PolarDw3x3 {
+        let p = rng.range(2, 20);
+        PolarDw3x3 {
+            c: rng.range(1, 5),
+            r: rng.range(1, 12),
+            p,
+            dilation: rng.range(1, p.min(7)),
+            stride: rng.range(1, 3),
+        }
+    }
+
+    #[test]
+    fn matches_oracle_on_random_shapes() {
+        let mut rng = Rng::new(41);
+        for case in 0..500 {
+            let s = random_shape(&mut rng);
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let w = rng.vec(s.weight_len(), -1.0, 1.0);
+            let b = rng.vec(s.c, -1.0, 1.0);
+            let bias = if rng.range(0, 2) == 0 { None } else { Some(&b[..]) };
+            let mut got = vec![f32::NAN; s.output_len()];
+            polar_dw3x3(s, &x, &w, bias, act, &mut got);
+            let want = oracle(s, &x, &w, bias, act);
+            assert_close(&got, &want, RTOL, ATOL, &std::format!("case {case}: {s:?} {act:?}"));
+        }
+    }
+
+    #[test]
+    fn preset_shapes() {
+        // Stage-1 and stage-2 grids with the dilations of the state fusion, and the strided down.
+        let mut rng = Rng::new(42);
+        let shapes = [
+            PolarDw3x3 { c: 2, r: 32, p: 90, dilation: 1, stride: 1 },
+            PolarDw3x3 { c: 2, r: 32, p: 90, dilation: 5, stride: 1 },
+            PolarDw3x3 { c: 2, r: 32, p: 90, dilation: 1, stride: 2 },
+            PolarDw3x3 { c: 2, r: 16, p: 45, dilation: 3, stride: 1 },
+            PolarDw3x3 { c: 2, r: 16, p: 45, dilation: 5, stride: 1 },
+        ];
+        for s in shapes {
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let w = rng.vec(s.weight_len(), -1.0, 1.0);
+            let mut got = vec![0.0; s.output_len()];
+            polar_dw3x3(s, &x, &w, None, Act::Identity, &mut got);
+            assert_close(&got, &oracle(s, &x, &w, None, Act::Identity), RTOL, ATOL, "preset");
+        }
+        let down = shapes[2];
+        assert_eq!((down.out_r(), down.out_p()), (16, 45));
+    }
+
+    #[test]
+    fn rings_clamp_and_azimuth_wraps() {
+        // One channel, R = 2, P = 3, x = ring * 10 + bin. The tap (dr, dp) = (-1, -1) at ring 0,
+        // bin 0 reads ring clamp(-1) = 0 and bin -1 mod 3 = 2: 2, where zero padding gives 0.
+        let s = PolarDw3x3 { c: 1, r: 2, p: 3, dilation: 1, stride: 1 };
+        let x = [0.0, 1.0, 2.0, 10.0, 11.0, 12.0];
+        let mut w = [0.0; 9];
+        w[0] = 1.0;
+        let mut out = [0.0; 6];
+        polar_dw3x3(s, &x, &w, None, Act::Identity, &mut out);
+        assert_eq!(out, [2.0, 0.0, 1.0, 2.0, 0.0, 1.0]);
+        // (dr, dp) = (+1, +1): ring 1 + 1 clamps to 1, bin 2 + 1 wraps to 0.
+        let mut w = [0.0; 9];
+        w[8] = 1.0;
+        polar_dw3x3(s, &x, &w, Some(&[0.5]), Act::Identity, &mut out);
+        assert_eq!(out, [11.5, 12.5, 10.5, 11.5, 12.5, 10.5]);
+    }
+
+    #[test]
+    fn window_band_equals_full_conv_rings() {
+        let mut rng = Rng::new(43);
+        for case in 0..300 {
+            let mut s = random_shape(&mut rng);
+            s.stride = 1;
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let w = rng.vec(s.weight_len(), -1.0, 1.0);
+            let mut full = vec![0.0; s.output_len()];
+            polar_dw3x3(s, &x, &w, None, Act::Identity, &mut full);
+
+            let first = rng.range(0, s.r);
+            let count = rng.range(1, s.r - first + 1);
+            let lo = first.saturating_sub(s.dilation);
+            let hi = (first + count - 1 + s.dilation).min(s.r - 1);
+            let slots = hi - lo + 1 + rng.range(0, 3);
+            // The window holds ring q at slot q % slots, for the rings the band reads.
+            let mut win = vec![f32::NAN; s.c * slots * s.p];
+            for c in 0..s.c {
+                for q in lo..=hi {
+                    let src = &x[(c * s.r + q) * s.p..][..s.p];
+                    win[(c * slots + q % slots) * s.p..][..s.p].copy_from_slice(src);
+                }
+            }
+            let base = rng.vec(s.c * count * s.p, -1.0, 1.0);
+            let mut got = base.clone();
+            let window = RingWindow { slots, first, count };
+            polar_dw3x3_window_acc(s, window, &win, &w, &mut got);
+            for c in 0..s.c {
+                for k in 0..count {
+                    for j in 0..s.p {
+                        let g = got[(c * count + k) * s.p + j];
+                        let want = base[(c * count + k) * s.p + j] + full[(c * s.r + first + k) * s.p + j];
+                        assert!((g - want).abs() <= ATOL + RTOL * want.abs(), "case {case}: {s:?} {window:?}");
+                    }
+                }
+            }
+        }
+    }
+}

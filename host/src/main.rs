@@ -1,0 +1,5 @@
+//! The `o3n` command.
+
+fn main() {
+    println!("o3n {}", env!("CARGO_PKG_VERSION"));
+}
