@@ -195,7 +195,13 @@ mod tests {
     #[test]
     fn known_values() {
         // torch.nn.functional.gelu(torch.tensor([1., -1.]), approximate="tanh")
-        assert_close(&[gelu_tanh(1.0), gelu_tanh(-1.0)], &[0.841_192, -0.158_808], 1e-6, 1e-6, "gelu");
+        assert_close(
+            &[gelu_tanh(1.0), gelu_tanh(-1.0)],
+            &[0.841_192, -0.158_808],
+            1e-6,
+            1e-6,
+            "gelu",
+        );
         assert_eq!(gelu_tanh(0.0), 0.0);
         // torch.nn.functional.silu(torch.tensor([1., -2.]))
         assert_close(&[silu(1.0), silu(-2.0)], &[0.731_058_6, -0.238_405_84], 1e-6, 1e-7, "silu");
@@ -233,7 +239,10 @@ mod tests {
             ];
             for (got, want, what) in cases {
                 let want = want as f32;
-                assert!((got - want).abs() <= 1e-6 + 1e-5 * want.abs(), "{what}({x}) = {got}, want {want}");
+                assert!(
+                    (got - want).abs() <= 1e-6 + 1e-5 * want.abs(),
+                    "{what}({x}) = {got}, want {want}"
+                );
             }
         }
     }

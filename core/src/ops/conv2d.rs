@@ -51,13 +51,13 @@ impl Conv2dErp {
 /// 3x3 convolution over `cin x h x w` with padding 1: circular along W, zeros along H.
 ///
 /// `out[o, i, j] = act(bias[o] + sum_c sum_{kh, kw} w[o, c, kh, kw] * x[c, s*i + kh - 1,
-/// (s*j + kw - 1) mod w])`, rows outside `0..h` reading zero. Accumulated in that order (bias,
+/// (s*j + kw - 1) mod w])`, rows outside `0..h` reading zero. Accumulated in that order (bias or 0,
 /// then input channel, then taps row-major). Equals PyTorch's `Conv2d(3, padding=0)` applied to
 /// `F.pad(F.pad(x, (1, 1, 0, 0), mode="circular"), (0, 0, 1, 1))`.
 ///
 /// # Shapes
 /// - `input`: `cin x h x w`
-/// - `weight`: `[cout, cin, 3, 3]` (PyTorch layout); `bias`: `cout`
+/// - `weight`: `[cout, cin, 3, 3]` (PyTorch layout); `bias`: `cout`, or `None`
 /// - `output`: `cout x h/s x w/s`
 ///
 /// # Panics
@@ -68,7 +68,7 @@ pub fn conv2d_erp(
     shape: Conv2dErp,
     input: &[f32],
     weight: &[f32],
-    bias: &[f32],
+    bias: Option<&[f32]>,
     act: Act,
     output: &mut [f32],
 ) {
@@ -78,7 +78,7 @@ pub fn conv2d_erp(
     let (h, w) = (shape.h, shape.w);
     let (oh, ow) = (shape.out_h(), shape.out_w());
     for (o, out_c) in output.chunks_exact_mut(oh * ow).enumerate() {
-        out_c.fill(bias[o]);
+        out_c.fill(bias.map_or(0.0, |b| b[o]));
         for c in 0..shape.cin {
             let x = &input[c * h * w..][..h * w];
             let wk = &weight[(o * shape.cin + c) * 9..][..9];
@@ -109,12 +109,12 @@ fn accumulate_row3(out_row: &mut [f32], in_row: &[f32], wk: &[f32], stride: usiz
     }
 }
 
-fn check(shape: &Conv2dErp, weight: &[f32], bias: &[f32]) {
+fn check(shape: &Conv2dErp, weight: &[f32], bias: Option<&[f32]>) {
     debug_assert!(shape.stride == 1 || shape.stride == 2, "stride {}", shape.stride);
     debug_assert!(shape.stride == 1 || (shape.h % 2 == 0 && shape.w % 2 == 0), "odd map, stride 2");
     debug_assert!(shape.w >= 2, "circular padding needs w >= 2");
     debug_assert_eq!(weight.len(), shape.weight_len());
-    debug_assert_eq!(bias.len(), shape.cout);
+    debug_assert!(bias.is_none_or(|b| b.len() == shape.cout));
 }
 
 /// Geometry of a bilinear x2 upsample with `align_corners=True`.
@@ -210,7 +210,13 @@ pub struct UpConcatConv2dErp {
 impl UpConcatConv2dErp {
     /// The equivalent plain conv on the concatenated input.
     pub const fn conv(&self) -> Conv2dErp {
-        Conv2dErp { cin: self.c_deep + self.c_skip, cout: self.cout, h: self.h, w: self.w, stride: 1 }
+        Conv2dErp {
+            cin: self.c_deep + self.c_skip,
+            cout: self.cout,
+            h: self.h,
+            w: self.w,
+            stride: 1,
+        }
     }
     /// Deep map length, `c_deep * h/2 * w/2`.
     pub const fn deep_len(&self) -> usize {
@@ -237,7 +243,7 @@ impl UpConcatConv2dErp {
 ///
 /// # Shapes
 /// - `deep`: `c_deep x h/2 x w/2`; `skip`: `c_skip x h x w`
-/// - `weight`: `[cout, c_deep + c_skip, 3, 3]`; `bias`: `cout`
+/// - `weight`: `[cout, c_deep + c_skip, 3, 3]`; `bias`: `cout`, or `None`
 /// - `scratch`: `3 * w` (contents on entry ignored, on exit unspecified)
 /// - `output`: `cout x h x w`
 ///
@@ -251,7 +257,7 @@ pub fn conv2d_erp_up_concat(
     deep: &[f32],
     skip: &[f32],
     weight: &[f32],
-    bias: &[f32],
+    bias: Option<&[f32]>,
     act: Act,
     scratch: &mut [f32],
     output: &mut [f32],
@@ -270,7 +276,7 @@ pub fn conv2d_erp_up_concat(
     let tap = |o: usize, c: usize| &weight[(o * cin + c) * 9..][..9];
 
     for (o, out_c) in output.chunks_exact_mut(plane).enumerate() {
-        out_c.fill(bias[o]);
+        out_c.fill(bias.map_or(0.0, |b| b[o]));
     }
     // Deep channels first: channel-outer so each upsampled row is computed once and serves
     // every output channel. For a fixed output element this still adds channel by channel.
@@ -313,7 +319,14 @@ mod tests {
     use crate::ops::testutil::*;
 
     /// Textbook conv on an explicitly padded input: circular columns, zero rows.
-    fn conv_oracle(s: Conv2dErp, x: &[f32], wt: &[f32], b: &[f32], act: Act, wrap: bool) -> Vec<f32> {
+    fn conv_oracle(
+        s: Conv2dErp,
+        x: &[f32],
+        wt: &[f32],
+        b: &[f32],
+        act: Act,
+        wrap: bool,
+    ) -> Vec<f32> {
         let (h, w) = (s.h, s.w);
         let (ph, pw) = (h + 2, w + 2);
         let mut padded = vec![0.0f32; s.cin * ph * pw];
@@ -338,7 +351,8 @@ mod tests {
                     for c in 0..s.cin {
                         for kh in 0..3 {
                             for kw in 0..3 {
-                                let v = padded[(c * ph + s.stride * i + kh) * pw + s.stride * j + kw];
+                                let v =
+                                    padded[(c * ph + s.stride * i + kh) * pw + s.stride * j + kw];
                                 acc += wt[((o * s.cin + c) * 3 + kh) * 3 + kw] * v;
                             }
                         }
@@ -397,7 +411,7 @@ mod tests {
             let wt = rng.vec(s.weight_len(), -1.0, 1.0);
             let b = rng.vec(s.cout, -1.0, 1.0);
             let mut got = vec![f32::NAN; s.output_len()];
-            conv2d_erp(s, &x, &wt, &b, act, &mut got);
+            conv2d_erp(s, &x, &wt, Some(&b), act, &mut got);
             let want = conv_oracle(s, &x, &wt, &b, act, true);
             assert_close(&got, &want, RTOL, ATOL, &std::format!("case {case}: {s:?} {act:?}"));
         }
@@ -413,16 +427,16 @@ mod tests {
         let mut left = [0.0; 9];
         left[3] = 1.0;
         let mut out = [0.0; 8];
-        conv2d_erp(s, &x, &left, &[0.0], Act::Identity, &mut out);
+        conv2d_erp(s, &x, &left, None, Act::Identity, &mut out);
         assert_eq!(out, [4.0, 1.0, 2.0, 3.0, 8.0, 5.0, 6.0, 7.0]);
         let mut up = [0.0; 9];
         up[1] = 1.0;
-        conv2d_erp(s, &x, &up, &[0.5], Act::Identity, &mut out);
+        conv2d_erp(s, &x, &up, Some(&[0.5]), Act::Identity, &mut out);
         assert_eq!(out, [0.5, 0.5, 0.5, 0.5, 1.5, 2.5, 3.5, 4.5]);
         // Stride 2: output column 0 reads input columns w-1, 0, 1.
         let s2 = Conv2dErp { stride: 2, ..s };
         let mut out2 = [0.0; 2];
-        conv2d_erp(s2, &x, &left, &[0.0], Act::Identity, &mut out2);
+        conv2d_erp(s2, &x, &left, None, Act::Identity, &mut out2);
         assert_eq!(out2, [4.0, 2.0]);
         // And the zero-padded oracle would have given something else.
         let mut rng = Rng::new(22);
@@ -430,7 +444,7 @@ mod tests {
         let x = rng.vec(s.input_len(), -1.0, 1.0);
         let wt = rng.vec(s.weight_len(), -1.0, 1.0);
         let mut got = vec![0.0; s.output_len()];
-        conv2d_erp(s, &x, &wt, &[0.0, 0.0], Act::Identity, &mut got);
+        conv2d_erp(s, &x, &wt, None, Act::Identity, &mut got);
         let zero = conv_oracle(s, &x, &wt, &[0.0, 0.0], Act::Identity, false);
         assert!(max_abs_diff(&got, &zero) > 1e-2);
     }
@@ -441,7 +455,7 @@ mod tests {
         let mut centre = [0.0; 9];
         centre[4] = -1.0;
         let mut out = [0.0; 3];
-        conv2d_erp(s, &[1.0, -2.0, 3.0], &centre, &[0.0], Act::Relu, &mut out);
+        conv2d_erp(s, &[1.0, -2.0, 3.0], &centre, None, Act::Relu, &mut out);
         assert_eq!(out, [0.0, 2.0, 0.0]);
     }
 
@@ -507,7 +521,7 @@ mod tests {
             let b = rng.vec(s.cout, -1.0, 1.0);
             let mut scratch = vec![f32::NAN; s.scratch_len()];
             let mut got = vec![f32::NAN; conv.output_len()];
-            conv2d_erp_up_concat(s, &deep, &skip, &wt, &b, act, &mut scratch, &mut got);
+            conv2d_erp_up_concat(s, &deep, &skip, &wt, Some(&b), act, &mut scratch, &mut got);
 
             let up_shape = Upsample2x { c: s.c_deep, h: s.h / 2, w: s.w / 2 };
             let mut concat = upsample_oracle(up_shape, &deep);
@@ -517,7 +531,7 @@ mod tests {
             assert_close(&got, &want, RTOL, ATOL, &what);
             // Same accumulation order as the unfused kernel: identical bits.
             let mut unfused = vec![0.0; conv.output_len()];
-            conv2d_erp(conv, &concat, &wt, &b, act, &mut unfused);
+            conv2d_erp(conv, &concat, &wt, Some(&b), act, &mut unfused);
             assert_eq!(got, unfused, "{what}");
         }
     }

@@ -67,7 +67,14 @@ impl Conv3d {
 
 /// Input index read by output `o` and tap `k` along one axis, or `None` in the padding.
 #[inline]
-fn tap_index(o: usize, k: usize, stride: usize, dilation: usize, pad: usize, n: usize) -> Option<usize> {
+fn tap_index(
+    o: usize,
+    k: usize,
+    stride: usize,
+    dilation: usize,
+    pad: usize,
+    n: usize,
+) -> Option<usize> {
     let i = (o * stride + k * dilation).checked_sub(pad)?;
     (i < n).then_some(i)
 }
@@ -95,7 +102,9 @@ pub fn conv3d(
     act: Act,
     output: &mut [f32],
 ) {
-    debug_assert!(shape.groups >= 1 && shape.cin % shape.groups == 0 && shape.cout % shape.groups == 0);
+    debug_assert!(
+        shape.groups >= 1 && shape.cin % shape.groups == 0 && shape.cout % shape.groups == 0
+    );
     debug_assert!(shape.kernel.iter().all(|&k| k % 2 == 1));
     debug_assert!(shape.stride.iter().chain(&shape.dilation).all(|&v| v >= 1));
     debug_assert_eq!(input.len(), shape.input_len());
@@ -162,7 +171,8 @@ mod tests {
             for i in 0..nx {
                 for j in 0..ny {
                     for k in 0..nz {
-                        let dst = ((c * pn[0] + i + pad[0]) * pn[1] + j + pad[1]) * pn[2] + k + pad[2];
+                        let dst =
+                            ((c * pn[0] + i + pad[0]) * pn[1] + j + pad[1]) * pn[2] + k + pad[2];
                         padded[dst] = x[((c * nx + i) * ny + j) * nz + k];
                     }
                 }
@@ -184,8 +194,10 @@ mod tests {
                                         let px = i * s.stride[0] + tx * s.dilation[0];
                                         let py = j * s.stride[1] + ty * s.dilation[1];
                                         let pz = k * s.stride[2] + tz * s.dilation[2];
-                                        let v = padded[((c * pn[0] + px) * pn[1] + py) * pn[2] + pz];
-                                        let widx = (((o * cin_g + ci) * s.kernel[0] + tx) * s.kernel[1]
+                                        let v =
+                                            padded[((c * pn[0] + px) * pn[1] + py) * pn[2] + pz];
+                                        let widx = (((o * cin_g + ci) * s.kernel[0] + tx)
+                                            * s.kernel[1]
                                             + ty)
                                             * s.kernel[2]
                                             + tz;
@@ -267,7 +279,7 @@ mod tests {
         let s = Conv3d::dense(1, 1, [3, 1, 1], [3, 1, 1]);
         let mut out = [0.0; 3];
         conv3d(s, &[1.0, 2.0, 3.0], &[1.0, 10.0, 100.0], Some(&[0.5]), Act::Identity, &mut out);
-        assert_eq!(out, [210.5, 320.5, 32.5]);
+        assert_eq!(out, [210.5, 321.5, 32.5]);
         // Depthwise: channel 1 must not see channel 0.
         let s = Conv3d { groups: 2, ..Conv3d::dense(2, 2, [1, 1, 1], [1, 1, 1]) };
         conv3d(s, &[1.0, 2.0], &[3.0, 4.0], None, Act::Identity, &mut out[..2]);

@@ -135,7 +135,8 @@ mod tests {
                                     for kz in 0..3 {
                                         let (u, t, q) = (2 * i + kx, 2 * j + ky, 2 * k + kz);
                                         let wt = w[(((c * s.cout + o) * 3 + kx) * 3 + ky) * 3 + kz];
-                                        acc[((o * full[0] + u) * full[1] + t) * full[2] + q] += v * wt;
+                                        acc[((o * full[0] + u) * full[1] + t) * full[2] + q] +=
+                                            v * wt;
                                     }
                                 }
                             }
@@ -178,7 +179,13 @@ mod tests {
             conv_transpose3d_x2(s, &x, &w, bias, act, &mut got);
             let want = oracle(s, &x, &w, bias, act);
             // The oracle sums in another order (bias last): compare with a tolerance.
-            assert_close(&got, &want, 1e-5, 2e-6 * (s.cin as f32) * 8.0, &std::format!("case {case}: {s:?}"));
+            assert_close(
+                &got,
+                &want,
+                1e-5,
+                2e-6 * (s.cin as f32) * 8.0,
+                &std::format!("case {case}: {s:?}"),
+            );
         }
     }
 

@@ -122,7 +122,8 @@ mod tests {
     fn pointwise_and_linear_match_oracle_on_random_shapes() {
         let mut rng = Rng::new(31);
         for case in 0..300 {
-            let s = Pointwise { cin: rng.range(1, 20), cout: rng.range(1, 20), n: rng.range(1, 40) };
+            let s =
+                Pointwise { cin: rng.range(1, 20), cout: rng.range(1, 20), n: rng.range(1, 40) };
             let act = rng.pick(&[Act::Identity, Act::Relu]);
             let x = rng.vec(s.input_len(), -1.0, 1.0);
             let w = rng.vec(s.weight_len(), -1.0, 1.0);

@@ -133,7 +133,11 @@ pub fn polar_dw3x3_window_acc(
     if window.count > 0 {
         let lo = window.first.saturating_sub(shape.dilation);
         let hi = (window.first + window.count - 1 + shape.dilation).min(shape.r - 1);
-        debug_assert!(hi - lo < window.slots, "rings {lo}..={hi} do not fit {} slots", window.slots);
+        debug_assert!(
+            hi - lo < window.slots,
+            "rings {lo}..={hi} do not fit {} slots",
+            window.slots
+        );
     }
     let rings = OutRings { first: window.first, count: window.count };
     accumulate(shape, window.slots, rings, input, weight, output);
@@ -312,8 +316,12 @@ mod tests {
                 for k in 0..count {
                     for j in 0..s.p {
                         let g = got[(c * count + k) * s.p + j];
-                        let want = base[(c * count + k) * s.p + j] + full[(c * s.r + first + k) * s.p + j];
-                        assert!((g - want).abs() <= ATOL + RTOL * want.abs(), "case {case}: {s:?} {window:?}");
+                        let want =
+                            base[(c * count + k) * s.p + j] + full[(c * s.r + first + k) * s.p + j];
+                        assert!(
+                            (g - want).abs() <= ATOL + RTOL * want.abs(),
+                            "case {case}: {s:?} {window:?}"
+                        );
                     }
                 }
             }

@@ -117,9 +117,14 @@ def cmd_stats(a):
         if nc == 6:
             params = {}
             for n, b in P.param_block.items():
+                b = b or "nma_prototypes (host only)"
                 params[b] = params.get(b, 0) + P.t[n].numel()
             rows = []
-            blocks = sorted(set(P.macs) | set(params))
+            blocks = ["00_input", "01_encoder", "02_decoder", "03_flosp_cube",
+                      "04_flosp_cylinder", "05_psm_stage1", "06_psm_stage2", "07_voxelise",
+                      "08_unet", "09_occupancy_head", "10_distiller", "11_cost", "12_oca",
+                      "13_merge", "nma_prototypes (host only)"]
+            assert set(P.macs) | set(params) <= set(blocks)
             print(f"| block | MACs (Nc = 6) | parameters | output bytes (f32) |")
             print("|---|---:|---:|---:|")
             for b in blocks:
@@ -154,6 +159,8 @@ def main():
     k.add_argument("--actual", required=True)
     s = sub.add_parser("stats", help="MACs, parameters and output bytes per block")
     s.add_argument("--golden", default=str(Path(__file__).resolve().parents[2] / "golden"))
+    nm = sub.add_parser("names", help="the checkpoint's tensor names and shapes (markdown)")
+    nm.add_argument("--golden", default=str(Path(__file__).resolve().parents[2] / "golden"))
     sc = sub.add_parser("scene", help="render a test scene to a PNG")
     sc.add_argument("--seed", type=int, required=True)
     sc.add_argument("--out", required=True)
@@ -175,6 +182,12 @@ def main():
         print("all fixtures agree")
     elif a.cmd == "stats":
         cmd_stats(a)
+    elif a.cmd == "names":
+        from safetensors.numpy import load_file
+        t = load_file(str(Path(a.golden) / CKPT_REL))
+        print("| tensor | shape |\n|---|---|")
+        for k in export.export_order(t):
+            print(f"| `{k}` | {' x '.join(map(str, t[k].shape))} |")
     elif a.cmd == "scene":
         from .fixtures import save_png
         save_png(a.out, scenes.render_seed(a.seed))

@@ -45,3 +45,12 @@ def save(state, path, seed):
 def load(path, dtype=torch.float64):
     from safetensors.torch import load_file
     return Params.load(load_file(str(path)), dtype)
+
+
+def export_order(tensors):
+    """Tensor names in forward order (the order the blocks first use them)."""
+    P = Params.load({k: torch.as_tensor(v) for k, v in tensors.items()})
+    model.forward(P, scenes.render_seed(1), tables.all_tables(tables.Calibration()),
+                  default_vocab(0))
+    rest = sorted(set(tensors) - set(P.order))
+    return P.order + rest
