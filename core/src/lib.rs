@@ -10,4 +10,17 @@
 #[cfg(test)]
 extern crate std;
 
+#[cfg(target_endian = "big")]
+compile_error!("o3n-core reads its blobs as little-endian in place: big-endian targets are not supported");
+
+pub mod blob;
+pub mod calib;
+pub mod error;
 pub mod ops;
+pub mod preset;
+pub mod vocab;
+
+pub use calib::Calibration;
+pub use error::Error;
+pub use preset::{Preset, PAPER, TINY};
+pub use vocab::{Role, Vocab};

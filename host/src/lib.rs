@@ -1,0 +1,9 @@
+//! `o3n-host`: the std side of O3N: checkpoint conversion, vocabulary compilation (NMA and
+//! folding), calibration tables, traces. The `o3n` binary is a thin clap front end over this.
+#![deny(missing_docs)]
+
+pub mod blob;
+pub mod cmd;
+pub mod calib;
+pub mod nma;
+pub mod vocab;
