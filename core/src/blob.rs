@@ -12,14 +12,14 @@ use crate::error::Error;
 pub const HEADER_BYTES: usize = 32;
 /// Size of one tensor-table entry in bytes.
 pub const ENTRY_BYTES: usize = 64;
-/// Bytes of a tensor name field (UTF-8, NUL-padded; at most 35 bytes of text).
-pub const NAME_BYTES: usize = 36;
+/// Bytes of a tensor name field (UTF-8, NUL-padded; at most 31 bytes of text).
+pub const NAME_BYTES: usize = 32;
 /// Alignment of every tensor's offset.
 pub const ALIGN: usize = 16;
 /// The format version this core reads and the host writes.
 pub const VERSION: u16 = 1;
 /// Highest tensor rank.
-pub const MAX_RANK: usize = 4;
+pub const MAX_RANK: usize = 5;
 
 /// Which blob: each kind has its own magic.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -256,7 +256,12 @@ impl<'a> Blob<'a> {
     /// [`Error::Truncated`], [`Error::BadMagic`], [`Error::UnsupportedVersion`],
     /// [`Error::WrongPreset`], [`Error::ShapeHashMismatch`], [`Error::BadChecksum`],
     /// [`Error::BadTensorEntry`], [`Error::TensorOutOfBounds`], [`Error::Misaligned`].
-    pub fn parse(bytes: &'a [u8], kind: Kind, preset_id: u32, shape_hash: u32) -> Result<Self, Error> {
+    pub fn parse(
+        bytes: &'a [u8],
+        kind: Kind,
+        preset_id: u32,
+        shape_hash: u32,
+    ) -> Result<Self, Error> {
         if bytes.len() < HEADER_BYTES {
             return Err(Error::Truncated);
         }
@@ -350,16 +355,17 @@ impl<'a> Blob<'a> {
         if name_len == 0 || name_field[name_len..].iter().any(|&c| c != 0) {
             return Err(Error::BadTensorEntry);
         }
-        let name = core::str::from_utf8(&name_field[..name_len]).map_err(|_| Error::BadTensorEntry)?;
-        let dtype = Dtype::from_code(e[36]).ok_or(Error::BadTensorEntry)?;
-        let rank = e[37] as usize;
-        if rank > MAX_RANK || e[38] != 0 || e[39] != 0 {
+        let name =
+            core::str::from_utf8(&name_field[..name_len]).map_err(|_| Error::BadTensorEntry)?;
+        let dtype = Dtype::from_code(e[32]).ok_or(Error::BadTensorEntry)?;
+        let rank = e[33] as usize;
+        if rank > MAX_RANK || e[34] != 0 || e[35] != 0 {
             return Err(Error::BadTensorEntry);
         }
         let mut dims = [1usize; MAX_RANK];
         let mut n: usize = 1;
         for (d, dim) in dims.iter_mut().enumerate() {
-            let v = u32_at(e, 40 + 4 * d)? as usize;
+            let v = u32_at(e, 36 + 4 * d)? as usize;
             if d < rank {
                 *dim = v;
                 n = n.checked_mul(v).ok_or(Error::BadTensorEntry)?;
@@ -498,7 +504,12 @@ impl<'a> Cursor<'a> {
     /// # Errors
     /// [`Error::MissingTensor`] for another name or the end of the table,
     /// [`Error::WrongDtype`], [`Error::WrongShape`].
-    pub fn take(&mut self, name: Name<'_>, dtype: Dtype, shape: &[usize]) -> Result<Entry<'a>, Error> {
+    pub fn take(
+        &mut self,
+        name: Name<'_>,
+        dtype: Dtype,
+        shape: &[usize],
+    ) -> Result<Entry<'a>, Error> {
         let e = self.blob.entry(self.next)?;
         if !name.matches(e.name) {
             return Err(Error::MissingTensor);
@@ -517,7 +528,12 @@ impl<'a> Cursor<'a> {
     ///
     /// # Errors
     /// As [`Cursor::take`].
-    pub fn take_named(&mut self, name: &str, dtype: Dtype, shape: &[usize]) -> Result<Entry<'a>, Error> {
+    pub fn take_named(
+        &mut self,
+        name: &str,
+        dtype: Dtype,
+        shape: &[usize],
+    ) -> Result<Entry<'a>, Error> {
         self.take(Name { parts: &[Part::Text(name)] }, dtype, shape)
     }
 

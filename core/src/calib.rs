@@ -38,15 +38,24 @@ pub struct Calibration<'a> {
     pub p2c_l3_slot: &'a [u8],
 }
 
+/// The `u`, `v` and mask tables of one grid.
+type PixelTables<'a> = (&'a [u16], &'a [u16], &'a [u8]);
+
 fn pixels<'a>(
     c: &mut Cursor<'a>,
     prefix: &str,
     dims: [usize; 3],
     hw: [usize; 2],
-) -> Result<(&'a [u16], &'a [u16], &'a [u8]), Error> {
-    let u = c.take(Name { parts: &[Part::Text(prefix), Part::Text("u")] }, Dtype::U16, &dims)?.u16s()?;
-    let v = c.take(Name { parts: &[Part::Text(prefix), Part::Text("v")] }, Dtype::U16, &dims)?.u16s()?;
-    let m = c.take(Name { parts: &[Part::Text(prefix), Part::Text("mask")] }, Dtype::U8, &dims)?.u8s()?;
+) -> Result<PixelTables<'a>, Error> {
+    let u = c
+        .take(Name { parts: &[Part::Text(prefix), Part::Text("u")] }, Dtype::U16, &dims)?
+        .u16s()?;
+    let v = c
+        .take(Name { parts: &[Part::Text(prefix), Part::Text("v")] }, Dtype::U16, &dims)?
+        .u16s()?;
+    let m = c
+        .take(Name { parts: &[Part::Text(prefix), Part::Text("mask")] }, Dtype::U8, &dims)?
+        .u8s()?;
     for i in 0..m.len() {
         if m[i] > 1 || usize::from(u[i]) >= hw[1] || usize::from(v[i]) >= hw[0] {
             return Err(Error::CalibrationIndexOutOfRange);

@@ -22,7 +22,7 @@ pub enum Error {
     /// The blob holds the other precision (an int8 blob where f32 is wanted, or the reverse).
     WrongPrecision,
     /// A tensor-table entry is malformed: a name that is not UTF-8 or not NUL-padded, an unknown
-    /// dtype, a rank above 4, or dimensions whose product overflows.
+    /// dtype, a rank above 5, or dimensions whose product overflows.
     BadTensorEntry,
     /// A tensor's offset or length points outside the blob, overlaps another tensor or the table.
     TensorOutOfBounds,
@@ -53,8 +53,14 @@ pub enum Error {
     WrongImageSize,
     /// An output buffer does not have the size the preset gives it.
     WrongOutputSize,
+    /// The vocabulary was compiled against another model (its folded matrices would be wrong).
+    VocabModelMismatch,
+    /// The arena does not start at a 4-byte aligned address.
+    ArenaMisaligned,
     /// An observer asked to stop the pass.
     Stopped,
+    /// A bug in the core: the memory plan handed out overlapping or out-of-range buffers.
+    Internal,
 }
 
 impl Error {
@@ -82,7 +88,12 @@ impl Error {
             Error::CalibrationIndexOutOfRange => "calibration table index out of range",
             Error::WrongImageSize => "image does not have the preset's size",
             Error::WrongOutputSize => "output buffer does not have the preset's size",
+            Error::VocabModelMismatch => {
+                "vocabulary was compiled for another model (run o3n vocab again)"
+            }
+            Error::ArenaMisaligned => "arena must start at a 4-byte aligned address",
             Error::Stopped => "the observer stopped the pass",
+            Error::Internal => "internal error in o3n-core (memory plan violated); please report",
         }
     }
 }

@@ -11,16 +11,24 @@
 extern crate std;
 
 #[cfg(target_endian = "big")]
-compile_error!("o3n-core reads its blobs as little-endian in place: big-endian targets are not supported");
+compile_error!(
+    "o3n-core reads its blobs as little-endian in place: big-endian targets are not supported"
+);
 
 pub mod blob;
+pub mod blocks;
 pub mod calib;
 pub mod error;
 pub mod ops;
+pub mod pipeline;
+pub mod plan;
 pub mod preset;
 pub mod vocab;
+pub mod weights;
 
 pub use calib::Calibration;
 pub use error::Error;
+pub use pipeline::{infer, infer_observed, Observer, Summary};
 pub use preset::{Preset, PAPER, TINY};
 pub use vocab::{Role, Vocab};
+pub use weights::Weights;

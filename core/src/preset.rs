@@ -119,11 +119,32 @@ impl Preset {
     /// refused.
     pub const fn shape_hash(&self) -> u32 {
         let fields = [
-            self.image[0], self.image[1], self.enc[0], self.enc[1], self.enc[2], self.enc[3],
-            self.f2d, self.grid[0], self.grid[1], self.grid[2], self.f3d, self.cyl1[0],
-            self.cyl1[1], self.cyl2[0], self.cyl2[1], self.cyl_z, self.psm[0], self.psm[1],
-            self.depth[0], self.depth[1], self.d_o, self.dist_hidden, self.emb,
-            self.occ_classes, self.max_vocab, self.oca_scale,
+            self.image[0],
+            self.image[1],
+            self.enc[0],
+            self.enc[1],
+            self.enc[2],
+            self.enc[3],
+            self.f2d,
+            self.grid[0],
+            self.grid[1],
+            self.grid[2],
+            self.f3d,
+            self.cyl1[0],
+            self.cyl1[1],
+            self.cyl2[0],
+            self.cyl2[1],
+            self.cyl_z,
+            self.psm[0],
+            self.psm[1],
+            self.depth[0],
+            self.depth[1],
+            self.d_o,
+            self.dist_hidden,
+            self.emb,
+            self.occ_classes,
+            self.max_vocab,
+            self.oca_scale,
         ];
         let mut h: u32 = 0x811c_9dc5;
         let mut i = 0;

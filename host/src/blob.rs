@@ -22,7 +22,13 @@ impl BlobWriter {
     }
 
     /// Append a tensor of raw little-endian bytes.
-    pub fn add_raw(&mut self, name: &str, dtype: Dtype, shape: &[usize], bytes: Vec<u8>) -> Result<()> {
+    pub fn add_raw(
+        &mut self,
+        name: &str,
+        dtype: Dtype,
+        shape: &[usize],
+        bytes: Vec<u8>,
+    ) -> Result<()> {
         if name.is_empty() || name.len() >= NAME_BYTES || name.contains('\0') {
             bail!("tensor name {name:?} must be 1 to {} bytes without NUL", NAME_BYTES - 1);
         }
@@ -86,14 +92,16 @@ impl BlobWriter {
         out[16..20].copy_from_slice(&(self.tensors.len() as u32).to_le_bytes());
         out[20..24].copy_from_slice(&(data_offset as u32).to_le_bytes());
         out[24..28].copy_from_slice(&(total as u32).to_le_bytes());
-        for (i, ((name, dtype, shape, bytes), &off)) in self.tensors.iter().zip(&offsets).enumerate() {
+        for (i, ((name, dtype, shape, bytes), &off)) in
+            self.tensors.iter().zip(&offsets).enumerate()
+        {
             let e = HEADER_BYTES + i * ENTRY_BYTES;
             out[e..e + name.len()].copy_from_slice(name.as_bytes());
-            out[e + 36] = *dtype as u8;
-            out[e + 37] = shape.len() as u8;
+            out[e + 32] = *dtype as u8;
+            out[e + 33] = shape.len() as u8;
             for (d, &dim) in shape.iter().enumerate() {
                 let dim = u32::try_from(dim).context("dimension above u32")?;
-                out[e + 40 + 4 * d..e + 44 + 4 * d].copy_from_slice(&dim.to_le_bytes());
+                out[e + 36 + 4 * d..e + 40 + 4 * d].copy_from_slice(&dim.to_le_bytes());
             }
             out[e + 56..e + 60].copy_from_slice(&(off as u32).to_le_bytes());
             out[e + 60..e + 64].copy_from_slice(&(bytes.len() as u32).to_le_bytes());
@@ -121,7 +129,8 @@ impl Aligned {
 
     /// Read a file into aligned memory.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
         Ok(Self::from_bytes(&bytes))
     }
 

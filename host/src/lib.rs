@@ -3,7 +3,9 @@
 #![deny(missing_docs)]
 
 pub mod blob;
-pub mod cmd;
 pub mod calib;
+pub mod cmd;
+pub mod convert;
+pub mod image_io;
 pub mod nma;
 pub mod vocab;

@@ -69,3 +69,50 @@ pub fn sha256_hex(path: &Path) -> String {
     let bytes = fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
+
+/// A case's `calibration.json` as host calibration parameters.
+pub fn case_calibration(dir: &Path) -> o3n_host::calib::CalibParams {
+    let path = dir.join("calibration.json");
+    let text = fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let v: Value =
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let num = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{}: {k}", path.display()));
+    let arr = |k: &str| -> [f64; 3] {
+        let a: Vec<f64> = v[k]
+            .as_array()
+            .unwrap_or_else(|| panic!("{k}"))
+            .iter()
+            .map(|x| x.as_f64().unwrap_or(f64::NAN))
+            .collect();
+        [a[0], a[1], *a.get(2).unwrap_or(&0.0)]
+    };
+    let band = arr("band_deg");
+    o3n_host::calib::CalibParams {
+        band_deg: [band[0], band[1]],
+        fov_deg: num("fov_deg"),
+        rotation_deg: arr("rotation_deg"),
+        translation: arr("translation"),
+        z_min: num("z_min"),
+        height: num("height") as usize,
+        width: num("width") as usize,
+    }
+}
+
+/// A case's vocabulary: its names and text rows (f32, Nc x 512).
+pub fn case_vocab(dir: &Path) -> (Vec<String>, Vec<Vec<f32>>) {
+    let names: Vec<String> = fs::read_to_string(dir.join("vocab/names.txt"))
+        .expect("vocab/names.txt")
+        .lines()
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    let t = read_npy(&dir.join("vocab/text.npy"));
+    let rows = t.data.chunks(t.shape[1]).map(|r| r.iter().map(|&x| x as f32).collect()).collect();
+    (names, rows)
+}
+
+/// The reference checkpoint's bytes.
+pub fn checkpoint_bytes() -> Vec<u8> {
+    let path = golden_dir().join("checkpoints/seed-7.safetensors");
+    fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}

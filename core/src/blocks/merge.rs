@@ -1,0 +1,59 @@
+//! Block 13: the inference merge (SPEC section 7).
+
+use crate::vocab::Vocab;
+
+/// Label of an empty voxel.
+pub const EMPTY: u8 = 255;
+/// Label of an occupied voxel whose class the vocabulary does not name.
+pub const UNNAMED: u8 = 254;
+
+/// `labels[i]` from the occupancy argmax `y` and, for unknown voxels, the best novel entry by
+/// `cost + p` at the half-resolution cell `(x div 2, y div 2, z div 2)`.
+///
+/// # Shapes
+/// `y`, `labels`: `X x Y x Z` (x-major, z fastest); `cost`, `p`: `Nc x (X/2 * Y/2 * Z/2)`.
+pub fn merge(
+    v: &Vocab<'_>,
+    grid: [usize; 3],
+    y: &[u8],
+    cost: &[f32],
+    p: &[f32],
+    labels: &mut [u8],
+) {
+    let [gx, gy, gz] = grid;
+    let (hy, hz) = (gy / 2, gz / 2);
+    let half = (gx / 2) * hy * hz;
+    let nc = v.len();
+    let mut base = [UNNAMED; 4];
+    for (k, b) in base.iter_mut().enumerate().skip(1) {
+        if let Some(e) = v.base_entry(k as u8) {
+            *b = e as u8;
+        }
+    }
+    for ix in 0..gx {
+        for iy in 0..gy {
+            for iz in 0..gz {
+                let i = (ix * gy + iy) * gz + iz;
+                labels[i] = match y[i] {
+                    0 => EMPTY,
+                    k @ 1..=3 => base[usize::from(k)],
+                    _ => {
+                        let j = ((ix / 2) * hy + iy / 2) * hz + iz / 2;
+                        let mut best = UNNAMED;
+                        let mut bv = f32::NEG_INFINITY;
+                        for l in 0..nc {
+                            if v.role(l) == crate::vocab::Role::Novel {
+                                let s = cost[l * half + j] + p[l * half + j];
+                                if best == UNNAMED || s > bv {
+                                    best = l as u8;
+                                    bv = s;
+                                }
+                            }
+                        }
+                        best
+                    }
+                };
+            }
+        }
+    }
+}

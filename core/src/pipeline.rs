@@ -1,0 +1,373 @@
+//! The f32 forward pass of O3N-tiny: the block schedule of `crate::plan` over one arena.
+//!
+//! [`infer`] runs weights, calibration and vocabulary (each validated by its `parse`) on one
+//! image; [`infer_observed`] also hands every block's output to an [`Observer`] (the host's
+//! `o3n trace` and the golden tests use it; `()` observes nothing and costs nothing).
+
+use core::ops::ControlFlow;
+
+use crate::blocks::flosp::Feats;
+use crate::blocks::{cost, decoder, encoder, flosp, head, merge, oca, psm, unet, voxelise};
+use crate::calib::Calibration;
+use crate::error::Error;
+use crate::ops::activation::add_inplace;
+use crate::ops::Act;
+use crate::plan::{id, plan, Plan};
+use crate::preset::{Preset, TINY};
+use crate::vocab::Vocab;
+use crate::weights::Weights;
+
+/// Sees every block's output as it is produced (names are the SPEC table's rows, as the
+/// reference's fixtures: `00_input` .. `13_labels`).
+pub trait Observer {
+    /// An f32 block output of `shape` (channel-first).
+    fn block(&mut self, _name: &'static str, _shape: &[usize], _data: &[f32]) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
+}
+
+/// Observes nothing.
+impl Observer for () {}
+
+/// What a pass reports besides its labels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Summary {
+    /// Arena bytes the plan used for this vocabulary.
+    pub arena_bytes: usize,
+}
+
+/// The arena carved by the plan.
+struct Arena<'a> {
+    bytes: &'a mut [u8],
+    plan: Plan,
+}
+
+impl Arena<'_> {
+    /// Disjoint mutable views of the buffers `ids`, in the order asked.
+    fn bytes<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [u8]; N], Error> {
+        let mut order = [0usize; N];
+        for (i, o) in order.iter_mut().enumerate() {
+            *o = i;
+        }
+        let off = |i: usize| self.plan.offset.get(ids[i]).copied().unwrap_or(usize::MAX);
+        order.sort_unstable_by_key(|&i| off(i));
+        let mut slots: [Option<&mut [u8]>; N] = [const { None }; N];
+        let mut rest: &mut [u8] = self.bytes;
+        let mut pos = 0;
+        for &i in &order {
+            let o = off(i);
+            let len = self.plan.bytes.get(ids[i]).copied().ok_or(Error::Internal)?;
+            if o < pos {
+                return Err(Error::Internal);
+            }
+            let (_, tail) = rest.split_at_mut_checked(o - pos).ok_or(Error::Internal)?;
+            let (mine, tail) = tail.split_at_mut_checked(len).ok_or(Error::Internal)?;
+            slots[i] = Some(mine);
+            rest = tail;
+            pos = o + len;
+        }
+        Ok(slots.map(|s| s.unwrap_or_default()))
+    }
+
+    /// As [`Arena::bytes`], viewed as f32.
+    fn f32s<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [f32]; N], Error> {
+        let views = self.bytes(ids)?.map(|s| bytemuck::try_cast_slice_mut::<u8, f32>(s).ok());
+        if views.iter().any(Option::is_none) {
+            return Err(Error::Internal);
+        }
+        Ok(views.map(Option::unwrap_or_default))
+    }
+}
+
+fn see<O: Observer>(
+    obs: &mut O,
+    name: &'static str,
+    shape: &[usize],
+    data: &[f32],
+) -> Result<(), Error> {
+    match obs.block(name, shape, data) {
+        ControlFlow::Continue(()) => Ok(()),
+        ControlFlow::Break(()) => Err(Error::Stopped),
+    }
+}
+
+/// Run the f32 pass on one image.
+///
+/// # Shapes
+/// - `image`: `96 x 384 x 3` u8 RGB, row-major (the ERP band of the calibration)
+/// - `arena`: at least `plan(vocab.len()).peak` bytes ([`crate::plan::ARENA_BYTES`] fits any
+///   vocabulary), 4-byte aligned
+/// - `labels`: `64 x 64 x 8` u8, x-major, z fastest: vocabulary ids, 254 (occupied, unnamed) or
+///   255 (empty)
+///
+/// # Errors
+/// [`Error::WrongImageSize`], [`Error::WrongOutputSize`], [`Error::ArenaTooSmall`],
+/// [`Error::ArenaMisaligned`], [`Error::VocabModelMismatch`]. Nothing else can fail: weights,
+/// calibration and vocabulary were validated by their `parse`.
+pub fn infer(
+    weights: &Weights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    arena: &mut [u8],
+    labels: &mut [u8],
+) -> Result<Summary, Error> {
+    infer_observed(weights, image, cal, vocab, arena, labels, &mut ())
+}
+
+/// [`infer`], handing every block's output to `obs` (which may stop the pass:
+/// [`Error::Stopped`]).
+///
+/// # Shapes
+/// As [`infer`].
+///
+/// # Errors
+/// As [`infer`], and [`Error::Stopped`].
+pub fn infer_observed<O: Observer>(
+    weights: &Weights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    arena: &mut [u8],
+    labels: &mut [u8],
+    obs: &mut O,
+) -> Result<Summary, Error> {
+    let p: &Preset = &TINY;
+    if image.len() != p.image_bytes() {
+        return Err(Error::WrongImageSize);
+    }
+    if labels.len() != p.grid_voxels() {
+        return Err(Error::WrongOutputSize);
+    }
+    if vocab.model_checksum != weights.checksum {
+        return Err(Error::VocabModelMismatch);
+    }
+    let pl = plan(vocab.len());
+    if arena.len() < pl.peak {
+        return Err(Error::ArenaTooSmall);
+    }
+    if bytemuck::try_cast_slice_mut::<u8, f32>(&mut arena[..4]).is_err() {
+        return Err(Error::ArenaMisaligned);
+    }
+    let mut a = Arena { bytes: &mut arena[..pl.peak], plan: pl };
+    run(weights, image, cal, vocab, &mut a, labels, obs)?;
+    Ok(Summary { arena_bytes: pl.peak })
+}
+
+fn run<O: Observer>(
+    weights: &Weights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    a: &mut Arena<'_>,
+    labels: &mut [u8],
+    obs: &mut O,
+) -> Result<(), Error> {
+    let p: &Preset = &TINY;
+    let m = &weights.model;
+    let [h, w] = p.image;
+    let e = p.enc;
+    let hw = |s: usize| [h / s, w / s];
+
+    // Block 0 and 1: normalise, encode.
+    {
+        let [x0] = a.f32s([id::X0])?;
+        encoder::normalise(image, x0);
+        see(obs, "00_input", &[3, h, w], x0)?;
+    }
+    let stages = [
+        (id::X0, id::E2A, id::E2),
+        (id::E2, id::E4A, id::E4),
+        (id::E4, id::E8A, id::E8),
+        (id::E8, id::E16A, id::E16),
+    ];
+    let names = ["01_encoder_1_2", "01_encoder_1_4", "01_encoder_1_8", "01_encoder_1_16"];
+    let mut cin = 3;
+    let mut size = [h, w];
+    for (i, &(src, mid, dst)) in stages.iter().enumerate() {
+        let half = [size[0] / 2, size[1] / 2];
+        let [x, y] = a.f32s([src, mid])?;
+        encoder::conv(&m.enc[i][0], cin, e[i], size, 2, x, y);
+        let [y, z] = a.f32s([mid, dst])?;
+        encoder::conv(&m.enc[i][1], e[i], e[i], half, 1, y, z);
+        see(obs, names[i], &[e[i], half[0], half[1]], z)?;
+        cin = e[i];
+        size = half;
+    }
+
+    // Block 2: decoder steps to 1/8, 1/4, 1/2, each followed by its head.
+    let steps = [
+        (id::E16, id::E8, id::D8A, id::D8, id::F8, 8usize, e[3], e[2], 2usize),
+        (id::D8, id::E4, id::D4A, id::D4, id::F4, 4, e[2], e[1], 1),
+        (id::D4, id::E2, id::D2A, id::D2, id::F2, 2, e[1], e[0], 0),
+    ];
+    for (k, &(deep, skip, mid, dst, head_out, s, c_deep, c, hi)) in steps.iter().enumerate() {
+        let [dp, sk, md, rows] = a.f32s([deep, skip, mid, id::UPROWS])?;
+        decoder::up_conv(&m.dec[k][0], c_deep, c, hw(s), dp, sk, rows, md);
+        let [md, ds] = a.f32s([mid, dst])?;
+        decoder::conv(&m.dec[k][1], c, hw(s), md, ds);
+        let [ds, ho] = a.f32s([dst, head_out])?;
+        decoder::head(&m.heads[hi], c, p.f2d, ds, ho);
+    }
+    for (name, buf, s) in [
+        ("02_decoder_1_2", id::F2, 2),
+        ("02_decoder_1_4", id::F4, 4),
+        ("02_decoder_1_8", id::F8, 8),
+    ] {
+        let [f] = a.f32s([buf])?;
+        see(obs, name, &[p.f2d, h / s, w / s], f)?;
+    }
+
+    // Blocks 3 and 4: FLoSP on the cube and the cylinder (fused with the Z collapse).
+    let cube = p.cube(2);
+    let v1 = p.cube_voxels();
+    let [r1, p1] = p.cyl1;
+    let [r2, p2] = p.cyl2;
+    let (c1, c2) = (p.psm[0], p.psm[1]);
+    {
+        let [f2, f4, f8, vc1, xp] = a.f32s([id::F2, id::F4, id::F8, id::VC1, id::XP])?;
+        let feats = Feats { maps: [f2, f4, f8], hw: [hw(2), hw(4), hw(8)], f: p.f2d };
+        flosp::cube(&feats, cal, vc1);
+        see(obs, "03_flosp_cube", &[p.f3d, cube[0], cube[1], cube[2]], vc1)?;
+        flosp::cylinder(&feats, cal, p.cyl_z, &m.collapse, c1, xp);
+        see(obs, "04_flosp_cylinder", &[c1, r1, p1], xp)?;
+    }
+
+    // Blocks 5 and 6: P-SMamba stages with the polar down between them.
+    {
+        let [xp, t, pa, pz, pu, ph, py, pc, pd1, pd2, xq] = a.f32s([
+            id::XP,
+            id::PS_T,
+            id::PS_A,
+            id::PS_Z,
+            id::PS_U,
+            id::PS_H,
+            id::PS_Y,
+            id::PS_C,
+            id::PD1,
+            id::PD2,
+            id::XQ,
+        ])?;
+        let mut s = psm::Scratch { t, a: pa, z: pz, u: pu, h: ph, y: py, cc: pc };
+        for blk in &m.psm1 {
+            psm::block(blk, c1, [r1, p1], xp, &mut s);
+        }
+        see(obs, "05_psm_stage1", &[c1, r1, p1], xp)?;
+        psm::polar_down(&m.pdown, c1, [r1, p1], xp, pd1, pd2, xq);
+        for blk in &m.psm2 {
+            psm::block(blk, c2, [r2, p2], xq, &mut s);
+        }
+        see(obs, "06_psm_stage2", &[c2, r2, p2], xq)?;
+    }
+
+    // Block 7: voxelise both stages into the UNet levels.
+    let (l2c, l3c) = (p.cube(4), p.cube(8));
+    {
+        let [xp, xq, phi2, phi3] = a.f32s([id::XP, id::XQ, id::PHI2, id::PHI3])?;
+        voxelise::voxelise(&m.vox[0], c1, 2 * p.f3d, 2, xp, cal.p2c_l2_cell, cal.p2c_l2_slot, phi2);
+        see(obs, "07_voxelise_l2", &[2 * p.f3d, l2c[0], l2c[1], l2c[2]], phi2)?;
+        voxelise::voxelise(&m.vox[1], c2, 4 * p.f3d, 1, xq, cal.p2c_l3_cell, cal.p2c_l3_slot, phi3);
+        see(obs, "07_voxelise_l3", &[4 * p.f3d, l3c[0], l3c[1], l3c[2]], phi3)?;
+    }
+
+    // Block 8: the cube UNet, in three phases (the buffers of one phase are alive together).
+    let f3 = p.f3d;
+    let bn_ids = id::BN;
+    {
+        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s([
+            id::VC1,
+            id::UA,
+            id::UB,
+            id::L2,
+            id::PHI2,
+            bn_ids[0],
+            bn_ids[1],
+            bn_ids[2],
+            bn_ids[3],
+            bn_ids[4],
+            bn_ids[5],
+            bn_ids[6],
+            bn_ids[7],
+        ])?;
+        let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
+        unet::process(&m.p1, f3, cube, vc1, ua, ub, &mut bn);
+        unet::down(&m.d1, f3, cube, ua, l2, &mut bn);
+        add_inplace(l2, phi2);
+    }
+    {
+        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s([
+            id::L2,
+            id::VA,
+            id::VB,
+            id::L3,
+            id::PHI3,
+            bn_ids[0],
+            bn_ids[1],
+            bn_ids[2],
+            bn_ids[3],
+            bn_ids[4],
+            bn_ids[5],
+            bn_ids[6],
+            bn_ids[7],
+        ])?;
+        let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
+        unet::process(&m.p2, 2 * f3, l2c, l2, va, vb, &mut bn);
+        unet::down(&m.d2, 2 * f3, l2c, va, l3, &mut bn);
+        add_inplace(l3, phi3);
+    }
+    {
+        let [l3, l2, u2] = a.f32s([id::L3, id::L2, id::U2])?;
+        unet::up(&m.up2, 4 * f3, 2 * f3, l3c, l3, u2);
+        add_inplace(u2, l2);
+        let [u2, vc1, v3d] = a.f32s([id::U2, id::VC1, id::V3D])?;
+        unet::up(&m.up1, 2 * f3, f3, l2c, u2, v3d);
+        add_inplace(v3d, vc1);
+        see(obs, "08_unet", &[f3, cube[0], cube[1], cube[2]], v3d)?;
+    }
+
+    // Block 9: the occupancy head, reduced to an argmax byte per voxel.
+    let g = p.grid;
+    let gv = p.grid_voxels();
+    {
+        let [v3d, hc, hacc, hta, htb, hu, logits] =
+            a.f32s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HU, id::LOGITS])?;
+        unet::conv333(&m.head_conv, f3, f3, cube, Act::Relu, v3d, hc);
+        unet::aspp(&m.head_aspp, f3, cube, hc, hacc, hta, htb);
+        unet::up(&m.head_up, f3, f3 / 2, cube, hacc, hu);
+        unet::pw(&m.head_cls, f3 / 2, p.occ_classes, gv, Act::Identity, hu, logits);
+        see(obs, "09_occupancy_logits", &[p.occ_classes, g[0], g[1], g[2]], logits)?;
+        let [y, logits] = a.bytes([id::YARG, id::LOGITS])?;
+        let logits: &[f32] = bytemuck::try_cast_slice(logits).map_err(|_| Error::Internal)?;
+        head::argmax(logits, p.occ_classes, y);
+    }
+
+    // Blocks 10 and 11: the distiller's hidden layers, then the folded cosine cost.
+    let hd = p.dist_hidden;
+    let nc = vocab.len();
+    {
+        let [v3d, dh1, dh2, hid] = a.f32s([id::V3D, id::DH1, id::DH2, id::HID])?;
+        unet::pw(&m.dist[0], f3, hd, v1, Act::Relu, v3d, dh1);
+        unet::pw(&m.dist[1], hd, hd, v1, Act::Relu, dh1, dh2);
+        unet::pw(&m.dist[2], hd, hd, v1, Act::Relu, dh2, hid);
+        see(obs, "10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], hid)?;
+        let [hid, cst] = a.f32s([id::HID, id::COST])?;
+        cost::cost(vocab, hd, hid, cst);
+        see(obs, "11_cost", &[nc, cube[0], cube[1], cube[2]], cst)?;
+    }
+
+    // Block 12: OCA.
+    {
+        let [v3d, cst, eg, of, ota, otb, x, pp] =
+            a.f32s([id::V3D, id::COST, id::EG, id::OF, id::OTA, id::OTB, id::X, id::P])?;
+        let mut s = oca::Scratch { eg, f: of, ta: ota, tb: otb };
+        oca::oca(&m.oca, vocab, f3, p.d_o, cube, v3d, cst, x, pp, &mut s);
+        see(obs, "12_oca", &[nc, cube[0], cube[1], cube[2]], pp)?;
+    }
+
+    // Block 13: merge.
+    let [y, cst, pp] = a.bytes([id::YARG, id::COST, id::P])?;
+    let cst: &[f32] = bytemuck::try_cast_slice(cst).map_err(|_| Error::Internal)?;
+    let pp: &[f32] = bytemuck::try_cast_slice(pp).map_err(|_| Error::Internal)?;
+    merge::merge(vocab, g, y, cst, pp, labels);
+    Ok(())
+}

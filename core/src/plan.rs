@@ -1,0 +1,333 @@
+//! The memory plan: every activation buffer of the f32 pass with its size and lifetime (the
+//! steps of the block schedule that first write and last read it), packed into one arena by a
+//! first-fit allocator evaluated at compile time. Buffers whose lifetimes do not overlap share
+//! bytes. [`ARENA_BYTES`] is the arena the `tiny` preset needs with a full 16-entry vocabulary;
+//! [`plan`] gives the (smaller) plan for fewer entries.
+//!
+//! Fusions in the schedule (each exact): the cylinder FLoSP gathers and collapses Z per polar
+//! cell (no 128-channel buffer); the distiller's 512-d output is never formed (the folded cost
+//! reads the 32-d hidden); the decoder's upsample is computed inside the conv that consumes it
+//! (no concat buffer); the voxelise 1x1 is evaluated only at the polar cells the resampling
+//! reads; the occupancy logits are reduced to an argmax byte per voxel before the distiller;
+//! OCA's `[x; gs]` is one buffer whose second half holds `gs`.
+
+use crate::preset::{Preset, TINY};
+
+/// Steps of the block schedule, in execution order (a buffer lives from its first to its last
+/// step, inclusive).
+#[allow(missing_docs)]
+pub mod step {
+    pub const NORM: u16 = 0;
+    pub const ENC: [u16; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
+    pub const DEC8A: u16 = 9;
+    pub const DEC8B: u16 = 10;
+    pub const HEAD8: u16 = 11;
+    pub const DEC4A: u16 = 12;
+    pub const DEC4B: u16 = 13;
+    pub const HEAD4: u16 = 14;
+    pub const DEC2A: u16 = 15;
+    pub const DEC2B: u16 = 16;
+    pub const HEAD2: u16 = 17;
+    pub const FLOSP_CUBE: u16 = 18;
+    pub const FLOSP_CYL: u16 = 19;
+    pub const PSM1: u16 = 20;
+    pub const PDOWN: u16 = 21;
+    pub const PSM2: u16 = 22;
+    pub const VOXELISE: u16 = 23;
+    pub const PROCESS1: u16 = 24;
+    pub const DOWN1: u16 = 25;
+    pub const PROCESS2: u16 = 26;
+    pub const DOWN2: u16 = 27;
+    pub const UP2: u16 = 28;
+    pub const UP1: u16 = 29;
+    pub const HEAD: u16 = 30;
+    pub const DISTILL: u16 = 31;
+    pub const COST: u16 = 32;
+    pub const OCA: u16 = 33;
+    pub const MERGE: u16 = 34;
+}
+
+/// One buffer of the plan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Buf {
+    /// Bytes.
+    pub bytes: usize,
+    /// First step that writes it.
+    pub first: u16,
+    /// Last step that reads it.
+    pub last: u16,
+}
+
+/// Buffer ids (indices into [`Plan::offset`]).
+#[allow(missing_docs)]
+pub mod id {
+    pub const X0: usize = 0;
+    pub const E2A: usize = 1;
+    pub const E2: usize = 2;
+    pub const E4A: usize = 3;
+    pub const E4: usize = 4;
+    pub const E8A: usize = 5;
+    pub const E8: usize = 6;
+    pub const E16A: usize = 7;
+    pub const E16: usize = 8;
+    pub const UPROWS: usize = 9;
+    pub const D8A: usize = 10;
+    pub const D8: usize = 11;
+    pub const F8: usize = 12;
+    pub const D4A: usize = 13;
+    pub const D4: usize = 14;
+    pub const F4: usize = 15;
+    pub const D2A: usize = 16;
+    pub const D2: usize = 17;
+    pub const F2: usize = 18;
+    pub const VC1: usize = 19;
+    pub const XP: usize = 20;
+    pub const PS_T: usize = 21;
+    pub const PS_A: usize = 22;
+    pub const PS_Z: usize = 23;
+    pub const PS_U: usize = 24;
+    pub const PS_H: usize = 25;
+    pub const PS_Y: usize = 26;
+    pub const PS_C: usize = 27;
+    pub const PD1: usize = 28;
+    pub const PD2: usize = 29;
+    pub const XQ: usize = 30;
+    pub const PHI2: usize = 31;
+    pub const PHI3: usize = 32;
+    pub const UA: usize = 33;
+    pub const UB: usize = 34;
+    pub const BN: [usize; 8] = [35, 36, 37, 38, 39, 40, 41, 42];
+    pub const L2: usize = 43;
+    pub const VA: usize = 44;
+    pub const VB: usize = 45;
+    pub const L3: usize = 46;
+    pub const U2: usize = 47;
+    pub const V3D: usize = 48;
+    pub const HC: usize = 49;
+    pub const HACC: usize = 50;
+    pub const HTA: usize = 51;
+    pub const HTB: usize = 52;
+    pub const HU: usize = 53;
+    pub const LOGITS: usize = 54;
+    pub const YARG: usize = 55;
+    pub const DH1: usize = 56;
+    pub const DH2: usize = 57;
+    pub const HID: usize = 58;
+    pub const COST: usize = 59;
+    pub const EG: usize = 60;
+    pub const OF: usize = 61;
+    pub const OTA: usize = 62;
+    pub const OTB: usize = 63;
+    pub const X: usize = 64;
+    pub const P: usize = 65;
+    pub const COUNT: usize = 66;
+}
+
+/// Alignment of every buffer in the arena.
+pub const ALIGN: usize = 16;
+
+/// The buffers of the f32 pass of `p` with `nc` vocabulary entries.
+pub const fn buffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
+    use step::*;
+    const fn f(n: usize, first: u16, last: u16) -> Buf {
+        Buf { bytes: n * 4, first, last }
+    }
+    let [h, w] = p.image;
+    let e = p.enc;
+    const fn map2(c: usize, s: usize, h: usize, w: usize) -> usize {
+        c * (h / s) * (w / s)
+    }
+    let l1 = p.cyl1[0] * p.cyl1[1];
+    let l2 = p.cyl2[0] * p.cyl2[1];
+    let (c1, c2) = (p.psm[0], p.psm[1]);
+    // P-SMamba scratch serves both stages: size it for the larger (D = 2C).
+    let dl = max(2 * c1 * l1, 2 * c2 * l2);
+    let cl = max(c1 * l1, c2 * l2);
+    let v1 = p.cube_voxels();
+    let v2 = v1 / 8;
+    let v3 = v2 / 8;
+    let f3 = p.f3d;
+    let g = p.grid_voxels();
+    let bn = (f3 / 4) * v1; // the largest bottleneck temporary (level 1, c/4 channels)
+    let d = p.d_o;
+    [
+        f(3 * h * w, NORM, ENC[0]),
+        f(map2(e[0], 2, h, w), ENC[0], ENC[1]),
+        f(map2(e[0], 2, h, w), ENC[1], DEC2A),
+        f(map2(e[1], 4, h, w), ENC[2], ENC[3]),
+        f(map2(e[1], 4, h, w), ENC[3], DEC4A),
+        f(map2(e[2], 8, h, w), ENC[4], ENC[5]),
+        f(map2(e[2], 8, h, w), ENC[5], DEC8A),
+        f(map2(e[3], 16, h, w), ENC[6], ENC[7]),
+        f(map2(e[3], 16, h, w), ENC[7], DEC8A),
+        f(3 * (w / 2), DEC8A, DEC2A),
+        f(map2(e[2], 8, h, w), DEC8A, DEC8B),
+        f(map2(e[2], 8, h, w), DEC8B, DEC4A),
+        f(map2(p.f2d, 8, h, w), HEAD8, FLOSP_CYL),
+        f(map2(e[1], 4, h, w), DEC4A, DEC4B),
+        f(map2(e[1], 4, h, w), DEC4B, DEC2A),
+        f(map2(p.f2d, 4, h, w), HEAD4, FLOSP_CYL),
+        f(map2(e[0], 2, h, w), DEC2A, DEC2B),
+        f(map2(e[0], 2, h, w), DEC2B, HEAD2),
+        f(map2(p.f2d, 2, h, w), HEAD2, FLOSP_CYL),
+        f(p.f3d * v1, FLOSP_CUBE, UP1),
+        f(c1 * l1, FLOSP_CYL, VOXELISE),
+        f(cl, PSM1, PSM2),
+        f(dl, PSM1, PSM2),
+        f(dl, PSM1, PSM2),
+        f(dl, PSM1, PSM2),
+        f(dl, PSM1, PSM2),
+        f(dl, PSM1, PSM2),
+        f(max(l1, l2), PSM1, PSM2),
+        f(c1 * l1, PDOWN, PDOWN),
+        f(c1 * l2, PDOWN, PDOWN),
+        f(c2 * l2, PDOWN, VOXELISE),
+        f(2 * f3 * v2, VOXELISE, DOWN1),
+        f(4 * f3 * v3, VOXELISE, DOWN2),
+        f(f3 * v1, PROCESS1, DOWN1),
+        f(f3 * v1, PROCESS1, DOWN1),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(bn, PROCESS1, DOWN2),
+        f(2 * f3 * v2, DOWN1, UP2),
+        f(2 * f3 * v2, PROCESS2, DOWN2),
+        f(2 * f3 * v2, PROCESS2, DOWN2),
+        f(4 * f3 * v3, DOWN2, UP2),
+        f(2 * f3 * v2, UP2, UP1),
+        f(f3 * v1, UP1, OCA),
+        f(f3 * v1, HEAD, HEAD),
+        f(f3 * v1, HEAD, HEAD),
+        f(f3 * v1, HEAD, HEAD),
+        f(f3 * v1, HEAD, HEAD),
+        f((f3 / 2) * g, HEAD, HEAD),
+        f(p.occ_classes * g, HEAD, HEAD),
+        Buf { bytes: g, first: HEAD, last: MERGE },
+        f(p.dist_hidden * v1, DISTILL, DISTILL),
+        f(p.dist_hidden * v1, DISTILL, DISTILL),
+        f(p.dist_hidden * v1, DISTILL, COST),
+        f(nc * v1, COST, MERGE),
+        f((d + 8) * v1, OCA, OCA),
+        f(d * v1, OCA, OCA),
+        f(d * v1, OCA, OCA),
+        f(d * v1, OCA, OCA),
+        f(nc * d * v1, OCA, OCA),
+        f(nc * v1, OCA, MERGE),
+    ]
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Offsets of every buffer and the arena's peak.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Plan {
+    /// Byte offset of each buffer (16-aligned).
+    pub offset: [usize; id::COUNT],
+    /// Bytes of each buffer.
+    pub bytes: [usize; id::COUNT],
+    /// Bytes the arena needs: the highest buffer end.
+    pub peak: usize,
+    /// What a plan without reuse would need (every buffer its own bytes).
+    pub unshared: usize,
+}
+
+/// First-fit packing of the buffers: each, in id order, goes to the lowest aligned offset that
+/// overlaps no earlier buffer alive at the same time.
+pub const fn pack(bufs: &[Buf; id::COUNT]) -> Plan {
+    let mut offset = [0usize; id::COUNT];
+    let mut bytes = [0usize; id::COUNT];
+    let mut peak = 0;
+    let mut unshared = 0;
+    let mut i = 0;
+    while i < id::COUNT {
+        let b = bufs[i];
+        bytes[i] = b.bytes;
+        unshared += align(b.bytes);
+        // Candidates: 0 and the end of every earlier buffer alive with this one.
+        let mut best = usize::MAX;
+        let mut c = 0;
+        while c <= i {
+            let cand = if c == i { 0 } else { align(offset[c] + bufs[c].bytes) };
+            if cand < best && fits(bufs, &offset, i, cand) {
+                best = cand;
+            }
+            c += 1;
+        }
+        offset[i] = best;
+        if best + b.bytes > peak {
+            peak = best + b.bytes;
+        }
+        i += 1;
+    }
+    Plan { offset, bytes, peak, unshared }
+}
+
+const fn align(x: usize) -> usize {
+    x.div_ceil(ALIGN) * ALIGN
+}
+
+const fn fits(bufs: &[Buf; id::COUNT], offset: &[usize; id::COUNT], i: usize, at: usize) -> bool {
+    let b = bufs[i];
+    let mut j = 0;
+    while j < i {
+        let o = bufs[j];
+        let alive = o.first <= b.last && b.first <= o.last;
+        let overlap = offset[j] < at + b.bytes && at < offset[j] + o.bytes;
+        if alive && overlap && o.bytes > 0 && b.bytes > 0 {
+            return false;
+        }
+        j += 1;
+    }
+    true
+}
+
+/// The plan of the `tiny` f32 pass for `nc` vocabulary entries.
+pub const fn plan(nc: usize) -> Plan {
+    pack(&buffers(&TINY, nc))
+}
+
+/// Arena bytes of the `tiny` f32 pass with a full 16-entry vocabulary.
+pub const ARENA_BYTES: usize = plan(16).peak;
+
+const _: () = assert!(ARENA_BYTES > 0 && ARENA_BYTES % 4 == 0);
+const _: () = assert!(plan(16).peak < plan(16).unshared);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_two_live_buffers_overlap() {
+        for nc in [1, 6, 16] {
+            let bufs = buffers(&TINY, nc);
+            let p = plan(nc);
+            for i in 0..id::COUNT {
+                assert_eq!(p.offset[i] % ALIGN, 0);
+                assert!(p.offset[i] + bufs[i].bytes <= p.peak);
+                for j in 0..i {
+                    let alive = bufs[j].first <= bufs[i].last && bufs[i].first <= bufs[j].last;
+                    let overlap = p.offset[j] < p.offset[i] + bufs[i].bytes
+                        && p.offset[i] < p.offset[j] + bufs[j].bytes;
+                    assert!(!(alive && overlap), "buffers {j} and {i} overlap (nc {nc})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lifetimes_are_ordered() {
+        for b in buffers(&TINY, 16) {
+            assert!(b.first <= b.last);
+        }
+    }
+}
