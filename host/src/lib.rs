@@ -8,4 +8,5 @@ pub mod cmd;
 pub mod convert;
 pub mod image_io;
 pub mod nma;
+pub mod npy;
 pub mod vocab;

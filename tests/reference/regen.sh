@@ -21,7 +21,17 @@ fi
 # A no-op when everything pinned is already there.
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$here/requirements.txt"
 export OMP_NUM_THREADS=1 PYTHONHASHSEED=0
-py() { (cd "$here" && "$venv/bin/python" -m o3n_ref "$@"); }
+# Runs python -m o3n_ref from this folder; path options are taken relative to the caller's.
+py() {
+  local args=()
+  while [ $# -gt 0 ]; do
+    case "$1" in
+      --image|--out|--expected|--actual|--golden) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
+      *) args+=("$1"); shift ;;
+    esac
+  done
+  (cd "$here" && "$venv/bin/python" -m o3n_ref "${args[@]}")
+}
 
 case "${1:-}" in
   "")
@@ -33,20 +43,8 @@ case "${1:-}" in
     py regen --out "$tmp"
     py check --expected "$golden" --actual "$tmp"
     ;;
-  case)
-    shift
-    # Paths are taken relative to the caller's folder.
-    args=()
-    while [ $# -gt 0 ]; do
-      case "$1" in
-        --image|--out) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
-        *) args+=("$1"); shift ;;
-      esac
-    done
-    py case "${args[@]}"
-    ;;
-  stats)
-    py stats --golden "$golden"
+  stats|names)
+    py "$1" --golden "$golden"
     ;;
   *)
     py "$@"

@@ -116,3 +116,81 @@ pub fn checkpoint_bytes() -> Vec<u8> {
     let path = golden_dir().join("checkpoints/seed-7.safetensors");
     fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+/// Tolerance of the f32 golden comparisons: per block, max |rust - ref| <= RTOL x max |ref|.
+pub const RTOL: f64 = 1e-4;
+/// Labels may differ only where the reference's top-two scores are closer than this.
+pub const TIE: f64 = 1e-4;
+
+/// `max |want - got| / max |want|` (the absolute difference when `want` is all zero).
+pub fn relative_diff(want: &[f64], got: &[f32]) -> f64 {
+    let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let diff = want.iter().zip(got).fold(0.0f64, |m, (w, &g)| m.max((w - f64::from(g)).abs()));
+    if want.len() != got.len() {
+        return f64::INFINITY;
+    }
+    if scale > 0.0 {
+        diff / scale
+    } else {
+        diff
+    }
+}
+
+/// Top-two gap at flat position `i` over the `rows` of a `k x n` array.
+fn gap(a: &Array, i: usize, rows: &[usize]) -> f64 {
+    let n = a.data.len() / a.shape[0];
+    let mut v: Vec<f64> = rows.iter().map(|&r| a.data[r * n + i]).collect();
+    v.sort_by(|x, y| y.total_cmp(x));
+    if v.len() < 2 {
+        f64::INFINITY
+    } else {
+        v[0] - v[1]
+    }
+}
+
+/// Compare labels with a case's `13_labels.npy`: `Ok((differing, near_ties))` when every
+/// difference is at a voxel whose reference top-two occupancy logits, or (for unknown voxels)
+/// top-two novel scores `cost + p` at its half-resolution cell, are within [`TIE`];
+/// `Err(message)` for the first that is not.
+pub fn compare_labels(case: &Path, roles: &[u64], labels: &[u8]) -> Result<(usize, usize), String> {
+    let want = read_npy(&case.join("blocks/13_labels.npy"));
+    let logits = read_npy(&case.join("blocks/09_occupancy_logits.npy"));
+    let cost = read_npy(&case.join("blocks/11_cost.npy"));
+    let p = read_npy(&case.join("blocks/12_oca.npy"));
+    let novel: Vec<usize> =
+        roles.iter().enumerate().filter(|(_, &r)| r == 0).map(|(i, _)| i).collect();
+    let score = Array {
+        shape: cost.shape.clone(),
+        dtype: cost.dtype.clone(),
+        data: cost.data.iter().zip(&p.data).map(|(a, b)| a + b).collect(),
+    };
+    if labels.len() != want.data.len() {
+        return Err(format!("{} labels, the reference has {}", labels.len(), want.data.len()));
+    }
+    let (mut differ, mut ties) = (0, 0);
+    for (i, &got) in labels.iter().enumerate() {
+        if f64::from(got) == want.data[i] {
+            continue;
+        }
+        differ += 1;
+        let (ix, iy, iz) = (i / 512, (i / 8) % 64, i % 8);
+        let half = ((ix / 2) * 32 + iy / 2) * 4 + iz / 2;
+        if gap(&logits, i, &[0, 1, 2, 3, 4]) < TIE || gap(&score, half, &novel) < TIE {
+            ties += 1;
+        } else {
+            return Err(format!(
+                "voxel {i}: label {got}, reference {}, not a near tie",
+                want.data[i]
+            ));
+        }
+    }
+    Ok((differ, ties))
+}
+
+/// The roles of a case's vocabulary (0 novel, 1..3 base).
+pub fn case_roles(case: &Path) -> Vec<u64> {
+    manifest(case)["vocab"]["roles"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_u64).collect())
+        .unwrap_or_default()
+}
