@@ -7,7 +7,6 @@
 
 use std::fmt;
 
-use anyhow::Context;
 use nalgebra::{DMatrix, DVector};
 use o3n_core::blob::{Blob, Entry, Kind, Precision};
 use o3n_core::vocab::NAME_BYTES;
@@ -431,31 +430,6 @@ fn report<S: AsRef<str>>(
             }
         })
         .collect()
-}
-
-/// A weights blob holding only [`HOST_TENSORS`], copied from a reference checkpoint
-/// (`.safetensors`, f32): enough for [`compile`], not a model the device can run. Tests use it
-/// to compile vocabularies without `o3n convert`. Tensors of rank above 4 (the 1x1x1 conv
-/// `dist.3.weight`, 512 x 32 x 1 x 1 x 1) lose trailing unit dimensions to fit the container.
-///
-/// # Errors
-/// A checkpoint that does not parse, lacks one of the tensors or holds another dtype.
-pub fn host_model_blob(checkpoint: &[u8]) -> anyhow::Result<Vec<u8>> {
-    let st =
-        safetensors::SafeTensors::deserialize(checkpoint).context("checkpoint does not parse")?;
-    let mut w = BlobWriter::new(Kind::Weights, Precision::F32, PRESET);
-    for name in HOST_TENSORS {
-        let t = st.tensor(name).with_context(|| format!("checkpoint lacks {name}"))?;
-        if t.dtype() != safetensors::Dtype::F32 {
-            anyhow::bail!("checkpoint tensor {name} is {:?}, not F32", t.dtype());
-        }
-        let mut shape = t.shape().to_vec();
-        while shape.len() > o3n_core::blob::MAX_RANK && shape.last() == Some(&1) {
-            shape.pop();
-        }
-        w.add_raw(name, o3n_core::blob::Dtype::F32, &shape, t.data().to_vec())?;
-    }
-    w.finish()
 }
 
 #[cfg(test)]

@@ -27,7 +27,7 @@ fn checkpoint_of(case: &Path) -> PathBuf {
 fn model_blob(checkpoint: &Path) -> Aligned {
     let bytes =
         std::fs::read(checkpoint).unwrap_or_else(|e| panic!("{}: {e}", checkpoint.display()));
-    Aligned::from_bytes(&vocab::host_model_blob(&bytes).expect("host model blob"))
+    Aligned::from_bytes(&o3n_host::convert::convert_f32(&bytes).expect("host model blob"))
 }
 
 fn default_model() -> Aligned {

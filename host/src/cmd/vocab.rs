@@ -221,7 +221,7 @@ mod tests {
     fn model_file(dir: &Path) -> PathBuf {
         let ckpt = std::fs::read(golden().join("checkpoints/seed-7.safetensors")).unwrap();
         let path = dir.join("model.o3n");
-        std::fs::write(&path, vocab::host_model_blob(&ckpt).unwrap()).unwrap();
+        std::fs::write(&path, crate::convert::convert_f32(&ckpt).unwrap()).unwrap();
         path
     }
 
