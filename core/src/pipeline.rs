@@ -14,6 +14,7 @@ use crate::ops::activation::add_inplace;
 use crate::ops::Act;
 use crate::plan::{id, plan, Plan};
 use crate::preset::{Preset, TINY};
+use crate::qtensor as qt;
 use crate::vocab::Vocab;
 use crate::weights::Weights;
 
@@ -24,6 +25,11 @@ pub trait Observer {
     fn block(&mut self, _name: &'static str, _shape: &[usize], _data: &[f32]) -> ControlFlow<()> {
         ControlFlow::Continue(())
     }
+
+    /// An activation the int8 pass quantises ([`crate::qtensor`] id), at the point of the
+    /// schedule where the int8 pass stores it (the host calibrates ranges with this). For a
+    /// tensor computed per class (OCA) or per position, it is called once per slice.
+    fn tensor(&mut self, _id: u16, _data: &[f32]) {}
 }
 
 /// Observes nothing.
@@ -173,6 +179,7 @@ fn run<O: Observer>(
     {
         let [x0] = a.f32s([id::X0])?;
         encoder::normalise(image, x0);
+        obs.tensor(qt::INPUT, x0);
         see(obs, "00_input", &[3, h, w], x0)?;
     }
     let stages = [
@@ -188,8 +195,10 @@ fn run<O: Observer>(
         let half = [size[0] / 2, size[1] / 2];
         let [x, y] = a.f32s([src, mid])?;
         encoder::conv(&m.enc[i][0], cin, e[i], size, 2, x, y);
+        obs.tensor(qt::ENC + 2 * i as u16, y);
         let [y, z] = a.f32s([mid, dst])?;
         encoder::conv(&m.enc[i][1], e[i], e[i], half, 1, y, z);
+        obs.tensor(qt::ENC + 2 * i as u16 + 1, z);
         see(obs, names[i], &[e[i], half[0], half[1]], z)?;
         cin = e[i];
         size = half;
@@ -204,10 +213,13 @@ fn run<O: Observer>(
     for (k, &(deep, skip, mid, dst, head_out, s, c_deep, c, hi)) in steps.iter().enumerate() {
         let [dp, sk, md, rows] = a.f32s([deep, skip, mid, id::UPROWS])?;
         decoder::up_conv(&m.dec[k][0], c_deep, c, hw(s), dp, sk, rows, md);
+        obs.tensor(qt::DEC + 2 * k as u16, md);
         let [md, ds] = a.f32s([mid, dst])?;
         decoder::conv(&m.dec[k][1], c, hw(s), md, ds);
+        obs.tensor(qt::DEC + 2 * k as u16 + 1, ds);
         let [ds, ho] = a.f32s([dst, head_out])?;
         decoder::head(&m.heads[hi], c, p.f2d, ds, ho);
+        obs.tensor(qt::HEAD + hi as u16, ho);
     }
     for (name, buf, s) in [
         ("02_decoder_1_2", id::F2, 2),
@@ -228,8 +240,10 @@ fn run<O: Observer>(
         let [f2, f4, f8, vc1, xp] = a.f32s([id::F2, id::F4, id::F8, id::VC1, id::XP])?;
         let feats = Feats { maps: [f2, f4, f8], hw: [hw(2), hw(4), hw(8)], f: p.f2d };
         flosp::cube(&feats, cal, vc1);
+        obs.tensor(qt::VC1, vc1);
         see(obs, "03_flosp_cube", &[p.f3d, cube[0], cube[1], cube[2]], vc1)?;
-        flosp::cylinder(&feats, cal, p.cyl_z, &m.collapse, c1, xp);
+        flosp::cylinder(&feats, cal, p.cyl_z, &m.collapse, c1, xp, obs);
+        obs.tensor(qt::CYL, xp);
         see(obs, "04_flosp_cylinder", &[c1, r1, p1], xp)?;
     }
 
@@ -249,13 +263,14 @@ fn run<O: Observer>(
             id::XQ,
         ])?;
         let mut s = psm::Scratch { t, a: pa, z: pz, u: pu, h: ph, y: py, cc: pc };
-        for blk in &m.psm1 {
-            psm::block(blk, c1, [r1, p1], xp, &mut s);
+        for (b, blk) in m.psm1.iter().enumerate() {
+            psm::block(blk, c1, [r1, p1], xp, &mut s, obs, qt::PSM + b as u16 * qt::psm::COUNT);
         }
         see(obs, "05_psm_stage1", &[c1, r1, p1], xp)?;
-        psm::polar_down(&m.pdown, c1, [r1, p1], xp, pd1, pd2, xq);
-        for blk in &m.psm2 {
-            psm::block(blk, c2, [r2, p2], xq, &mut s);
+        psm::polar_down(&m.pdown, c1, [r1, p1], xp, pd1, pd2, xq, obs);
+        for (b, blk) in m.psm2.iter().enumerate() {
+            let base = qt::PSM + (b + m.psm1.len()) as u16 * qt::psm::COUNT;
+            psm::block(blk, c2, [r2, p2], xq, &mut s, obs, base);
         }
         see(obs, "06_psm_stage2", &[c2, r2, p2], xq)?;
     }
@@ -265,8 +280,10 @@ fn run<O: Observer>(
     {
         let [xp, xq, phi2, phi3] = a.f32s([id::XP, id::XQ, id::PHI2, id::PHI3])?;
         voxelise::voxelise(&m.vox[0], c1, 2 * p.f3d, 2, xp, cal.p2c_l2_cell, cal.p2c_l2_slot, phi2);
+        obs.tensor(qt::VOX, phi2);
         see(obs, "07_voxelise_l2", &[2 * p.f3d, l2c[0], l2c[1], l2c[2]], phi2)?;
         voxelise::voxelise(&m.vox[1], c2, 4 * p.f3d, 1, xq, cal.p2c_l3_cell, cal.p2c_l3_slot, phi3);
+        obs.tensor(qt::VOX + 1, phi3);
         see(obs, "07_voxelise_l3", &[4 * p.f3d, l3c[0], l3c[1], l3c[2]], phi3)?;
     }
 
@@ -290,9 +307,10 @@ fn run<O: Observer>(
             bn_ids[7],
         ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
-        unet::process(&m.p1, f3, cube, vc1, ua, ub, &mut bn);
-        unet::down(&m.d1, f3, cube, ua, l2, &mut bn);
+        unet::process(&m.p1, f3, cube, vc1, ua, ub, &mut bn, obs, qt::BOTTLENECK);
+        unet::down(&m.d1, f3, cube, ua, l2, &mut bn, obs, qt::DOWN);
         add_inplace(l2, phi2);
+        obs.tensor(qt::SKIP, l2);
     }
     {
         let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s([
@@ -311,17 +329,23 @@ fn run<O: Observer>(
             bn_ids[7],
         ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
-        unet::process(&m.p2, 2 * f3, l2c, l2, va, vb, &mut bn);
-        unet::down(&m.d2, 2 * f3, l2c, va, l3, &mut bn);
+        let b2 = qt::BOTTLENECK + 3 * qt::BOTTLENECK_COUNT;
+        unet::process(&m.p2, 2 * f3, l2c, l2, va, vb, &mut bn, obs, b2);
+        unet::down(&m.d2, 2 * f3, l2c, va, l3, &mut bn, obs, qt::DOWN + qt::DOWN_COUNT);
         add_inplace(l3, phi3);
+        obs.tensor(qt::SKIP + 1, l3);
     }
     {
         let [l3, l2, u2] = a.f32s([id::L3, id::L2, id::U2])?;
         unet::up(&m.up2, 4 * f3, 2 * f3, l3c, l3, u2);
+        obs.tensor(qt::UP, u2);
         add_inplace(u2, l2);
+        obs.tensor(qt::UP + 1, u2);
         let [u2, vc1, v3d] = a.f32s([id::U2, id::VC1, id::V3D])?;
         unet::up(&m.up1, 2 * f3, f3, l2c, u2, v3d);
+        obs.tensor(qt::UP + 2, v3d);
         add_inplace(v3d, vc1);
+        obs.tensor(qt::UP + 3, v3d);
         see(obs, "08_unet", &[f3, cube[0], cube[1], cube[2]], v3d)?;
     }
 
@@ -332,9 +356,12 @@ fn run<O: Observer>(
         let [v3d, hc, hacc, hta, htb, hu, logits] =
             a.f32s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HU, id::LOGITS])?;
         unet::conv333(&m.head_conv, f3, f3, cube, Act::Relu, v3d, hc);
-        unet::aspp(&m.head_aspp, f3, cube, hc, hacc, hta, htb);
+        obs.tensor(qt::HEAD_CONV, hc);
+        unet::aspp(&m.head_aspp, f3, cube, hc, hacc, hta, htb, obs, qt::HEAD_ASPP);
         unet::up(&m.head_up, f3, f3 / 2, cube, hacc, hu);
+        obs.tensor(qt::HEAD_UP, hu);
         unet::pw(&m.head_cls, f3 / 2, p.occ_classes, gv, Act::Identity, hu, logits);
+        obs.tensor(qt::HEAD_UP + 1, logits);
         see(obs, "09_occupancy_logits", &[p.occ_classes, g[0], g[1], g[2]], logits)?;
         let [y, logits] = a.bytes([id::YARG, id::LOGITS])?;
         let logits: &[f32] = bytemuck::try_cast_slice(logits).map_err(|_| Error::Internal)?;
@@ -347,11 +374,15 @@ fn run<O: Observer>(
     {
         let [v3d, dh1, dh2, hid] = a.f32s([id::V3D, id::DH1, id::DH2, id::HID])?;
         unet::pw(&m.dist[0], f3, hd, v1, Act::Relu, v3d, dh1);
+        obs.tensor(qt::DIST, dh1);
         unet::pw(&m.dist[1], hd, hd, v1, Act::Relu, dh1, dh2);
+        obs.tensor(qt::DIST + 1, dh2);
         unet::pw(&m.dist[2], hd, hd, v1, Act::Relu, dh2, hid);
+        obs.tensor(qt::DIST + 2, hid);
         see(obs, "10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], hid)?;
         let [hid, cst] = a.f32s([id::HID, id::COST])?;
         cost::cost(vocab, hd, hid, cst);
+        obs.tensor(qt::COST, cst);
         see(obs, "11_cost", &[nc, cube[0], cube[1], cube[2]], cst)?;
     }
 
@@ -360,7 +391,7 @@ fn run<O: Observer>(
         let [v3d, cst, eg, of, ota, otb, x, pp] =
             a.f32s([id::V3D, id::COST, id::EG, id::OF, id::OTA, id::OTB, id::X, id::P])?;
         let mut s = oca::Scratch { eg, f: of, ta: ota, tb: otb };
-        oca::oca(&m.oca, vocab, f3, p.d_o, cube, v3d, cst, x, pp, &mut s);
+        oca::oca(&m.oca, vocab, f3, p.d_o, cube, v3d, cst, x, pp, &mut s, obs);
         see(obs, "12_oca", &[nc, cube[0], cube[1], cube[2]], pp)?;
     }
 

@@ -10,7 +10,8 @@ use std::path::Path;
 use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 use o3n_host::blob::Aligned;
 use o3n_tests::{
-    case_calibration, case_dirs, case_vocab, checkpoint_bytes, manifest, read_npy, Array,
+    case_calibration, case_dirs, case_roles, case_vocab, checkpoint_bytes, compare_labels,
+    read_npy, relative_diff, RTOL, TIE,
 };
 
 /// Keeps every block output.
@@ -106,4 +107,47 @@ fn labels_match_except_near_ties() {
             Err(e) => panic!("{name}: {e}"),
         }
     }
+}
+
+/// Records which quantised-tensor ids the f32 pass reports.
+struct Seen(Vec<bool>);
+
+impl Observer for Seen {
+    fn tensor(&mut self, id: u16, data: &[f32]) {
+        assert!(!data.is_empty(), "tensor {id} reported empty");
+        assert!(data.iter().all(|x| x.is_finite()), "tensor {id} not finite");
+        self.0[usize::from(id)] = true;
+    }
+}
+
+#[test]
+fn every_quantised_tensor_is_reported() {
+    let model = model();
+    let case = &case_dirs()[0];
+    let weights = Weights::parse(model.bytes()).expect("model blob");
+    let cal_blob = Aligned::from_bytes(&o3n_host::calib::default_blob().expect("calibration"));
+    let cal = Calibration::parse(cal_blob.bytes(), &TINY).expect("calibration blob");
+    let (names, text) = case_vocab(case);
+    let vocab_blob = Aligned::from_bytes(
+        &o3n_host::vocab::compile(model.bytes(), &names, &text).expect("vocab").bytes,
+    );
+    let vocab = Vocab::parse(vocab_blob.bytes(), &TINY).expect("vocabulary blob");
+    let image =
+        o3n_host::image_io::read_rgb_exact(&case.join("image.png"), TINY.image).expect("image");
+    let mut arena = vec![0u32; o3n_core::plan::ARENA_BYTES / 4];
+    let mut labels = vec![0u8; TINY.grid_voxels()];
+    let mut seen = Seen(vec![false; usize::from(o3n_core::qtensor::COUNT)]);
+    o3n_core::infer_observed(
+        &weights,
+        &image,
+        &cal,
+        &vocab,
+        bytemuck::cast_slice_mut(&mut arena),
+        &mut labels,
+        &mut seen,
+    )
+    .expect("inference");
+    let missing: Vec<usize> =
+        seen.0.iter().enumerate().filter(|(_, &s)| !s).map(|(i, _)| i).collect();
+    assert!(missing.is_empty(), "quantised tensors never reported: {missing:?}");
 }

@@ -4,6 +4,8 @@
 use crate::calib::Calibration;
 use crate::ops::pointwise::linear;
 use crate::ops::Act;
+use crate::pipeline::Observer;
+use crate::qtensor::CYL_GATHER;
 use crate::weights::Conv;
 
 /// The three feature maps (1/2, 1/4, 1/8) with their sizes.
@@ -50,13 +52,15 @@ pub fn cube(f: &Feats<'_>, cal: &Calibration<'_>, out: &mut [f32]) {
 ///
 /// # Shapes
 /// `out`: `cout x (R * P)`; `collapse.w`: `[cout, F * Z]`.
-pub fn cylinder(
+#[allow(clippy::too_many_arguments)] // features, tables, geometry, weights, output, observer
+pub fn cylinder<O: Observer>(
     f: &Feats<'_>,
     cal: &Calibration<'_>,
     z: usize,
     collapse: &Conv<'_>,
     cout: usize,
     out: &mut [f32],
+    obs: &mut O,
 ) {
     let cells = cal.cyl_mask.len() / z;
     let mut g = [0.0f32; 256];
@@ -72,6 +76,7 @@ pub fn cylinder(
                 g[c * z + iz] = if on { f.at(c, u, v) } else { 0.0 };
             }
         }
+        obs.tensor(CYL_GATHER, g);
         linear(g, collapse.w, Some(collapse.b), Act::Identity, o);
         for (k, &val) in o.iter().enumerate() {
             out[k * cells + cell] = val;

@@ -6,6 +6,8 @@ use crate::ops::activation::elu_plus_one;
 use crate::ops::layer_norm::layer_norm_vec;
 use crate::ops::pointwise::linear;
 use crate::ops::Act;
+use crate::pipeline::Observer;
+use crate::qtensor::{oca as q, OCA};
 use crate::vocab::Vocab;
 use crate::weights::Oca;
 
@@ -32,7 +34,7 @@ pub struct Scratch<'s> {
 /// # Shapes
 /// `v3d`: `F x size`; `cost`, `p`: `Nc x n`; `x`: `Nc x d_o x n` (n = voxels of `size`).
 #[allow(clippy::too_many_arguments)]
-pub fn oca(
+pub fn oca<O: Observer>(
     w: &Oca<'_>,
     v: &Vocab<'_>,
     f3d: usize,
@@ -43,37 +45,44 @@ pub fn oca(
     x: &mut [f32],
     p: &mut [f32],
     s: &mut Scratch<'_>,
+    obs: &mut O,
 ) {
     let n = size[0] * size[1] * size[2];
     let nc = v.len();
     let dn = d * n;
     // gs = R(1x1(V3D -> 8)) into the second part of [x; gs].
     pw(&w.gs, f3d, GUIDE, n, Act::Relu, v3d, &mut s.eg[dn..]);
+    obs.tensor(OCA + q::GS, &s.eg[dn..]);
     for l in 0..nc {
         conv333(&w.embed, 1, d, size, Act::Relu, &cost[l * n..(l + 1) * n], &mut s.eg[..dn]);
+        obs.tensor(OCA + q::EMBED, &s.eg[..dn]);
         pw(&w.fuse, d + GUIDE, d, n, Act::Relu, s.eg, s.f);
-        aspp(&w.aspp, d, size, &s.f[..dn], &mut x[l * dn..(l + 1) * dn], s.ta, s.tb);
+        obs.tensor(OCA + q::FUSE, &s.f[..dn]);
+        let xl = &mut x[l * dn..(l + 1) * dn];
+        aspp(&w.aspp, d, size, &s.f[..dn], xl, s.ta, s.tb, obs, OCA + q::ASPP);
     }
-    aggregate(w, v, d, n, x);
+    aggregate(w, v, d, n, x, obs);
     for l in 0..nc {
-        conv333(
-            &w.head,
-            d,
-            1,
-            size,
-            Act::Identity,
-            &x[l * dn..(l + 1) * dn],
-            &mut p[l * n..(l + 1) * n],
-        );
+        let pl = &mut p[l * n..(l + 1) * n];
+        conv333(&w.head, d, 1, size, Act::Identity, &x[l * dn..(l + 1) * dn], pl);
+        obs.tensor(OCA + q::HEAD, pl);
     }
     for (pv, &cv) in p.iter_mut().zip(cost).take(nc * n) {
         *pv += cv;
     }
     softmax_classes(p, nc, n);
+    obs.tensor(OCA + q::P, &p[..nc * n]);
 }
 
 /// Class aggregation at every voxel, tokens = the Nc classes, linear attention, in place.
-fn aggregate(w: &Oca<'_>, v: &Vocab<'_>, d: usize, n: usize, x: &mut [f32]) {
+fn aggregate<O: Observer>(
+    w: &Oca<'_>,
+    v: &Vocab<'_>,
+    d: usize,
+    n: usize,
+    x: &mut [f32],
+    obs: &mut O,
+) {
     let nc = v.len();
     let dn = d * n;
     let mut tok = [[0.0f32; MAX_D]; MAX_NC];
@@ -90,6 +99,7 @@ fn aggregate(w: &Oca<'_>, v: &Vocab<'_>, d: usize, n: usize, x: &mut [f32]) {
                 tok[l][c] = x[l * dn + c * n + i];
             }
             layer_norm_vec(&tok[l][..d], w.ln1.gamma, w.ln1.beta, &mut xn[..d]);
+            obs.tensor(OCA + q::LN1, &xn[..d]);
             inp[..d].copy_from_slice(&xn[..d]);
             inp[d..d + GUIDE].copy_from_slice(&v.guidance[l * GUIDE..(l + 1) * GUIDE]);
             linear(&inp[..d + GUIDE], w.q.w, Some(w.q.b), Act::Identity, &mut q[l][..d]);
@@ -124,13 +134,19 @@ fn aggregate(w: &Oca<'_>, v: &Vocab<'_>, d: usize, n: usize, x: &mut [f32]) {
                 }
                 tok[l][b] += num / den;
             }
+            obs.tensor(OCA + q::X1, &tok[l][..d]);
             // x = x + MLP(LN(x)): d_o -> 2 d_o R -> d_o.
             layer_norm_vec(&tok[l][..d], w.ln2.gamma, w.ln2.beta, &mut xn[..d]);
+            obs.tensor(OCA + q::LN2, &xn[..d]);
             linear(&xn[..d], w.fc1.w, Some(w.fc1.b), Act::Relu, &mut hid[..2 * d]);
+            obs.tensor(OCA + q::FC1, &hid[..2 * d]);
             linear(&hid[..2 * d], w.fc2.w, Some(w.fc2.b), Act::Identity, &mut out[..d]);
+            obs.tensor(OCA + q::FC2, &out[..d]);
             for c in 0..d {
-                x[l * dn + c * n + i] = tok[l][c] + out[c];
+                out[c] += tok[l][c];
+                x[l * dn + c * n + i] = out[c];
             }
+            obs.tensor(OCA + q::X2, &out[..d]);
         }
     }
 }

@@ -8,6 +8,8 @@ use crate::ops::layer_norm::{layer_norm, layer_norm_inplace, layer_norm_vec, Lay
 use crate::ops::pointwise::{linear, pointwise, Pointwise};
 use crate::ops::polar::{polar_dw3x3, PolarDw3x3};
 use crate::ops::Act;
+use crate::pipeline::Observer;
+use crate::qtensor::psm as q;
 use crate::weights::{Conv, PsmBlock};
 
 /// Scratch of one block, each at least the size noted (the pipeline passes the plan's buffers).
@@ -32,8 +34,17 @@ fn dw(c: usize, rp: [usize; 2], dilation: usize, stride: usize) -> PolarDw3x3 {
     PolarDw3x3 { c, r: rp[0], p: rp[1], dilation, stride }
 }
 
-/// One P-SMamba block on `x` (`C x R x P`), in place.
-pub fn block(w: &PsmBlock<'_>, c: usize, rp: [usize; 2], x: &mut [f32], s: &mut Scratch<'_>) {
+/// One P-SMamba block on `x` (`C x R x P`), in place; `base` is the block's first
+/// [`crate::qtensor`] id.
+pub fn block<O: Observer>(
+    w: &PsmBlock<'_>,
+    c: usize,
+    rp: [usize; 2],
+    x: &mut [f32],
+    s: &mut Scratch<'_>,
+    obs: &mut O,
+    base: u16,
+) {
     let l = rp[0] * rp[1];
     let d = 2 * c;
     let r = c.div_ceil(16);
@@ -42,18 +53,25 @@ pub fn block(w: &PsmBlock<'_>, c: usize, rp: [usize; 2], x: &mut [f32], s: &mut 
     let t = &mut s.t[..cl];
     // x = x + dw3x3(x)
     polar_dw3x3(dw(c, rp, 1, 1), x, w.dw1.w, Some(w.dw1.b), Act::Identity, t);
+    obs.tensor(base + q::DW1, t);
     add_inplace(x, t);
+    obs.tensor(base + q::X1, x);
     // x = x + SSM(LN(x))
     layer_norm(LayerNorm { c, n: l }, x, w.ln1.gamma, w.ln1.beta, t);
+    obs.tensor(base + q::LN1, t);
     let (a, z) = (&mut s.a[..dl], &mut s.z[..dl]);
     let (wa, wz) = w.ssm.in_proj.split_at(d * c);
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wa, None, Act::Identity, a);
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wz, None, Act::Identity, z);
+    obs.tensor(base + q::A, a);
+    obs.tensor(base + q::Z, z);
     let u = &mut s.u[..dl];
     polar_dw3x3(dw(d, rp, 1, 1), a, w.ssm.conv.w, Some(w.ssm.conv.b), Act::Identity, u);
+    obs.tensor(base + q::CONV, u);
     for v in u.iter_mut() {
         *v = silu(*v);
     }
+    obs.tensor(base + q::U, u);
     let (h, cc) = (&mut s.h[..dl], &mut s.cc[..l]);
     scan(w, d, r, l, u, h, cc);
     // h' = sum_k dw_k(h), k = 1, 3, 5; `a` is free again and holds each term.
@@ -73,13 +91,19 @@ pub fn block(w: &PsmBlock<'_>, c: usize, rp: [usize; 2], x: &mut [f32], s: &mut 
     for (yv, &zv) in y.iter_mut().zip(z.iter()) {
         *yv *= silu(zv);
     }
+    obs.tensor(base + q::GATED, y);
     pointwise(Pointwise { cin: d, cout: c, n: l }, y, w.ssm.out_proj, None, Act::Identity, t);
+    obs.tensor(base + q::OUT, t);
     add_inplace(x, t);
+    obs.tensor(base + q::X2, x);
     // x = x + dw3x3(x)
     polar_dw3x3(dw(c, rp, 1, 1), x, w.dw2.w, Some(w.dw2.b), Act::Identity, t);
+    obs.tensor(base + q::DW2, t);
     add_inplace(x, t);
+    obs.tensor(base + q::X3, x);
     // x = x + MLP(LN(x)), per position.
-    mlp(w, c, l, x);
+    mlp(w, c, l, x, obs, base);
+    obs.tensor(base + q::X4, x);
 }
 
 /// The selective scan (N = 1) with `x_proj`, `dt_proj` and softplus evaluated per position:
@@ -114,7 +138,7 @@ fn scan(w: &PsmBlock<'_>, d: usize, r: usize, l: usize, u: &[f32], h: &mut [f32]
     }
 }
 
-fn mlp(w: &PsmBlock<'_>, c: usize, l: usize, x: &mut [f32]) {
+fn mlp<O: Observer>(w: &PsmBlock<'_>, c: usize, l: usize, x: &mut [f32], obs: &mut O, base: u16) {
     let mut xv = [0.0f32; 32];
     let mut xn = [0.0f32; 32];
     let mut hid = [0.0f32; 128];
@@ -125,11 +149,15 @@ fn mlp(w: &PsmBlock<'_>, c: usize, l: usize, x: &mut [f32]) {
             xv[ch] = x[ch * l + t];
         }
         layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
+        obs.tensor(base + q::LN2, xn);
         linear(xn, w.fc1.w, Some(w.fc1.b), Act::Identity, hid);
+        obs.tensor(base + q::FC1, hid);
         for v in hid.iter_mut() {
             *v = gelu_tanh(*v);
         }
+        obs.tensor(base + q::GELU, hid);
         linear(hid, w.fc2.w, Some(w.fc2.b), Act::Identity, out);
+        obs.tensor(base + q::FC2, out);
         for ch in 0..c {
             x[ch * l + t] = xv[ch] + out[ch];
         }
@@ -140,7 +168,8 @@ fn mlp(w: &PsmBlock<'_>, c: usize, l: usize, x: &mut [f32]) {
 ///
 /// # Shapes
 /// `x`: `C x R x P`; `t1`: `C x R x P`; `t2`: `C x R/2 x P/2`; `out`: `2C x R/2 x P/2`.
-pub fn polar_down(
+#[allow(clippy::too_many_arguments)] // weights, geometry, input, two temporaries, output, observer
+pub fn polar_down<O: Observer>(
     w: &[Conv<'_>; 3],
     c: usize,
     rp: [usize; 2],
@@ -148,18 +177,16 @@ pub fn polar_down(
     t1: &mut [f32],
     t2: &mut [f32],
     out: &mut [f32],
+    obs: &mut O,
 ) {
     let l = rp[0] * rp[1];
     pointwise(Pointwise { cin: c, cout: c, n: l }, x, w[0].w, Some(w[0].b), Act::Relu, t1);
+    obs.tensor(crate::qtensor::PDOWN, t1);
     polar_dw3x3(dw(c, rp, 1, 2), t1, w[1].w, Some(w[1].b), Act::Identity, t2);
     relu_inplace(t2);
+    obs.tensor(crate::qtensor::PDOWN + 1, t2);
     let l2 = rp[0].div_ceil(2) * rp[1].div_ceil(2);
-    pointwise(
-        Pointwise { cin: c, cout: 2 * c, n: l2 },
-        t2,
-        w[2].w,
-        Some(w[2].b),
-        Act::Identity,
-        out,
-    );
+    let shape = Pointwise { cin: c, cout: 2 * c, n: l2 };
+    pointwise(shape, t2, w[2].w, Some(w[2].b), Act::Identity, out);
+    obs.tensor(crate::qtensor::PDOWN + 2, out);
 }
