@@ -67,6 +67,19 @@ def write_nma_case(out, ckpt):
     })
 
 
+CALIB_SCENES = 32
+CALIB_SCENE_SEED = 1000
+
+
+def write_calibration_scenes(out):
+    """The representative panoramas int8 calibration runs on (`o3n convert --int8 --calib`):
+    scenes rendered from seeds 1000..1031, disjoint from the golden cases' scenes."""
+    from .fixtures import save_png
+    out.mkdir(parents=True, exist_ok=True)
+    for i in range(CALIB_SCENES):
+        save_png(out / f"scene-{i:02d}.png", scenes.render_seed(CALIB_SCENE_SEED + i))
+
+
 def regen(root):
     root = Path(root)
     ckpt = root / CKPT_REL
@@ -83,6 +96,7 @@ def regen(root):
               f"{min(man_std.values()):.2f} .. {max(man_std.values()):.2f}")
         bad_all.update({f"{name}/{k}": v for k, v in bad.items()})
     write_nma_case(root / "nma", ckpt)
+    write_calibration_scenes(root / "calib-scenes")
     if bad_all:
         raise SystemExit(f"blocks outside a factor 10 of their input's std: {bad_all}")
 
