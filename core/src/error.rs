@@ -37,6 +37,9 @@ pub enum Error {
     WrongDtype,
     /// A weight is NaN or infinite.
     NonFiniteWeight,
+    /// An int8 quantisation parameter is out of range (a multiplier below 2^30, a shift
+    /// outside -31..=30, a negative or non-finite scale, a zero point outside -128..=127).
+    BadQuantParam,
     /// The arena is smaller than the memory plan needs.
     ArenaTooSmall,
     /// The vocabulary has more entries than the preset allows (16) or none.
@@ -81,6 +84,7 @@ impl Error {
             Error::WrongShape => "a tensor has the wrong shape",
             Error::WrongDtype => "a tensor has the wrong dtype",
             Error::NonFiniteWeight => "a weight is NaN or infinite",
+            Error::BadQuantParam => "an int8 quantisation parameter is out of range",
             Error::ArenaTooSmall => "arena is smaller than the memory plan needs",
             Error::VocabTooLarge => "vocabulary must have 1 to 16 entries",
             Error::VocabDimension => "vocabulary matrices do not match the model's dimension",

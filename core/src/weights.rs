@@ -1,41 +1,90 @@
-//! The model's weights: a tree of zero-copy `&[f32]` views, built once from the blob by walking
-//! its tensor table in forward order (`docs/FORMAT.md`, `docs/TENSORS.md`).
+//! The model's weights: one tree of zero-copy views, built once from the blob by walking its
+//! tensor table in forward order (`docs/FORMAT.md`, `docs/TENSORS.md`).
 //!
-//! The tree is built through a [`Source`], so the same code that parses a blob also tells the
-//! host converter which tensors to write, in which order and shape
-//! ([`tensor_list`] for host tools). After [`Weights::parse`] every accessor is a field read.
+//! The tree is generic over the precision [`Family`]: [`F32`] (every layer f32) or [`Int8`]
+//! (conv and linear layers int8 with int32 biases and requantisation multipliers; the f32
+//! islands of SPEC section 10 keep f32 parameters; 256-entry tables for nonlinearities). One
+//! builder, [`ModelT::build`], asks a [`Source`] for every tensor in order, so the same code
+//! parses a blob in the core and tells the host converter which tensors to write, in which
+//! order, shape and quantisation ([`Layer`] says which activation a layer reads and writes).
 
-use crate::blob::{Blob, Cursor, Dtype, Kind, Name, Part, Precision};
+use core::fmt::Debug;
+
+use crate::blob::{Cursor, Dtype, Name, Part};
 use crate::error::Error;
-use crate::preset::{Preset, TINY};
+use crate::preset::Preset;
+use crate::qtensor as qt;
 
-/// Where the tree builder gets its tensors: a blob (the core) or a recorder (host tools).
-pub trait Source<'a> {
-    /// The next f32 tensor, which must be called `name` and have `shape`.
-    ///
-    /// # Errors
-    /// [`Error::MissingTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
-    /// [`Error::NonFiniteWeight`], [`Error::Misaligned`].
-    fn take(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error>;
+/// A precision: the types its layers are stored as.
+pub trait Family<'a>: Copy + Debug + Default {
+    /// A conv or linear layer whose output stays in this precision.
+    type Conv: Copy + Debug + Default;
+    /// A linear layer whose output enters an f32 island (the scan's `x_proj`, OCA's q, k, v).
+    type ToF32: Copy + Debug + Default;
+    /// A 256-entry lookup table (int8 only).
+    type Lut: Copy + Debug + Default;
 }
 
-impl<'a> Source<'a> for Cursor<'a> {
-    fn take(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
-        let data = Cursor::take(self, name, Dtype::F32, shape)?.f32s()?;
-        if data.iter().any(|x| !x.is_finite()) {
-            return Err(Error::NonFiniteWeight);
-        }
-        Ok(data)
-    }
+/// Every layer in f32.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct F32;
+
+/// Layers in int8 (SPEC section 10, `docs/QUANTIZATION.md`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Int8;
+
+impl<'a> Family<'a> for F32 {
+    type Conv = Conv<'a>;
+    type ToF32 = Conv<'a>;
+    type Lut = ();
 }
 
-/// A conv or linear layer with a bias.
+impl<'a> Family<'a> for Int8 {
+    type Conv = QConv<'a>;
+    type ToF32 = QLin<'a>;
+    type Lut = &'a [i8];
+}
+
+/// An f32 conv or linear layer; `b` is empty for a layer without bias.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Conv<'a> {
     /// Weight, PyTorch layout.
     pub w: &'a [f32],
-    /// Bias.
+    /// Bias (empty when the layer has none).
     pub b: &'a [f32],
+}
+
+impl<'a> Conv<'a> {
+    /// The bias, or `None` for a bias-free layer.
+    pub fn bias(&self) -> Option<&'a [f32]> {
+        if self.b.is_empty() {
+            None
+        } else {
+            Some(self.b)
+        }
+    }
+}
+
+/// An int8 conv or linear layer.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct QConv<'a> {
+    /// Weight, int8 symmetric per output channel, PyTorch layout.
+    pub w: &'a [i8],
+    /// Bias at the accumulator's scale `s_x s_w[o]` (zeros for a bias-free layer).
+    pub bias: &'a [i32],
+    /// Requantisation per output channel: `(multiplier, shift)` pairs.
+    pub rq: &'a [i32],
+}
+
+/// An int8 linear layer whose accumulators are dequantised into an f32 island.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct QLin<'a> {
+    /// Weight, int8.
+    pub w: &'a [i8],
+    /// Bias at the accumulator's scale.
+    pub bias: &'a [i32],
+    /// `s_x s_w[o]`: accumulator to real value, per output.
+    pub deq: &'a [f32],
 }
 
 /// A LayerNorm's affine parameters.
@@ -47,15 +96,80 @@ pub struct Norm<'a> {
     pub beta: &'a [f32],
 }
 
+/// Which activations a layer reads and writes ([`crate::qtensor`] ids): what the host needs
+/// to quantise it. `taps` is the AvgPool divisor folded into the multiplier (2 or 8 for the
+/// Down shortcuts, 1 otherwise).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    /// Input activation.
+    pub input: u16,
+    /// Output activation (unused for a [`Family::ToF32`] layer).
+    pub output: u16,
+    /// AvgPool divisor.
+    pub taps: u16,
+    /// Whether the layer has a bias in the checkpoint.
+    pub bias: bool,
+}
+
+/// The nonlinearity a lookup table encodes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LutFn {
+    /// The input normalisation of channel 0, 1, 2 (u8 pixel to the quantised input): 3 x 256.
+    Input,
+    /// `x sigmoid(x)`.
+    Silu,
+    /// GELU, tanh form.
+    Gelu,
+}
+
+/// Where the tree builder gets its tensors: a blob (the core) or the host converter.
+pub trait Source<'a, F: Family<'a>> {
+    /// A conv or linear layer `{name}.weight` of `wshape` with `cout` outputs.
+    ///
+    /// # Errors
+    /// [`Error::MissingTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
+    /// [`Error::NonFiniteWeight`], [`Error::BadQuantParam`], [`Error::Misaligned`].
+    fn conv(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        layer: Layer,
+    ) -> Result<F::Conv, Error>;
+    /// A linear layer feeding an f32 island (errors as [`Source::conv`]).
+    ///
+    /// # Errors
+    /// As [`Source::conv`].
+    fn to_f32(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        layer: Layer,
+    ) -> Result<F::ToF32, Error>;
+    /// A lookup table from activation `input` to `output` (errors as [`Source::conv`]).
+    ///
+    /// # Errors
+    /// As [`Source::conv`].
+    fn lut(&mut self, name: Name<'_>, f: LutFn, input: u16, output: u16) -> Result<F::Lut, Error>;
+    /// An f32 tensor of `shape` (both precisions: the f32 islands and host-only tensors).
+    ///
+    /// # Errors
+    /// As [`Source::conv`].
+    fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error>;
+}
+
 /// The selective-scan part of a P-SMamba block (SPEC section 4).
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Ssm<'a> {
-    /// `in_proj`, `2D x C`, no bias.
-    pub in_proj: &'a [f32],
+pub struct SsmT<'a, F: Family<'a>> {
+    /// `in_proj`, `2D x C`, no bias: rows `[a; z]`.
+    pub in_proj: F::Conv,
     /// Depthwise 3x3 on `a`, with bias.
-    pub conv: Conv<'a>,
+    pub conv: F::Conv,
+    /// SiLU after `conv` (int8).
+    pub silu: F::Lut,
     /// `x_proj`, `(r + 2) x D`, no bias.
-    pub x_proj: &'a [f32],
+    pub x_proj: F::ToF32,
     /// `dt_proj` weight, `D x r`.
     pub dt_w: &'a [f32],
     /// `dt_proj` bias, `D`.
@@ -69,347 +183,672 @@ pub struct Ssm<'a> {
     /// LayerNorm on `y`.
     pub out_norm: Norm<'a>,
     /// `out_proj`, `C x D`, no bias.
-    pub out_proj: &'a [f32],
+    pub out_proj: F::Conv,
 }
 
 /// One P-SMamba block.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct PsmBlock<'a> {
+pub struct PsmBlockT<'a, F: Family<'a>> {
     /// First depthwise 3x3 (with bias).
-    pub dw1: Conv<'a>,
+    pub dw1: F::Conv,
     /// LayerNorm before the SSM.
     pub ln1: Norm<'a>,
     /// The SSM.
-    pub ssm: Ssm<'a>,
+    pub ssm: SsmT<'a, F>,
     /// Second depthwise 3x3.
-    pub dw2: Conv<'a>,
+    pub dw2: F::Conv,
     /// LayerNorm before the MLP.
     pub ln2: Norm<'a>,
     /// MLP `C -> 4C`.
-    pub fc1: Conv<'a>,
+    pub fc1: F::Conv,
+    /// GELU after `fc1` (int8).
+    pub gelu: F::Lut,
     /// MLP `4C -> C`.
-    pub fc2: Conv<'a>,
+    pub fc2: F::Conv,
 }
 
 /// MonoScene's Bottleneck3D, stride 1.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Bottleneck<'a> {
+pub struct BottleneckT<'a, F: Family<'a>> {
     /// 1x1 `c -> c/4`.
-    pub conv1: Conv<'a>,
+    pub conv1: F::Conv,
     /// (1,1,3) along z.
-    pub conv_z: Conv<'a>,
+    pub conv_z: F::Conv,
     /// (1,3,1) along y.
-    pub conv_y: Conv<'a>,
+    pub conv_y: F::Conv,
     /// (3,1,1) along x.
-    pub conv_x: Conv<'a>,
+    pub conv_x: F::Conv,
     /// 1x1 `c/4 -> c`.
-    pub conv5: Conv<'a>,
+    pub conv5: F::Conv,
 }
 
 /// The strided Bottleneck3D `Down(c -> 2c)` with its AvgPool shortcuts.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Down<'a> {
+pub struct DownT<'a, F: Family<'a>> {
     /// 1x1 `c -> c/4`.
-    pub conv1: Conv<'a>,
+    pub conv1: F::Conv,
     /// (1,1,3) stride (1,1,2).
-    pub conv_z: Conv<'a>,
+    pub conv_z: F::Conv,
     /// 1x1 after AvgPool (1,2,1) of `o2`.
-    pub sc2: Conv<'a>,
+    pub sc2: F::Conv,
     /// (1,3,1) stride (1,2,1).
-    pub conv_y: Conv<'a>,
+    pub conv_y: F::Conv,
     /// 1x1 after AvgPool (2,1,1) of `s2`.
-    pub sc3: Conv<'a>,
+    pub sc3: F::Conv,
     /// 1x1 after AvgPool (2,1,1) of `o3`.
-    pub sc4: Conv<'a>,
+    pub sc4: F::Conv,
     /// (3,1,1) stride (2,1,1).
-    pub conv_x: Conv<'a>,
+    pub conv_x: F::Conv,
     /// 1x1 `c -> 2c` after AvgPool3d(2) of the input.
-    pub sc_res: Conv<'a>,
+    pub sc_res: F::Conv,
     /// 1x1 `c/4 -> 2c`.
-    pub conv5: Conv<'a>,
+    pub conv5: F::Conv,
 }
 
 /// ASPP-dw with dilations 1, 2, 3: per branch `[dw1, pw1, dw2, pw2]`.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Aspp<'a> {
+pub struct AsppT<'a, F: Family<'a>> {
     /// Branches for dilation 1, 2, 3.
-    pub branch: [[Conv<'a>; 4]; 3],
+    pub branch: [[F::Conv; 4]; 3],
 }
 
 /// Occupancy Cost Aggregation (SPEC section 6).
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Oca<'a> {
+pub struct OcaT<'a, F: Family<'a>> {
     /// `gs = R(1x1(V3D -> 8))`.
-    pub gs: Conv<'a>,
+    pub gs: F::Conv,
     /// Conv3d(1 -> d_o, k3) on each class slice.
-    pub embed: Conv<'a>,
+    pub embed: F::Conv,
     /// 1x1 `[x; gs] -> d_o`.
-    pub fuse: Conv<'a>,
+    pub fuse: F::Conv,
     /// ASPP-dw(d_o).
-    pub aspp: Aspp<'a>,
-    /// Text guidance `512 -> 8` (host only: folded into the vocabulary).
+    pub aspp: AsppT<'a, F>,
+    /// Text guidance `512 -> 8`, f32 (host only: folded into the vocabulary).
     pub guidance: Conv<'a>,
     /// LayerNorm before q, k, v.
     pub ln1: Norm<'a>,
-    /// q projection, `d_o x (d_o + 8)`.
-    pub q: Conv<'a>,
+    /// q projection, `d_o x (d_o + 8)` (int8: the first `d_o` columns act on the token).
+    pub q: F::ToF32,
     /// k projection.
-    pub k: Conv<'a>,
+    pub k: F::ToF32,
     /// v projection, `d_o x d_o`.
-    pub v: Conv<'a>,
+    pub v: F::ToF32,
     /// LayerNorm before the MLP.
     pub ln2: Norm<'a>,
     /// MLP `d_o -> 2 d_o`.
-    pub fc1: Conv<'a>,
+    pub fc1: F::Conv,
     /// MLP `2 d_o -> d_o`.
-    pub fc2: Conv<'a>,
+    pub fc2: F::Conv,
     /// Conv3d(d_o -> 1, k3) per class.
-    pub head: Conv<'a>,
+    pub head: F::Conv,
 }
 
 /// Every weight of O3N-tiny, in forward order.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Model<'a> {
+pub struct ModelT<'a, F: Family<'a>> {
+    /// Input normalisation table (int8).
+    pub input: F::Lut,
     /// Encoder stages, `[conv s2, conv]` each.
-    pub enc: [[Conv<'a>; 2]; 4],
+    pub enc: [[F::Conv; 2]; 4],
     /// Decoder steps to 1/8, 1/4, 1/2, two convs each.
-    pub dec: [[Conv<'a>; 2]; 3],
+    pub dec: [[F::Conv; 2]; 3],
     /// Linear 1x1 heads at 1/2, 1/4, 1/8.
-    pub heads: [Conv<'a>; 3],
+    pub heads: [F::Conv; 3],
     /// Cylinder Z collapse `128 -> 16`.
-    pub collapse: Conv<'a>,
+    pub collapse: F::Conv,
     /// P-SMamba stage 1.
-    pub psm1: [PsmBlock<'a>; 2],
+    pub psm1: [PsmBlockT<'a, F>; 2],
     /// Polar down: pw1, dw (s2), pw2.
-    pub pdown: [Conv<'a>; 3],
+    pub pdown: [F::Conv; 3],
     /// P-SMamba stage 2.
-    pub psm2: [PsmBlock<'a>; 4],
+    pub psm2: [PsmBlockT<'a, F>; 4],
     /// Voxelise 1x1s to l2 and l3.
-    pub vox: [Conv<'a>; 2],
+    pub vox: [F::Conv; 2],
     /// UNet Process at level 1.
-    pub p1: [Bottleneck<'a>; 3],
+    pub p1: [BottleneckT<'a, F>; 3],
     /// UNet Down 1 -> 2.
-    pub d1: Down<'a>,
+    pub d1: DownT<'a, F>,
     /// UNet Process at level 2.
-    pub p2: [Bottleneck<'a>; 3],
+    pub p2: [BottleneckT<'a, F>; 3],
     /// UNet Down 2 -> 3.
-    pub d2: Down<'a>,
+    pub d2: DownT<'a, F>,
     /// ConvTranspose3d 64 -> 32.
-    pub up2: Conv<'a>,
+    pub up2: F::Conv,
     /// ConvTranspose3d 32 -> 16.
-    pub up1: Conv<'a>,
+    pub up1: F::Conv,
     /// Occupancy head conv3x3x3.
-    pub head_conv: Conv<'a>,
+    pub head_conv: F::Conv,
     /// Occupancy head ASPP.
-    pub head_aspp: Aspp<'a>,
+    pub head_aspp: AsppT<'a, F>,
     /// Occupancy head ConvTranspose3d 16 -> 8.
-    pub head_up: Conv<'a>,
+    pub head_up: F::Conv,
     /// Occupancy head 1x1 8 -> 5.
-    pub head_cls: Conv<'a>,
+    pub head_cls: F::Conv,
     /// Distiller 1x1s to the hidden h.
-    pub dist: [Conv<'a>; 3],
-    /// Distiller's last layer `32 -> 512` (host only: folded into the vocabulary).
+    pub dist: [F::Conv; 3],
+    /// Distiller's last layer `32 -> 512`, f32 (host only: folded into the vocabulary).
     pub dist_out: Conv<'a>,
     /// NMA prototypes, 6 x 512 (host only).
     pub prototypes: &'a [f32],
     /// OCA.
-    pub oca: Oca<'a>,
+    pub oca: OcaT<'a, F>,
 }
 
-/// Builds tensor names from a prefix without allocating.
-struct B<'s, 'a, S: Source<'a>> {
-    src: &'s mut S,
-    _p: core::marker::PhantomData<&'a ()>,
-}
+/// The f32 weight tree.
+pub type Model<'a> = ModelT<'a, F32>;
+/// The int8 weight tree.
+pub type QModel<'a> = ModelT<'a, Int8>;
+/// An f32 P-SMamba block.
+pub type PsmBlock<'a> = PsmBlockT<'a, F32>;
+/// An f32 bottleneck.
+pub type Bottleneck<'a> = BottleneckT<'a, F32>;
+/// An f32 Down.
+pub type Down<'a> = DownT<'a, F32>;
+/// An f32 ASPP.
+pub type Aspp<'a> = AsppT<'a, F32>;
+/// The f32 OCA.
+pub type Oca<'a> = OcaT<'a, F32>;
 
 const MAX_PARTS: usize = 6;
 
-impl<'a, S: Source<'a>> B<'_, 'a, S> {
-    fn t(&mut self, prefix: &[Part<'_>], leaf: &str, shape: &[usize]) -> Result<&'a [f32], Error> {
+/// Builds tensor names from a prefix without allocating.
+struct B<'s, S, F> {
+    src: &'s mut S,
+    _family: core::marker::PhantomData<F>,
+}
+
+fn name_with<'n>(prefix: &[Part<'n>], leaf: &'n str, buf: &mut [Part<'n>; MAX_PARTS]) -> usize {
+    let n = prefix.len().min(MAX_PARTS - 1);
+    buf[..n].copy_from_slice(&prefix[..n]);
+    buf[n] = Part::Text(leaf);
+    n + 1
+}
+
+const fn layer(input: u16, output: u16) -> Layer {
+    Layer { input, output, taps: 1, bias: true }
+}
+
+const fn nobias(input: u16, output: u16) -> Layer {
+    Layer { input, output, taps: 1, bias: false }
+}
+
+const fn pooled(input: u16, output: u16, taps: u16) -> Layer {
+    Layer { input, output, taps, bias: true }
+}
+
+impl<'a, F: Family<'a>, S: Source<'a, F>> B<'_, S, F> {
+    fn f32(
+        &mut self,
+        prefix: &[Part<'_>],
+        leaf: &str,
+        shape: &[usize],
+    ) -> Result<&'a [f32], Error> {
         let mut parts = [Part::Text(""); MAX_PARTS];
-        let n = prefix.len().min(MAX_PARTS - 1);
-        parts[..n].copy_from_slice(&prefix[..n]);
-        parts[n] = Part::Text(leaf);
-        self.src.take(Name { parts: &parts[..=n] }, shape)
+        let n = name_with(prefix, leaf, &mut parts);
+        self.src.f32(Name { parts: &parts[..n] }, shape)
     }
 
-    /// `{prefix}.weight` of `wshape` and `{prefix}.bias` of `cout`.
     fn conv(
         &mut self,
         prefix: &[Part<'_>],
         wshape: &[usize],
         cout: usize,
-    ) -> Result<Conv<'a>, Error> {
-        Ok(Conv { w: self.t(prefix, "weight", wshape)?, b: self.t(prefix, "bias", &[cout])? })
+        l: Layer,
+    ) -> Result<F::Conv, Error> {
+        self.src.conv(Name { parts: prefix }, wshape, cout, l)
     }
 
     fn norm(&mut self, prefix: &[Part<'_>], c: usize) -> Result<Norm<'a>, Error> {
-        Ok(Norm { gamma: self.t(prefix, "weight", &[c])?, beta: self.t(prefix, "bias", &[c])? })
+        Ok(Norm { gamma: self.f32(prefix, "weight", &[c])?, beta: self.f32(prefix, "bias", &[c])? })
     }
 
-    fn psm(&mut self, stage: &str, i: usize, c: usize) -> Result<PsmBlock<'a>, Error> {
+    fn host_conv(
+        &mut self,
+        prefix: &[Part<'_>],
+        wshape: &[usize],
+        cout: usize,
+    ) -> Result<Conv<'a>, Error> {
+        Ok(Conv { w: self.f32(prefix, "weight", wshape)?, b: self.f32(prefix, "bias", &[cout])? })
+    }
+
+    fn psm(
+        &mut self,
+        stage: &str,
+        i: usize,
+        c: usize,
+        x_in: u16,
+        base: u16,
+    ) -> Result<PsmBlockT<'a, F>, Error> {
+        use qt::psm as q;
         use Part::{Index as I, Text as T};
         let d = 2 * c;
         let r = c.div_ceil(16);
         let p = |leaf: &'static str| [T(stage), I(i), T(leaf)];
         let s = |leaf: &'static str| [T(stage), I(i), T("ssm"), T(leaf)];
-        let dw1 = self.conv(&p("dw1"), &[c, 1, 3, 3], c)?;
+        let dw1 = self.conv(&p("dw1"), &[c, 1, 3, 3], c, layer(x_in, base + q::DW1))?;
         let ln1 = self.norm(&p("ln1"), c)?;
-        let in_proj = self.t(&s("in_proj"), "weight", &[2 * d, c])?;
-        let conv = self.conv(&s("conv"), &[d, 1, 3, 3], d)?;
-        let x_proj = self.t(&s("x_proj"), "weight", &[r + 2, d])?;
-        let dt_w = self.t(&s("dt_proj"), "weight", &[d, r])?;
-        let dt_b = self.t(&s("dt_proj"), "bias", &[d])?;
-        let a_log = self.t(&[T(stage), I(i), T("ssm")], "A_log", &[d, 1])?;
-        let dskip = self.t(&[T(stage), I(i), T("ssm")], "D", &[d])?;
+        // in_proj's rows [a; z] go to two activations: the int8 source gives each row the
+        // multiplier of its own output (the host reads `output` as A, `output + 1` as Z).
+        let in_proj =
+            self.conv(&s("in_proj"), &[2 * d, c], 2 * d, nobias(base + q::LN1, base + q::A))?;
+        let conv = self.conv(&s("conv"), &[d, 1, 3, 3], d, layer(base + q::A, base + q::CONV))?;
+        let silu =
+            self.src.lut(Name { parts: &s("silu") }, LutFn::Silu, base + q::CONV, base + q::U)?;
+        let x_proj = self.src.to_f32(
+            Name { parts: &s("x_proj") },
+            &[r + 2, d],
+            r + 2,
+            nobias(base + q::U, 0),
+        )?;
+        let dt_w = self.f32(&s("dt_proj"), "weight", &[d, r])?;
+        let dt_b = self.f32(&s("dt_proj"), "bias", &[d])?;
+        let a_log = self.f32(&[T(stage), I(i), T("ssm")], "A_log", &[d, 1])?;
+        let dskip = self.f32(&[T(stage), I(i), T("ssm")], "D", &[d])?;
         let mut fuse: [&'a [f32]; 3] = [&[]; 3];
         for (f, name) in fuse.iter_mut().zip(["fuse1", "fuse3", "fuse5"]) {
-            *f = self.t(&s(name), "weight", &[d, 1, 3, 3])?;
+            *f = self.f32(&s(name), "weight", &[d, 1, 3, 3])?;
         }
         let out_norm = self.norm(&s("out_norm"), d)?;
-        let out_proj = self.t(&s("out_proj"), "weight", &[c, d])?;
-        let ssm =
-            Ssm { in_proj, conv, x_proj, dt_w, dt_b, a_log, d: dskip, fuse, out_norm, out_proj };
-        let dw2 = self.conv(&p("dw2"), &[c, 1, 3, 3], c)?;
+        let out_proj =
+            self.conv(&s("out_proj"), &[c, d], c, nobias(base + q::GATED, base + q::OUT))?;
+        let ssm = SsmT {
+            in_proj,
+            conv,
+            silu,
+            x_proj,
+            dt_w,
+            dt_b,
+            a_log,
+            d: dskip,
+            fuse,
+            out_norm,
+            out_proj,
+        };
+        let dw2 = self.conv(&p("dw2"), &[c, 1, 3, 3], c, layer(base + q::X2, base + q::DW2))?;
         let ln2 = self.norm(&p("ln2"), c)?;
-        let fc1 = self.conv(&[T(stage), I(i), T("mlp"), T("fc1")], &[4 * c, c], 4 * c)?;
-        let fc2 = self.conv(&[T(stage), I(i), T("mlp"), T("fc2")], &[c, 4 * c], c)?;
-        Ok(PsmBlock { dw1, ln1, ssm, dw2, ln2, fc1, fc2 })
+        let mlp = |leaf: &'static str| [T(stage), I(i), T("mlp"), T(leaf)];
+        let fc1 =
+            self.conv(&mlp("fc1"), &[4 * c, c], 4 * c, layer(base + q::LN2, base + q::FC1))?;
+        let gelu = self.src.lut(
+            Name { parts: &mlp("gelu") },
+            LutFn::Gelu,
+            base + q::FC1,
+            base + q::GELU,
+        )?;
+        let fc2 = self.conv(&mlp("fc2"), &[c, 4 * c], c, layer(base + q::GELU, base + q::FC2))?;
+        Ok(PsmBlockT { dw1, ln1, ssm, dw2, ln2, fc1, gelu, fc2 })
     }
 
-    fn pw3(&mut self, prefix: &[Part<'_>], cin: usize, cout: usize) -> Result<Conv<'a>, Error> {
-        self.conv(prefix, &[cout, cin, 1, 1, 1], cout)
+    fn pw3(
+        &mut self,
+        prefix: &[Part<'_>],
+        cin: usize,
+        cout: usize,
+        l: Layer,
+    ) -> Result<F::Conv, Error> {
+        self.conv(prefix, &[cout, cin, 1, 1, 1], cout, l)
     }
 
-    fn axis(&mut self, prefix: &[Part<'_>], c: usize, axis: usize) -> Result<Conv<'a>, Error> {
+    fn axis(
+        &mut self,
+        prefix: &[Part<'_>],
+        c: usize,
+        axis: usize,
+        l: Layer,
+    ) -> Result<F::Conv, Error> {
         let mut k = [c, c, 1, 1, 1];
         k[2 + axis] = 3;
-        self.conv(prefix, &k, c)
+        self.conv(prefix, &k, c, l)
     }
 
-    fn bottleneck(&mut self, lvl: &str, i: usize, c: usize) -> Result<Bottleneck<'a>, Error> {
+    fn bottleneck(
+        &mut self,
+        lvl: &str,
+        i: usize,
+        c: usize,
+        x: u16,
+        q0: u16,
+    ) -> Result<BottleneckT<'a, F>, Error> {
         use Part::{Index as I, Text as T};
         let q = c / 4;
         let p = |leaf: &'static str| [T("unet"), T(lvl), I(i), T(leaf)];
-        Ok(Bottleneck {
-            conv1: self.pw3(&p("conv1"), c, q)?,
-            conv_z: self.axis(&p("conv_z"), q, 2)?,
-            conv_y: self.axis(&p("conv_y"), q, 1)?,
-            conv_x: self.axis(&p("conv_x"), q, 0)?,
-            conv5: self.pw3(&p("conv5"), q, c)?,
+        Ok(BottleneckT {
+            conv1: self.pw3(&p("conv1"), c, q, layer(x, q0))?,
+            conv_z: self.axis(&p("conv_z"), q, 2, layer(q0, q0 + 1))?,
+            conv_y: self.axis(&p("conv_y"), q, 1, layer(q0 + 1, q0 + 2))?,
+            conv_x: self.axis(&p("conv_x"), q, 0, layer(q0 + 3, q0 + 4))?,
+            conv5: self.pw3(&p("conv5"), q, c, layer(q0 + 5, q0 + 6))?,
         })
     }
 
-    fn down(&mut self, lvl: &str, c: usize) -> Result<Down<'a>, Error> {
+    fn down(&mut self, lvl: &str, c: usize, x: u16, q0: u16) -> Result<DownT<'a, F>, Error> {
         use Part::Text as T;
         let q = c / 4;
         let p = |leaf: &'static str| [T("unet"), T(lvl), T(leaf)];
-        Ok(Down {
-            conv1: self.pw3(&p("conv1"), c, q)?,
-            conv_z: self.axis(&p("conv_z"), q, 2)?,
-            sc2: self.pw3(&p("sc2"), q, q)?,
-            conv_y: self.axis(&p("conv_y"), q, 1)?,
-            sc3: self.pw3(&p("sc3"), q, q)?,
-            sc4: self.pw3(&p("sc4"), q, q)?,
-            conv_x: self.axis(&p("conv_x"), q, 0)?,
-            sc_res: self.pw3(&p("sc_res"), c, 2 * c)?,
-            conv5: self.pw3(&p("conv5"), q, 2 * c)?,
+        Ok(DownT {
+            conv1: self.pw3(&p("conv1"), c, q, layer(x, q0))?,
+            conv_z: self.axis(&p("conv_z"), q, 2, layer(q0, q0 + 1))?,
+            sc2: self.pw3(&p("sc2"), q, q, pooled(q0 + 1, q0 + 2, 2))?,
+            conv_y: self.axis(&p("conv_y"), q, 1, layer(q0 + 1, q0 + 3))?,
+            sc3: self.pw3(&p("sc3"), q, q, pooled(q0 + 2, q0 + 5, 2))?,
+            sc4: self.pw3(&p("sc4"), q, q, pooled(q0 + 4, q0 + 6, 2))?,
+            conv_x: self.axis(&p("conv_x"), q, 0, layer(q0 + 4, q0 + 7))?,
+            sc_res: self.pw3(&p("sc_res"), c, 2 * c, pooled(x, q0 + 10, 8))?,
+            conv5: self.pw3(&p("conv5"), q, 2 * c, layer(q0 + 8, q0 + 9))?,
         })
     }
 
-    fn aspp(&mut self, block: &str, c: usize) -> Result<Aspp<'a>, Error> {
+    fn aspp(&mut self, block: &str, c: usize, x: u16, q0: u16) -> Result<AsppT<'a, F>, Error> {
         use Part::{Index as I, Text as T};
-        let mut a = Aspp::default();
+        let mut a = AsppT::default();
         for (bi, br) in a.branch.iter_mut().enumerate() {
             let d = bi + 1;
+            let qb = q0 + 4 * bi as u16;
             let p = |leaf: &'static str| [T(block), T("aspp"), I(d), T(leaf)];
-            br[0] = self.conv(&p("dw1"), &[c, 1, 3, 3, 3], c)?;
-            br[1] = self.pw3(&p("pw1"), c, c)?;
-            br[2] = self.conv(&p("dw2"), &[c, 1, 3, 3, 3], c)?;
-            br[3] = self.pw3(&p("pw2"), c, c)?;
+            br[0] = self.conv(&p("dw1"), &[c, 1, 3, 3, 3], c, layer(x, qb))?;
+            br[1] = self.pw3(&p("pw1"), c, c, layer(qb, qb + 1))?;
+            br[2] = self.conv(&p("dw2"), &[c, 1, 3, 3, 3], c, layer(qb + 1, qb + 2))?;
+            br[3] = self.pw3(&p("pw2"), c, c, layer(qb + 2, qb + 3))?;
         }
         Ok(a)
     }
 }
 
-impl<'a> Model<'a> {
+impl<'a, F: Family<'a>> ModelT<'a, F> {
     /// Build the tree from `src`, taking every tensor in forward order.
     ///
     /// # Errors
     /// Whatever the source returns for a tensor that is missing, misnamed, mis-shaped, of
-    /// another dtype or not finite.
-    pub fn build<S: Source<'a>>(src: &mut S, p: &Preset) -> Result<Self, Error> {
+    /// another dtype, not finite, or with a bad quantisation parameter.
+    pub fn build<S: Source<'a, F>>(src: &mut S, p: &Preset) -> Result<Self, Error> {
         use Part::{Index as I, Text as T};
-        let mut b = B { src, _p: core::marker::PhantomData };
-        let mut m = Model::default();
+        let mut b = B { src, _family: core::marker::PhantomData };
+        let input_name = Name { parts: &[T("lut"), T("input")] };
+        let input = b.src.lut(input_name, LutFn::Input, qt::INPUT, qt::INPUT)?;
+        let mut m = ModelT { input, ..ModelT::default() };
         let mut cin = 3;
+        let mut x = qt::INPUT;
         for (i, stage) in m.enc.iter_mut().enumerate() {
             let c = p.enc[i];
-            stage[0] = b.conv(&[T("enc"), I(i), I(0)], &[c, cin, 3, 3], c)?;
-            stage[1] = b.conv(&[T("enc"), I(i), I(1)], &[c, c, 3, 3], c)?;
+            let q = qt::ENC + 2 * i as u16;
+            stage[0] = b.conv(&[T("enc"), I(i), I(0)], &[c, cin, 3, 3], c, layer(x, q))?;
+            stage[1] = b.conv(&[T("enc"), I(i), I(1)], &[c, c, 3, 3], c, layer(q, q + 1))?;
             cin = c;
+            x = q + 1;
         }
         let mut deep = p.enc[3];
         for (i, step) in m.dec.iter_mut().enumerate() {
             let c = p.enc[2 - i];
-            step[0] = b.conv(&[T("dec"), I(i), I(0)], &[c, deep + c, 3, 3], c)?;
-            step[1] = b.conv(&[T("dec"), I(i), I(1)], &[c, c, 3, 3], c)?;
+            let q = qt::DEC + 2 * i as u16;
+            // The concat's deep and skip maps share one quantisation (tied at calibration).
+            step[0] = b.conv(&[T("dec"), I(i), I(0)], &[c, deep + c, 3, 3], c, layer(x, q))?;
+            step[1] = b.conv(&[T("dec"), I(i), I(1)], &[c, c, 3, 3], c, layer(q, q + 1))?;
             deep = c;
+            x = q + 1;
         }
         for (i, (h, name)) in m.heads.iter_mut().zip(["head_2", "head_4", "head_8"]).enumerate() {
-            *h = b.conv(&[T("dec"), T(name)], &[p.f2d, p.enc[i], 1, 1], p.f2d)?;
-        }
-        m.collapse =
-            b.conv(&[T("cyl"), T("collapse")], &[p.psm[0], p.f2d * p.cyl_z, 1, 1], p.psm[0])?;
-        for (i, blk) in m.psm1.iter_mut().enumerate() {
-            *blk = b.psm("psm1", i, p.psm[0])?;
+            let from = qt::DEC + 2 * (2 - i as u16) + 1;
+            *h = b.conv(
+                &[T("dec"), T(name)],
+                &[p.f2d, p.enc[i], 1, 1],
+                p.f2d,
+                layer(from, qt::HEAD + i as u16),
+            )?;
         }
         let (c1, c2) = (p.psm[0], p.psm[1]);
-        m.pdown[0] = b.conv(&[T("pdown"), T("pw1")], &[c1, c1, 1, 1], c1)?;
-        m.pdown[1] = b.conv(&[T("pdown"), T("dw")], &[c1, 1, 3, 3], c1)?;
-        m.pdown[2] = b.conv(&[T("pdown"), T("pw2")], &[c2, c1, 1, 1], c2)?;
+        m.collapse = b.conv(
+            &[T("cyl"), T("collapse")],
+            &[c1, p.f2d * p.cyl_z, 1, 1],
+            c1,
+            layer(qt::CYL_GATHER, qt::CYL),
+        )?;
+        let mut x = qt::CYL;
+        let mut base = qt::PSM;
+        for (i, blk) in m.psm1.iter_mut().enumerate() {
+            *blk = b.psm("psm1", i, c1, x, base)?;
+            x = base + qt::psm::X4;
+            base += qt::psm::COUNT;
+        }
+        let stage1 = x;
+        m.pdown[0] = b.conv(&[T("pdown"), T("pw1")], &[c1, c1, 1, 1], c1, layer(x, qt::PDOWN))?;
+        m.pdown[1] =
+            b.conv(&[T("pdown"), T("dw")], &[c1, 1, 3, 3], c1, layer(qt::PDOWN, qt::PDOWN + 1))?;
+        m.pdown[2] = b.conv(
+            &[T("pdown"), T("pw2")],
+            &[c2, c1, 1, 1],
+            c2,
+            layer(qt::PDOWN + 1, qt::PDOWN + 2),
+        )?;
+        let mut x = qt::PDOWN + 2;
         for (i, blk) in m.psm2.iter_mut().enumerate() {
-            *blk = b.psm("psm2", i, c2)?;
+            *blk = b.psm("psm2", i, c2, x, base)?;
+            x = base + qt::psm::X4;
+            base += qt::psm::COUNT;
         }
         let f = p.f3d;
-        m.vox[0] = b.conv(&[T("vox1")], &[2 * f * 2, c1, 1, 1], 2 * f * 2)?;
-        m.vox[1] = b.conv(&[T("vox2")], &[4 * f, c2, 1, 1], 4 * f)?;
+        m.vox[0] = b.conv(&[T("vox1")], &[4 * f, c1, 1, 1], 4 * f, layer(stage1, qt::VOX))?;
+        m.vox[1] = b.conv(&[T("vox2")], &[4 * f, c2, 1, 1], 4 * f, layer(x, qt::VOX + 1))?;
+        let bc = qt::BOTTLENECK_COUNT;
+        let mut x = qt::VC1;
         for (i, bn) in m.p1.iter_mut().enumerate() {
-            *bn = b.bottleneck("p1", i, f)?;
+            let q0 = qt::BOTTLENECK + bc * i as u16;
+            *bn = b.bottleneck("p1", i, f, x, q0)?;
+            x = q0 + 7;
         }
-        m.d1 = b.down("d1", f)?;
+        m.d1 = b.down("d1", f, x, qt::DOWN)?;
+        let mut x = qt::SKIP;
         for (i, bn) in m.p2.iter_mut().enumerate() {
-            *bn = b.bottleneck("p2", i, 2 * f)?;
+            let q0 = qt::BOTTLENECK + bc * (3 + i as u16);
+            *bn = b.bottleneck("p2", i, 2 * f, x, q0)?;
+            x = q0 + 7;
         }
-        m.d2 = b.down("d2", 2 * f)?;
-        m.up2 = b.conv(&[T("unet"), T("up2")], &[4 * f, 2 * f, 3, 3, 3], 2 * f)?;
-        m.up1 = b.conv(&[T("unet"), T("up1")], &[2 * f, f, 3, 3, 3], f)?;
-        m.head_conv = b.conv(&[T("head"), T("conv")], &[f, f, 3, 3, 3], f)?;
-        m.head_aspp = b.aspp("head", f)?;
-        m.head_up = b.conv(&[T("head"), T("up")], &[f, f / 2, 3, 3, 3], f / 2)?;
-        m.head_cls = b.pw3(&[T("head"), T("cls")], f / 2, p.occ_classes)?;
+        m.d2 = b.down("d2", 2 * f, x, qt::DOWN + qt::DOWN_COUNT)?;
+        m.up2 = b.conv(
+            &[T("unet"), T("up2")],
+            &[4 * f, 2 * f, 3, 3, 3],
+            2 * f,
+            layer(qt::SKIP + 1, qt::UP),
+        )?;
+        m.up1 =
+            b.conv(&[T("unet"), T("up1")], &[2 * f, f, 3, 3, 3], f, layer(qt::UP + 1, qt::UP + 2))?;
+        let v3d = qt::UP + 3;
+        m.head_conv =
+            b.conv(&[T("head"), T("conv")], &[f, f, 3, 3, 3], f, layer(v3d, qt::HEAD_CONV))?;
+        m.head_aspp = b.aspp("head", f, qt::HEAD_CONV, qt::HEAD_ASPP)?;
+        m.head_up = b.conv(
+            &[T("head"), T("up")],
+            &[f, f / 2, 3, 3, 3],
+            f / 2,
+            layer(qt::HEAD_ASPP + 12, qt::HEAD_UP),
+        )?;
+        m.head_cls = b.pw3(
+            &[T("head"), T("cls")],
+            f / 2,
+            p.occ_classes,
+            layer(qt::HEAD_UP, qt::HEAD_UP + 1),
+        )?;
         let h = p.dist_hidden;
-        m.dist[0] = b.pw3(&[T("dist"), I(0)], f, h)?;
-        m.dist[1] = b.pw3(&[T("dist"), I(1)], h, h)?;
-        m.dist[2] = b.pw3(&[T("dist"), I(2)], h, h)?;
-        m.dist_out = b.pw3(&[T("dist"), I(3)], h, p.emb)?;
-        m.prototypes = b.t(&[T("nma")], "prototypes", &[6, p.emb])?;
+        m.dist[0] = b.pw3(&[T("dist"), I(0)], f, h, layer(v3d, qt::DIST))?;
+        m.dist[1] = b.pw3(&[T("dist"), I(1)], h, h, layer(qt::DIST, qt::DIST + 1))?;
+        m.dist[2] = b.pw3(&[T("dist"), I(2)], h, h, layer(qt::DIST + 1, qt::DIST + 2))?;
+        m.dist_out = b.host_conv(&[T("dist"), I(3)], &[p.emb, h, 1, 1, 1], p.emb)?;
+        m.prototypes = b.f32(&[T("nma")], "prototypes", &[6, p.emb])?;
         let d = p.d_o;
-        m.oca.gs = b.pw3(&[T("oca"), T("gs")], f, 8)?;
-        m.oca.embed = b.conv(&[T("oca"), T("embed")], &[d, 1, 3, 3, 3], d)?;
-        m.oca.fuse = b.pw3(&[T("oca"), T("fuse")], d + 8, d)?;
-        m.oca.aspp = b.aspp("oca", d)?;
-        m.oca.guidance = b.conv(&[T("oca"), T("guidance")], &[8, p.emb], 8)?;
+        let o = |k: u16| qt::OCA + k;
+        use qt::oca as q;
+        m.oca.gs = b.pw3(&[T("oca"), T("gs")], f, 8, layer(v3d, o(q::GS)))?;
+        m.oca.embed =
+            b.conv(&[T("oca"), T("embed")], &[d, 1, 3, 3, 3], d, layer(qt::COST, o(q::EMBED)))?;
+        // `[x; gs]` shares one quantisation (EMBED and GS tied at calibration).
+        m.oca.fuse = b.pw3(&[T("oca"), T("fuse")], d + 8, d, layer(o(q::EMBED), o(q::FUSE)))?;
+        m.oca.aspp = b.aspp("oca", d, o(q::FUSE), o(q::ASPP))?;
+        m.oca.guidance = b.host_conv(&[T("oca"), T("guidance")], &[8, p.emb], 8)?;
         m.oca.ln1 = b.norm(&[T("oca"), T("ln1")], d)?;
-        m.oca.q = b.conv(&[T("oca"), T("q")], &[d, d + 8], d)?;
-        m.oca.k = b.conv(&[T("oca"), T("k")], &[d, d + 8], d)?;
-        m.oca.v = b.conv(&[T("oca"), T("v")], &[d, d], d)?;
+        m.oca.q = b.src.to_f32(
+            Name { parts: &[T("oca"), T("q")] },
+            &[d, d + 8],
+            d,
+            layer(o(q::LN1), 0),
+        )?;
+        m.oca.k = b.src.to_f32(
+            Name { parts: &[T("oca"), T("k")] },
+            &[d, d + 8],
+            d,
+            layer(o(q::LN1), 0),
+        )?;
+        m.oca.v =
+            b.src.to_f32(Name { parts: &[T("oca"), T("v")] }, &[d, d], d, layer(o(q::LN1), 0))?;
         m.oca.ln2 = b.norm(&[T("oca"), T("ln2")], d)?;
-        m.oca.fc1 = b.conv(&[T("oca"), T("mlp"), T("fc1")], &[2 * d, d], 2 * d)?;
-        m.oca.fc2 = b.conv(&[T("oca"), T("mlp"), T("fc2")], &[d, 2 * d], d)?;
-        m.oca.head = b.conv(&[T("oca"), T("head")], &[1, d, 3, 3, 3], 1)?;
+        m.oca.fc1 = b.conv(
+            &[T("oca"), T("mlp"), T("fc1")],
+            &[2 * d, d],
+            2 * d,
+            layer(o(q::LN2), o(q::FC1)),
+        )?;
+        m.oca.fc2 =
+            b.conv(&[T("oca"), T("mlp"), T("fc2")], &[d, 2 * d], d, layer(o(q::FC1), o(q::FC2)))?;
+        m.oca.head =
+            b.conv(&[T("oca"), T("head")], &[1, d, 3, 3, 3], 1, layer(o(q::X2), o(q::HEAD)))?;
         Ok(m)
     }
+}
+
+/// Reads an f32 blob's tensors.
+struct F32Cursor<'c, 'a>(&'c mut Cursor<'a>);
+
+fn finite(data: &[f32]) -> Result<(), Error> {
+    if data.iter().any(|x| !x.is_finite()) {
+        return Err(Error::NonFiniteWeight);
+    }
+    Ok(())
+}
+
+fn with_leaf<R>(name: Name<'_>, leaf: &str, f: impl FnOnce(Name<'_>) -> R) -> R {
+    let mut parts = [Part::Text(""); MAX_PARTS];
+    let n = name_with(name.parts, leaf, &mut parts);
+    f(Name { parts: &parts[..n] })
+}
+
+impl<'a> F32Cursor<'_, 'a> {
+    fn take_f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
+        let data = self.0.take(name, Dtype::F32, shape)?.f32s()?;
+        finite(data)?;
+        Ok(data)
+    }
+
+    fn layer(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        l: Layer,
+    ) -> Result<Conv<'a>, Error> {
+        let w = with_leaf(name, "weight", |n| self.take_f32(n, wshape))?;
+        let b = if l.bias { with_leaf(name, "bias", |n| self.take_f32(n, &[cout]))? } else { &[] };
+        Ok(Conv { w, b })
+    }
+}
+
+impl<'a> Source<'a, F32> for F32Cursor<'_, 'a> {
+    fn conv(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        l: Layer,
+    ) -> Result<Conv<'a>, Error> {
+        self.layer(name, wshape, cout, l)
+    }
+    fn to_f32(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        l: Layer,
+    ) -> Result<Conv<'a>, Error> {
+        self.layer(name, wshape, cout, l)
+    }
+    fn lut(&mut self, _name: Name<'_>, _f: LutFn, _i: u16, _o: u16) -> Result<(), Error> {
+        Ok(())
+    }
+    fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
+        self.take_f32(name, shape)
+    }
+}
+
+/// Reads an int8 blob's tensors.
+struct Int8Cursor<'c, 'a>(&'c mut Cursor<'a>);
+
+impl<'a> Int8Cursor<'_, 'a> {
+    fn weight_bias(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+    ) -> Result<(&'a [i8], &'a [i32]), Error> {
+        let w = with_leaf(name, "weight", |n| self.0.take(n, Dtype::I8, wshape))?.i8s()?;
+        let b = with_leaf(name, "bias", |n| self.0.take(n, Dtype::I32, &[cout]))?.i32s()?;
+        Ok((w, b))
+    }
+}
+
+impl<'a> Source<'a, Int8> for Int8Cursor<'_, 'a> {
+    fn conv(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        _l: Layer,
+    ) -> Result<QConv<'a>, Error> {
+        let (w, bias) = self.weight_bias(name, wshape, cout)?;
+        let rq = with_leaf(name, "rq", |n| self.0.take(n, Dtype::I32, &[cout, 2]))?.i32s()?;
+        for pair in rq.chunks_exact(2) {
+            let ok_m = pair[0] == 0 || (pair[0] >= 1 << 30);
+            if !ok_m || !(-31..=30).contains(&pair[1]) {
+                return Err(Error::BadQuantParam);
+            }
+        }
+        Ok(QConv { w, bias, rq })
+    }
+    fn to_f32(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        _l: Layer,
+    ) -> Result<QLin<'a>, Error> {
+        let (w, bias) = self.weight_bias(name, wshape, cout)?;
+        let deq = with_leaf(name, "deq", |n| self.0.take(n, Dtype::F32, &[cout]))?.f32s()?;
+        if deq.iter().any(|x| !x.is_finite() || *x < 0.0) {
+            return Err(Error::BadQuantParam);
+        }
+        Ok(QLin { w, bias, deq })
+    }
+    fn lut(&mut self, name: Name<'_>, f: LutFn, _i: u16, _o: u16) -> Result<&'a [i8], Error> {
+        let shape: &[usize] = if f == LutFn::Input { &[3, 256] } else { &[256] };
+        self.0.take(name, Dtype::I8, shape)?.i8s()
+    }
+    fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
+        let data = self.0.take(name, Dtype::F32, shape)?.f32s()?;
+        finite(data)?;
+        Ok(data)
+    }
+}
+
+/// Build the f32 tree from a blob cursor.
+///
+/// # Errors
+/// As [`ModelT::build`].
+pub fn build_f32<'a>(c: &mut Cursor<'a>, p: &Preset) -> Result<Model<'a>, Error> {
+    ModelT::build(&mut F32Cursor(c), p)
+}
+
+/// Build the int8 tree from a blob cursor.
+///
+/// # Errors
+/// As [`ModelT::build`].
+pub fn build_int8<'a>(c: &mut Cursor<'a>, p: &Preset) -> Result<QModel<'a>, Error> {
+    ModelT::build(&mut Int8Cursor(c), p)
 }
 
 /// Validated f32 weights of the `tiny` preset.
@@ -425,17 +864,19 @@ impl<'a> Weights<'a> {
     /// Validate an f32 weights blob of the `tiny` preset, once; zero-copy afterwards.
     ///
     /// # Errors
-    /// The container errors of [`Blob::parse`]; [`Error::WrongPrecision`] for an int8 blob;
-    /// [`Error::MissingTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
+    /// The container errors of [`crate::blob::Blob::parse`]; [`Error::WrongPrecision`] for an
+    /// int8 blob; [`Error::MissingTensor`], [`Error::WrongShape`], [`Error::WrongDtype`],
     /// [`Error::NonFiniteWeight`] for any tensor; [`Error::BadTensorEntry`] for tensors beyond
     /// the model's.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
+        use crate::blob::{Blob, Kind, Precision};
+        use crate::preset::TINY;
         let blob = Blob::parse(bytes, Kind::Weights, TINY.id, TINY.shape_hash())?;
         if blob.precision() != Precision::F32 {
             return Err(Error::WrongPrecision);
         }
         let mut c = blob.cursor();
-        let model = Model::build(&mut c, &TINY)?;
+        let model = build_f32(&mut c, &TINY)?;
         if !c.at_end() {
             return Err(Error::BadTensorEntry);
         }
@@ -443,20 +884,50 @@ impl<'a> Weights<'a> {
     }
 }
 
-/// What [`tensor_list`] calls for every tensor: its name and shape.
+/// What [`tensor_list`] calls for every f32 tensor: its name and shape.
 pub type Visit<'v> = dyn FnMut(Name<'_>, &[usize]) -> Result<(), Error> + 'v;
 
-/// Visit every tensor the model takes, in order, as `(name, shape)` (host tools: the converter
-/// writes them in this order).
+/// Visit every tensor of the f32 model, in order, as `(name, shape)` (host tools: the
+/// converter writes them in this order).
 ///
 /// # Errors
 /// Whatever `visit` returns.
 pub fn tensor_list(p: &Preset, visit: &mut Visit<'_>) -> Result<(), Error> {
-    struct Rec<'v> {
-        visit: &'v mut Visit<'v>,
+    struct Rec<'r, 'v> {
+        visit: &'r mut Visit<'v>,
     }
-    impl<'a> Source<'a> for Rec<'_> {
-        fn take(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
+    impl Rec<'_, '_> {
+        fn leaf(&mut self, name: Name<'_>, leaf: &str, shape: &[usize]) -> Result<(), Error> {
+            with_leaf(name, leaf, |n| (self.visit)(n, shape))
+        }
+    }
+    impl<'a> Source<'a, F32> for Rec<'_, '_> {
+        fn conv(
+            &mut self,
+            name: Name<'_>,
+            wshape: &[usize],
+            cout: usize,
+            l: Layer,
+        ) -> Result<Conv<'a>, Error> {
+            self.leaf(name, "weight", wshape)?;
+            if l.bias {
+                self.leaf(name, "bias", &[cout])?;
+            }
+            Ok(Conv::default())
+        }
+        fn to_f32(
+            &mut self,
+            name: Name<'_>,
+            wshape: &[usize],
+            cout: usize,
+            l: Layer,
+        ) -> Result<Conv<'a>, Error> {
+            self.conv(name, wshape, cout, l)
+        }
+        fn lut(&mut self, _: Name<'_>, _: LutFn, _: u16, _: u16) -> Result<(), Error> {
+            Ok(())
+        }
+        fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
             (self.visit)(name, shape)?;
             Ok(&[])
         }

@@ -18,7 +18,7 @@ fn fix_checksum(b: &mut [u8]) {
 }
 
 fn weights_err(bytes: &[u8]) -> Error {
-    Weights::parse(Aligned::from_bytes(bytes).bytes()).err().expect("the blob was accepted")
+    Weights::parse(Aligned::from_bytes(bytes).bytes()).expect_err("the blob was accepted")
 }
 
 /// Offset of entry `i`'s data, read from the table.
@@ -215,7 +215,7 @@ fn vocab_blob(names: &[&str], m_dim: usize, roles: Option<Vec<u8>>, nan: bool) -
 }
 
 fn vocab_err(b: &[u8]) -> Error {
-    Vocab::parse(Aligned::from_bytes(b).bytes(), &TINY).err().expect("accepted")
+    Vocab::parse(Aligned::from_bytes(b).bytes(), &TINY).expect_err("accepted")
 }
 
 #[test]

@@ -60,7 +60,7 @@ pub fn block<O: Observer>(
     layer_norm(LayerNorm { c, n: l }, x, w.ln1.gamma, w.ln1.beta, t);
     obs.tensor(base + q::LN1, t);
     let (a, z) = (&mut s.a[..dl], &mut s.z[..dl]);
-    let (wa, wz) = w.ssm.in_proj.split_at(d * c);
+    let (wa, wz) = w.ssm.in_proj.w.split_at(d * c);
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wa, None, Act::Identity, a);
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wz, None, Act::Identity, z);
     obs.tensor(base + q::A, a);
@@ -92,7 +92,7 @@ pub fn block<O: Observer>(
         *yv *= silu(zv);
     }
     obs.tensor(base + q::GATED, y);
-    pointwise(Pointwise { cin: d, cout: c, n: l }, y, w.ssm.out_proj, None, Act::Identity, t);
+    pointwise(Pointwise { cin: d, cout: c, n: l }, y, w.ssm.out_proj.w, None, Act::Identity, t);
     obs.tensor(base + q::OUT, t);
     add_inplace(x, t);
     obs.tensor(base + q::X2, x);
@@ -122,7 +122,7 @@ fn scan(w: &PsmBlock<'_>, d: usize, r: usize, l: usize, u: &[f32], h: &mut [f32]
         for ch in 0..d {
             ut[ch] = u[ch * l + t];
         }
-        linear(ut, w.ssm.x_proj, None, Act::Identity, xdbc);
+        linear(ut, w.ssm.x_proj.w, None, Act::Identity, xdbc);
         let (dr, bc) = xdbc.split_at(r);
         let (b, c) = (bc[0], bc[1]);
         cc[t] = c;
