@@ -128,9 +128,29 @@ pub const ALIGN: usize = 16;
 
 /// The buffers of the f32 pass of `p` with `nc` vocabulary entries.
 pub const fn buffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
+    buffers_of(p, nc, false)
+}
+
+/// The buffers of the int8 pass: activations take one byte; the scan state `h` and `C_t` stay
+/// f32; the gated `y` is written over `a` (dead by then), so `PS_Y` is empty; OCA's `gs` is
+/// computed with the distiller, so `V3D` dies there.
+pub const fn qbuffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
+    buffers_of(p, nc, true)
+}
+
+const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
     use step::*;
-    const fn f(n: usize, first: u16, last: u16) -> Buf {
-        Buf { bytes: n * 4, first, last }
+    let e = if int8 { 1 } else { 4 };
+    // `f!` sizes an activation buffer of `n` elements, `f32!` one that stays f32 in both modes.
+    macro_rules! f {
+        ($n:expr, $first:expr, $last:expr) => {
+            Buf { bytes: $n * e, first: $first, last: $last }
+        };
+    }
+    macro_rules! f32 {
+        ($n:expr, $first:expr, $last:expr) => {
+            Buf { bytes: $n * 4, first: $first, last: $last }
+        };
     }
     let [h, w] = p.image;
     let e = p.enc;
@@ -151,72 +171,72 @@ pub const fn buffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
     let bn = (f3 / 4) * v1; // the largest bottleneck temporary (level 1, c/4 channels)
     let d = p.d_o;
     [
-        f(3 * h * w, NORM, ENC[0]),
-        f(map2(e[0], 2, h, w), ENC[0], ENC[1]),
-        f(map2(e[0], 2, h, w), ENC[1], DEC2A),
-        f(map2(e[1], 4, h, w), ENC[2], ENC[3]),
-        f(map2(e[1], 4, h, w), ENC[3], DEC4A),
-        f(map2(e[2], 8, h, w), ENC[4], ENC[5]),
-        f(map2(e[2], 8, h, w), ENC[5], DEC8A),
-        f(map2(e[3], 16, h, w), ENC[6], ENC[7]),
-        f(map2(e[3], 16, h, w), ENC[7], DEC8A),
-        f(3 * (w / 2), DEC8A, DEC2A),
-        f(map2(e[2], 8, h, w), DEC8A, DEC8B),
-        f(map2(e[2], 8, h, w), DEC8B, DEC4A),
-        f(map2(p.f2d, 8, h, w), HEAD8, FLOSP_CYL),
-        f(map2(e[1], 4, h, w), DEC4A, DEC4B),
-        f(map2(e[1], 4, h, w), DEC4B, DEC2A),
-        f(map2(p.f2d, 4, h, w), HEAD4, FLOSP_CYL),
-        f(map2(e[0], 2, h, w), DEC2A, DEC2B),
-        f(map2(e[0], 2, h, w), DEC2B, HEAD2),
-        f(map2(p.f2d, 2, h, w), HEAD2, FLOSP_CYL),
-        f(p.f3d * v1, FLOSP_CUBE, UP1),
-        f(c1 * l1, FLOSP_CYL, VOXELISE),
-        f(cl, PSM1, PSM2),
-        f(dl, PSM1, PSM2),
-        f(dl, PSM1, PSM2),
-        f(dl, PSM1, PSM2),
-        f(dl, PSM1, PSM2),
-        f(dl, PSM1, PSM2),
-        f(max(l1, l2), PSM1, PSM2),
-        f(c1 * l1, PDOWN, PDOWN),
-        f(c1 * l2, PDOWN, PDOWN),
-        f(c2 * l2, PDOWN, VOXELISE),
-        f(2 * f3 * v2, VOXELISE, DOWN1),
-        f(4 * f3 * v3, VOXELISE, DOWN2),
-        f(f3 * v1, PROCESS1, DOWN1),
-        f(f3 * v1, PROCESS1, DOWN1),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(bn, PROCESS1, DOWN2),
-        f(2 * f3 * v2, DOWN1, UP2),
-        f(2 * f3 * v2, PROCESS2, DOWN2),
-        f(2 * f3 * v2, PROCESS2, DOWN2),
-        f(4 * f3 * v3, DOWN2, UP2),
-        f(2 * f3 * v2, UP2, UP1),
-        f(f3 * v1, UP1, OCA),
-        f(f3 * v1, HEAD, HEAD),
-        f(f3 * v1, HEAD, HEAD),
-        f(f3 * v1, HEAD, HEAD),
-        f(f3 * v1, HEAD, HEAD),
-        f((f3 / 2) * g, HEAD, HEAD),
-        f(p.occ_classes * g, HEAD, HEAD),
+        f!(3 * h * w, NORM, ENC[0]),
+        f!(map2(e[0], 2, h, w), ENC[0], ENC[1]),
+        f!(map2(e[0], 2, h, w), ENC[1], DEC2A),
+        f!(map2(e[1], 4, h, w), ENC[2], ENC[3]),
+        f!(map2(e[1], 4, h, w), ENC[3], DEC4A),
+        f!(map2(e[2], 8, h, w), ENC[4], ENC[5]),
+        f!(map2(e[2], 8, h, w), ENC[5], DEC8A),
+        f!(map2(e[3], 16, h, w), ENC[6], ENC[7]),
+        f!(map2(e[3], 16, h, w), ENC[7], DEC8A),
+        f!(3 * (w / 2), DEC8A, DEC2A),
+        f!(map2(e[2], 8, h, w), DEC8A, DEC8B),
+        f!(map2(e[2], 8, h, w), DEC8B, DEC4A),
+        f!(map2(p.f2d, 8, h, w), HEAD8, FLOSP_CYL),
+        f!(map2(e[1], 4, h, w), DEC4A, DEC4B),
+        f!(map2(e[1], 4, h, w), DEC4B, DEC2A),
+        f!(map2(p.f2d, 4, h, w), HEAD4, FLOSP_CYL),
+        f!(map2(e[0], 2, h, w), DEC2A, DEC2B),
+        f!(map2(e[0], 2, h, w), DEC2B, HEAD2),
+        f!(map2(p.f2d, 2, h, w), HEAD2, FLOSP_CYL),
+        f!(p.f3d * v1, FLOSP_CUBE, UP1),
+        f!(c1 * l1, FLOSP_CYL, VOXELISE),
+        f!(cl, PSM1, PSM2),
+        f!(dl, PSM1, PSM2),
+        f!(dl, PSM1, PSM2),
+        f!(dl, PSM1, PSM2),
+        f32!(dl, PSM1, PSM2),
+        f!(if int8 { 0 } else { dl }, PSM1, PSM2),
+        f32!(max(l1, l2), PSM1, PSM2),
+        f!(c1 * l1, PDOWN, PDOWN),
+        f!(c1 * l2, PDOWN, PDOWN),
+        f!(c2 * l2, PDOWN, VOXELISE),
+        f!(2 * f3 * v2, VOXELISE, DOWN1),
+        f!(4 * f3 * v3, VOXELISE, DOWN2),
+        f!(f3 * v1, PROCESS1, DOWN1),
+        f!(f3 * v1, PROCESS1, DOWN1),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(bn, PROCESS1, DOWN2),
+        f!(2 * f3 * v2, DOWN1, UP2),
+        f!(2 * f3 * v2, PROCESS2, DOWN2),
+        f!(2 * f3 * v2, PROCESS2, DOWN2),
+        f!(4 * f3 * v3, DOWN2, UP2),
+        f!(2 * f3 * v2, UP2, UP1),
+        f!(f3 * v1, UP1, if int8 { DISTILL } else { OCA }),
+        f!(f3 * v1, HEAD, HEAD),
+        f!(f3 * v1, HEAD, HEAD),
+        f!(f3 * v1, HEAD, HEAD),
+        f!(f3 * v1, HEAD, HEAD),
+        f!((f3 / 2) * g, HEAD, HEAD),
+        f!(p.occ_classes * g, HEAD, HEAD),
         Buf { bytes: g, first: HEAD, last: MERGE },
-        f(p.dist_hidden * v1, DISTILL, DISTILL),
-        f(p.dist_hidden * v1, DISTILL, DISTILL),
-        f(p.dist_hidden * v1, DISTILL, COST),
-        f(nc * v1, COST, MERGE),
-        f((d + 8) * v1, OCA, OCA),
-        f(d * v1, OCA, OCA),
-        f(d * v1, OCA, OCA),
-        f(d * v1, OCA, OCA),
-        f(nc * d * v1, OCA, OCA),
-        f(nc * v1, OCA, MERGE),
+        f!(p.dist_hidden * v1, DISTILL, DISTILL),
+        f!(p.dist_hidden * v1, DISTILL, DISTILL),
+        f!(p.dist_hidden * v1, DISTILL, COST),
+        f!(nc * v1, COST, MERGE),
+        f!((d + 8) * v1, if int8 { DISTILL } else { OCA }, OCA),
+        f!(d * v1, OCA, OCA),
+        f!(d * v1, OCA, OCA),
+        f!(d * v1, OCA, OCA),
+        f!(nc * d * v1, OCA, OCA),
+        f!(nc * v1, OCA, MERGE),
     ]
 }
 
@@ -241,33 +261,69 @@ pub struct Plan {
     pub unshared: usize,
 }
 
-/// First-fit packing of the buffers: each, in id order, goes to the lowest aligned offset that
-/// overlaps no earlier buffer alive at the same time.
+/// Greedy-by-size packing (the strategy of TFLite Micro's arena planner): the buffers, largest
+/// first, each go to the lowest aligned offset that overlaps no already placed buffer alive at
+/// the same time.
 pub const fn pack(bufs: &[Buf; id::COUNT]) -> Plan {
+    // Placement order: by size, descending; ties by id (a stable selection sort).
+    let mut order = [0usize; id::COUNT];
+    let mut k = 0;
+    while k < id::COUNT {
+        order[k] = k;
+        k += 1;
+    }
+    let mut a = 0;
+    while a < id::COUNT {
+        let mut best = a;
+        let mut b = a + 1;
+        while b < id::COUNT {
+            if bufs[order[b]].bytes > bufs[order[best]].bytes {
+                best = b;
+            }
+            b += 1;
+        }
+        let chosen = order[best];
+        let mut c = best;
+        while c > a {
+            order[c] = order[c - 1];
+            c -= 1;
+        }
+        order[a] = chosen;
+        a += 1;
+    }
     let mut offset = [0usize; id::COUNT];
+    let mut placed = [false; id::COUNT];
     let mut bytes = [0usize; id::COUNT];
     let mut peak = 0;
     let mut unshared = 0;
-    let mut i = 0;
-    while i < id::COUNT {
+    let mut n = 0;
+    while n < id::COUNT {
+        let i = order[n];
         let b = bufs[i];
         bytes[i] = b.bytes;
         unshared += align(b.bytes);
-        // Candidates: 0 and the end of every earlier buffer alive with this one.
+        // Candidates: 0 and the end of every placed buffer alive with this one.
         let mut best = usize::MAX;
         let mut c = 0;
-        while c <= i {
-            let cand = if c == i { 0 } else { align(offset[c] + bufs[c].bytes) };
-            if cand < best && fits(bufs, &offset, i, cand) {
+        while c <= id::COUNT {
+            let cand = if c == id::COUNT {
+                0
+            } else if placed[c] {
+                align(offset[c] + bufs[c].bytes)
+            } else {
+                usize::MAX
+            };
+            if cand < best && fits(bufs, &offset, &placed, i, cand) {
                 best = cand;
             }
             c += 1;
         }
         offset[i] = best;
+        placed[i] = true;
         if best + b.bytes > peak {
             peak = best + b.bytes;
         }
-        i += 1;
+        n += 1;
     }
     Plan { offset, bytes, peak, unshared }
 }
@@ -276,10 +332,20 @@ const fn align(x: usize) -> usize {
     x.div_ceil(ALIGN) * ALIGN
 }
 
-const fn fits(bufs: &[Buf; id::COUNT], offset: &[usize; id::COUNT], i: usize, at: usize) -> bool {
+const fn fits(
+    bufs: &[Buf; id::COUNT],
+    offset: &[usize; id::COUNT],
+    placed: &[bool; id::COUNT],
+    i: usize,
+    at: usize,
+) -> bool {
     let b = bufs[i];
     let mut j = 0;
-    while j < i {
+    while j < id::COUNT {
+        if !placed[j] || j == i {
+            j += 1;
+            continue;
+        }
         let o = bufs[j];
         let alive = o.first <= b.last && b.first <= o.last;
         let overlap = offset[j] < at + b.bytes && at < offset[j] + o.bytes;
@@ -295,6 +361,14 @@ const fn fits(bufs: &[Buf; id::COUNT], offset: &[usize; id::COUNT], i: usize, at
 pub const fn plan(nc: usize) -> Plan {
     pack(&buffers(&TINY, nc))
 }
+
+/// The plan of the `tiny` int8 pass for `nc` vocabulary entries.
+pub const fn qplan(nc: usize) -> Plan {
+    pack(&qbuffers(&TINY, nc))
+}
+
+/// Arena bytes of the `tiny` int8 pass with a full 16-entry vocabulary.
+pub const QARENA_BYTES: usize = qplan(16).peak;
 
 /// Arena bytes of the `tiny` f32 pass with a full 16-entry vocabulary.
 pub const ARENA_BYTES: usize = plan(16).peak;

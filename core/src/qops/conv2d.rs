@@ -1,0 +1,646 @@
+//! int8 2D encoder/decoder kernels, the quantised twins of [`crate::ops::conv2d`].
+//!
+//! - [`conv2d_erp_q`]: 3x3 conv on an equirectangular map, padding circular along W and zero
+//!   along H, stride 1 or 2.
+//! - [`upsample_bilinear2x_q`]: the integer bilinear x2 upsample (`align_corners=True`) of
+//!   `docs/QUANTIZATION.md`, on `q` in the input's own quantisation.
+//! - [`conv2d_erp_up_concat_q`]: the decoder's fused conv on `[up2(deep); skip]`, the two parts
+//!   with their own zero points.
+
+pub use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp, Upsample2x};
+
+use super::requant::{rdbpot_i64, Requant};
+use super::row::{finish, mac_wrap, Stage, TILE};
+use super::{check_layer, check_zero};
+
+/// Input row read by padded row index `padded` (`s*i + kh`, one above the real row), or
+/// `None` in the zero padding.
+#[inline]
+fn tap_row(padded: usize, h: usize) -> Option<usize> {
+    let r = padded.checked_sub(1)?;
+    (r < h).then_some(r)
+}
+
+fn check(shape: &Conv2dErp, weight: &[i8]) {
+    debug_assert!(shape.stride == 1 || shape.stride == 2, "stride {}", shape.stride);
+    debug_assert!(shape.stride == 1 || (shape.h % 2 == 0 && shape.w % 2 == 0), "odd map, stride 2");
+    debug_assert!(shape.w >= 2, "circular padding needs w >= 2");
+    debug_assert_eq!(weight.len(), shape.weight_len());
+}
+
+/// int8 3x3 convolution over `cin x h x w` with padding 1, circular along W and zero along H:
+/// `acc[o, i, j] = sat(bias[o] + sum_c sum_{kh, kw}
+/// (x[c, s*i + kh - 1, (s*j + kw - 1) mod w] - zx) * w[o, c, kh, kw])` over the rows inside
+/// `0..h`, then
+/// `out = clamp(z_y + M[o] acc, lo, 127)` ([`Requant`]). The geometry is
+/// [`crate::ops::conv2d::conv2d_erp`]'s.
+///
+/// # Shapes
+/// - `input`: `cin x h x w`, zero point `zx`
+/// - `weight`: `[cout, cin, 3, 3]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+/// - `output`: `cout x h/s x w/s`
+///
+/// # Panics
+/// Debug builds assert the slice lengths, `stride` in {1, 2}, even `h` and `w` for stride 2,
+/// `w >= 2`, int8 zero points and `9 cin <=` [`super::MAX_TAPS`]; the pipeline guarantees them
+/// from the fixed preset. A release build with a too-short slice panics on an out-of-bounds
+/// index.
+pub fn conv2d_erp_q(
+    shape: Conv2dErp,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    check(&shape, weight);
+    check_layer(9 * shape.cin, shape.cout, bias, &rq, zx);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let (h, w, s) = (shape.h, shape.w, shape.stride);
+    let (oh, ow) = (shape.out_h(), shape.out_w());
+    if oh * ow == 0 {
+        return;
+    }
+    let mut tile = [0i32; TILE];
+    for (o, out_c) in output.chunks_exact_mut(oh * ow).enumerate() {
+        let st = Stage::of(&rq, bias, o);
+        let w_o = &weight[o * shape.cin * 9..][..shape.cin * 9];
+        for (i, out_row) in out_c.chunks_exact_mut(ow).enumerate() {
+            for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
+                let acc = &mut tile[..out_tile.len()];
+                acc.fill(0);
+                let j0 = (s * t * TILE) as isize;
+                for (c, wk) in w_o.chunks_exact(9).enumerate() {
+                    let x = &input[c * h * w..][..h * w];
+                    for kh in 0..3 {
+                        let Some(r) = tap_row(s * i + kh, h) else { continue };
+                        let row = &x[r * w..][..w];
+                        for kw in 0..3 {
+                            let wt = i32::from(wk[kh * 3 + kw]);
+                            mac_wrap(acc, row, zx, wt, s, j0 + kw as isize - 1);
+                        }
+                    }
+                }
+                finish(out_tile, acc, st);
+            }
+        }
+    }
+}
+
+/// One of the `2^14` fixed-point bilinear weights.
+const LAMBDA_ONE: i64 = 1 << 14;
+
+/// Source taps of output index `i` along one axis of an `n_in -> n_out` align-corners resize,
+/// in integers: `i0 = floor(i (n_in - 1) / (n_out - 1))`, `i1 = min(i0 + 1, n_in - 1)`,
+/// `lambda = round(frac * 2^14)` with `frac = (i (n_in - 1) mod (n_out - 1)) / (n_out - 1)`,
+/// rounded half up (`(2^15 rem + den) / (2 den)`).
+#[inline]
+fn source_q(i: usize, n_in: usize, n_out: usize) -> (usize, usize, i64) {
+    if n_out < 2 || n_in < 2 {
+        return (0, 0, 0);
+    }
+    let (num, den) = (i * (n_in - 1), n_out - 1);
+    let i0 = (num / den).min(n_in - 1);
+    let rem = (num - i0 * den) as i64;
+    let den = den as i64;
+    let lambda = ((rem << 15) + den) / (2 * den);
+    (i0, (i0 + 1).min(n_in - 1), lambda)
+}
+
+/// Output row `y` (of `2h`) of the integer upsample of one channel map `x` (`h x w`) into
+/// `out` (`2w`): `rdbpot(sum q * w_h * w_w, 28)` over the 2 x 2 neighbours, weights
+/// `(2^14 - lambda) or lambda` per axis, in i64.
+#[inline]
+fn upsample_row_q(x: &[i8], h: usize, w: usize, y: usize, out: &mut [i8]) {
+    let (r0, r1, lh) = source_q(y, h, 2 * h);
+    let (top, bottom) = (&x[r0 * w..][..w], &x[r1 * w..][..w]);
+    for (j, o) in out.iter_mut().enumerate() {
+        let (c0, c1, lw) = source_q(j, w, 2 * w);
+        let q = |row: &[i8], c: usize| i64::from(row[c]);
+        let t = (LAMBDA_ONE - lw) * q(top, c0) + lw * q(top, c1);
+        let b = (LAMBDA_ONE - lw) * q(bottom, c0) + lw * q(bottom, c1);
+        // The weights are non-negative and sum to 2^28: the blend stays within the inputs'
+        // range, the clamp never bites.
+        *o = rdbpot_i64((LAMBDA_ONE - lh) * t + lh * b, 28).clamp(-128, 127) as i8;
+    }
+}
+
+/// Integer bilinear x2 upsample with `align_corners=True` (`docs/QUANTIZATION.md`, "Bilinear x2
+/// upsample"), per channel, on `q` directly: the output has the input's scale and zero point.
+/// No wrap-around along W (the corners align to the map edges), as
+/// [`crate::ops::conv2d::upsample_bilinear2x`].
+///
+/// # Shapes
+/// - `input`: `c x h x w`
+/// - `output`: `c x 2h x 2w`
+///
+/// # Panics
+/// Debug builds assert the slice lengths and `h, w >= 1`; the pipeline guarantees them from the
+/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+pub fn upsample_bilinear2x_q(shape: Upsample2x, input: &[i8], output: &mut [i8]) {
+    debug_assert!(shape.h >= 1 && shape.w >= 1);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let (h, w) = (shape.h, shape.w);
+    let plane = h * w;
+    if plane == 0 {
+        return;
+    }
+    for (c, out_c) in output.chunks_exact_mut(4 * plane).enumerate() {
+        let x = &input[c * plane..][..plane];
+        for (y, out_row) in out_c.chunks_exact_mut(2 * w).enumerate() {
+            upsample_row_q(x, h, w, y, out_row);
+        }
+    }
+}
+
+// An inherent impl beside the int8 kernel that needs it (same crate, so allowed): the f32
+// kernel's scratch is three f32 rows, this one three int8 rows per deep channel.
+impl UpConcatConv2dErp {
+    /// Scratch of [`conv2d_erp_up_concat_q`], in int8 elements: three upsampled rows of every
+    /// deep channel, `3 * c_deep * w`.
+    pub const fn scratch_len_q(&self) -> usize {
+        3 * self.c_deep * self.w
+    }
+}
+
+/// int8 stride-1 3x3 ERP conv ([`conv2d_erp_q`]) on the channel concat `[up2(deep); skip]`,
+/// `up2` being [`upsample_bilinear2x_q`], without materialising the concat.
+///
+/// `deep` (zero point `z_deep`) is upsampled in its own quantisation, so the upsampled value
+/// enters the conv as `q_up - z_deep`; `skip` enters as `q - z_skip`. The weights of the two
+/// channel blocks carry the scale difference (`docs/QUANTIZATION.md`, "Concatenation"): one
+/// multiplier per output channel serves both. The result equals [`conv2d_erp_q`] on the
+/// materialised concat with per-part zero points, exactly.
+///
+/// The upsampled rows `i - 1, i, i + 1` of every deep channel are kept in `scratch` (a rolling
+/// window, slot `row mod 3`), each computed once.
+///
+/// # Shapes
+/// - `deep`: `c_deep x h/2 x w/2`; `skip`: `c_skip x h x w`
+/// - `weight`: `[cout, c_deep + c_skip, 3, 3]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+/// - `scratch`: [`UpConcatConv2dErp::scratch_len_q`] (`3 * c_deep * w`; contents on entry
+///   ignored, on exit unspecified)
+/// - `output`: `cout x h x w`
+///
+/// # Panics
+/// Debug builds assert the slice lengths, even `h`, `w` with `w >= 2`, int8 zero points and
+/// `9 (c_deep + c_skip) <=` [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed
+/// preset. A release build with a too-short slice panics on an out-of-bounds index.
+#[allow(clippy::too_many_arguments)] // two inputs with their zero points, weights, bias, output stage, scratch, output
+pub fn conv2d_erp_up_concat_q(
+    shape: UpConcatConv2dErp,
+    deep: &[i8],
+    z_deep: i32,
+    skip: &[i8],
+    z_skip: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    scratch: &mut [i8],
+    output: &mut [i8],
+) {
+    let conv = shape.conv();
+    check(&conv, weight);
+    check_layer(9 * conv.cin, shape.cout, bias, &rq, z_deep);
+    check_zero(z_skip);
+    debug_assert!(shape.h % 2 == 0 && shape.w % 2 == 0, "up2 output must have even size");
+    debug_assert_eq!(deep.len(), shape.deep_len());
+    debug_assert_eq!(skip.len(), shape.skip_len());
+    debug_assert_eq!(scratch.len(), shape.scratch_len_q());
+    debug_assert_eq!(output.len(), conv.output_len());
+    let (h, w) = (shape.h, shape.w);
+    let (dh, dw) = (h / 2, w / 2);
+    let plane = h * w;
+    if plane == 0 {
+        return;
+    }
+    let cin = conv.cin;
+    let mut tile = [0i32; TILE];
+    for i in 0..h {
+        // Rows i - 1, i, i + 1 of up2(deep) at slot (row mod 3) of each channel's three.
+        let first_new = if i == 0 { 0 } else { i + 1 };
+        for y in first_new..(i + 2).min(h) {
+            for c in 0..shape.c_deep {
+                let x = &deep[c * dh * dw..][..dh * dw];
+                upsample_row_q(x, dh, dw, y, &mut scratch[(c * 3 + y % 3) * w..][..w]);
+            }
+        }
+        for o in 0..shape.cout {
+            let st = Stage::of(&rq, bias, o);
+            let w_o = &weight[o * cin * 9..][..cin * 9];
+            let out_row = &mut output[o * plane + i * w..][..w];
+            for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
+                let acc = &mut tile[..out_tile.len()];
+                acc.fill(0);
+                let j0 = (t * TILE) as isize;
+                for (c, wk) in w_o.chunks_exact(9).enumerate() {
+                    for kh in 0..3 {
+                        let Some(r) = tap_row(i + kh, h) else { continue };
+                        let (row, z) = if c < shape.c_deep {
+                            (&scratch[(c * 3 + r % 3) * w..][..w], z_deep)
+                        } else {
+                            (&skip[((c - shape.c_deep) * h + r) * w..][..w], z_skip)
+                        };
+                        for kw in 0..3 {
+                            mac_wrap(
+                                acc,
+                                row,
+                                z,
+                                i32::from(wk[kh * 3 + kw]),
+                                1,
+                                j0 + kw as isize - 1,
+                            );
+                        }
+                    }
+                }
+                finish(out_tile, acc, st);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::activation::Act;
+    use crate::ops::conv2d::{conv2d_erp, conv2d_erp_up_concat, upsample_bilinear2x};
+    use crate::qops::requant::{Multiplier, QParams};
+    use crate::qops::testutil::*;
+
+    /// Textbook conv on an explicitly padded input of `q - z` values (circular columns, zero
+    /// rows); `zs[c]` is input channel `c`'s zero point.
+    fn conv_oracle(s: Conv2dErp, x: &[i8], zs: &[i32], wt: &[i8], case: &QCase) -> Vec<i8> {
+        let (h, w) = (s.h, s.w);
+        let (ph, pw) = (h + 2, w + 2);
+        let mut padded = vec![0i64; s.cin * ph * pw];
+        for c in 0..s.cin {
+            for r in 0..h {
+                for q in 0..pw {
+                    let col = (q as isize - 1).rem_euclid(w as isize) as usize;
+                    padded[(c * ph + r + 1) * pw + q] =
+                        i64::from(x[(c * h + r) * w + col]) - i64::from(zs[c]);
+                }
+            }
+        }
+        let (oh, ow) = (s.out_h(), s.out_w());
+        let mut out = vec![0i8; s.cout * oh * ow];
+        for o in 0..s.cout {
+            for i in 0..oh {
+                for j in 0..ow {
+                    let mut sum = 0i64;
+                    for c in 0..s.cin {
+                        for kh in 0..3 {
+                            for kw in 0..3 {
+                                let v =
+                                    padded[(c * ph + s.stride * i + kh) * pw + s.stride * j + kw];
+                                sum += i64::from(wt[((o * s.cin + c) * 3 + kh) * 3 + kw]) * v;
+                            }
+                        }
+                    }
+                    out[(o * oh + i) * ow + j] = case.out(o, sum);
+                }
+            }
+        }
+        out
+    }
+
+    /// The integer bilinear per output pixel, from the rational definition: lambda by f64
+    /// rounding of `rem * 2^14 / den`, the blend rounded by sign and magnitude.
+    fn upsample_oracle(s: Upsample2x, x: &[i8]) -> Vec<i8> {
+        let (h, w) = (s.h, s.w);
+        let (oh, ow) = (2 * h, 2 * w);
+        let axis = |i: usize, n_in: usize, n_out: usize| -> (usize, usize, i128) {
+            let (num, den) = (i * (n_in - 1), n_out - 1);
+            let i0 = num / den;
+            let frac = (num % den) as f64 / den as f64;
+            (i0, if i0 + 1 < n_in { i0 + 1 } else { i0 }, (frac * 16384.0).round() as i128)
+        };
+        let mut out = vec![0i8; s.output_len()];
+        for c in 0..s.c {
+            for y in 0..oh {
+                let (y0, y1, lh) = axis(y, h, oh);
+                for xo in 0..ow {
+                    let (x0, x1, lw) = axis(xo, w, ow);
+                    let at = |r: usize, q: usize| i128::from(x[(c * h + r) * w + q]);
+                    let mut v = 0i128;
+                    for (r, wr) in [(y0, 16384 - lh), (y1, lh)] {
+                        for (q, wq) in [(x0, 16384 - lw), (x1, lw)] {
+                            v += at(r, q) * wr * wq;
+                        }
+                    }
+                    out[(c * oh + y) * ow + xo] = ref_rdbpot(v, 28) as i8;
+                }
+            }
+        }
+        out
+    }
+
+    fn random_conv(rng: &mut Rng) -> Conv2dErp {
+        let stride = rng.range(1, 3);
+        let (h, w) = if stride == 2 {
+            (2 * rng.range(1, 6), 2 * rng.range(1, 40))
+        } else {
+            (rng.range(1, 9), rng.range(2, 80))
+        };
+        Conv2dErp { cin: rng.range(1, 6), cout: rng.range(1, 5), h, w, stride }
+    }
+
+    fn run_conv(s: Conv2dErp, x: &[i8], wt: &[i8], case: &QCase) -> Vec<i8> {
+        let mut got = vec![0x55; s.output_len()];
+        conv2d_erp_q(s, x, case.zx, wt, &case.bias, case.rq(), &mut got);
+        got
+    }
+
+    #[test]
+    fn conv2d_erp_q_matches_padded_oracle_on_random_shapes() {
+        let mut rng = Rng::new(101);
+        for n in 0..300 {
+            let s = random_conv(&mut rng);
+            let case = QCase::random(&mut rng, s.cout, 9 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let wt = rng.i8s(s.weight_len());
+            let got = run_conv(s, &x, &wt, &case);
+            let want = conv_oracle(s, &x, &vec![case.zx; s.cin], &wt, &case);
+            assert_eq!(got, want, "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn conv2d_erp_q_preset_shapes() {
+        // The encoder's stage-1 convs at full width (row tiles, wrap at both ends), channel
+        // counts cut down; the 1/16 map.
+        let mut rng = Rng::new(102);
+        for s in [
+            Conv2dErp { cin: 3, cout: 2, h: 96, w: 384, stride: 2 },
+            Conv2dErp { cin: 2, cout: 2, h: 48, w: 192, stride: 1 },
+            Conv2dErp { cin: 48, cout: 3, h: 6, w: 24, stride: 1 },
+        ] {
+            let case = QCase::random(&mut rng, s.cout, 9 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let wt = rng.i8s(s.weight_len());
+            assert_eq!(
+                run_conv(s, &x, &wt, &case),
+                conv_oracle(s, &x, &vec![case.zx; s.cin], &wt, &case),
+                "{s:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn conv2d_erp_q_known_values() {
+        // One tap reading the left neighbour (kh = 1, kw = 0) with M = 1: the map shifted right
+        // with wrap, zero point removed and the output one re-added; the tap above reads a zero
+        // row at the top (q = zx there, i.e. nothing).
+        let s = Conv2dErp { cin: 1, cout: 1, h: 2, w: 4, stride: 1 };
+        let x: [i8; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
+        let one = Multiplier::from_f64(1.0).unwrap().to_pair();
+        let rq = Requant { mult: &one, zero: -3, relu: false };
+        let mut left = [0i8; 9];
+        left[3] = 1;
+        let mut out = [0i8; 8];
+        conv2d_erp_q(s, &x, 1, &left, &[0], rq, &mut out);
+        assert_eq!(out, [0, -3, -2, -1, 4, 1, 2, 3]);
+        let mut up = [0i8; 9];
+        up[1] = 2;
+        conv2d_erp_q(s, &x, 1, &up, &[10], rq, &mut out);
+        assert_eq!(out, [7, 7, 7, 7, 7, 9, 11, 13]);
+        // Stride 2: output column 0 reads input columns w - 1, 0, 1.
+        let mut out2 = [0i8; 2];
+        conv2d_erp_q(Conv2dErp { stride: 2, ..s }, &x, 1, &left, &[0], rq, &mut out2);
+        assert_eq!(out2, [0, -2]);
+        // ReLU clamps at the output zero point.
+        let relu = Requant { relu: true, ..rq };
+        let mut centre = [0i8; 9];
+        centre[4] = -1;
+        conv2d_erp_q(s, &x, 4, &centre, &[0], relu, &mut out);
+        assert_eq!(out, [0, -1, -2, -3, -3, -3, -3, -3]);
+    }
+
+    /// Random f32 layer, quantised per the doc; the f32 kernel runs on the dequantised values.
+    #[test]
+    fn conv2d_erp_q_is_close_to_f32() {
+        let mut rng = Rng::new(103);
+        let mut informative = 0;
+        for n in 0..60 {
+            let s = random_conv(&mut rng);
+            let relu = rng.range(0, 2) == 0;
+            let (lo, hi) = (-rng.uniform(0.0, 2.0), rng.uniform(0.1, 3.0));
+            let (qx, x, px) = quantised_input(&mut rng, s.input_len(), lo, hi);
+            let w = rng.vec(s.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            let layer = QLayer::new(&w, &b, s.cout, |i| i / (9 * s.cin), px.scale, 1.0);
+            let act = if relu { Act::Relu } else { Act::Identity };
+            let mut want = vec![0.0; s.output_len()];
+            conv2d_erp(s, &x, &layer.w, Some(&layer.b), act, &mut want);
+            let (ylo, yhi) = range_of(&want);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let mut got = vec![0; s.output_len()];
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            conv2d_erp_q(s, &qx, px.zero, &layer.qw, &layer.qb, rq, &mut got);
+            informative +=
+                usize::from(assert_lsb(&got, &want, &y, 1, &std::format!("case {n}: {s:?}")));
+        }
+        assert!(informative >= 40, "{informative}");
+    }
+
+    #[test]
+    fn upsample_q_matches_oracle_and_keeps_the_range() {
+        let mut rng = Rng::new(104);
+        let mut shapes: Vec<Upsample2x> = (0..300)
+            .map(|_| Upsample2x { c: rng.range(1, 4), h: rng.range(1, 13), w: rng.range(1, 40) })
+            .collect();
+        shapes.extend([6, 12, 24, 48, 96].map(|h| Upsample2x { c: 1, h, w: 4 * h }));
+        for s in shapes {
+            let x = rng.i8s(s.input_len());
+            let mut got = vec![0; s.output_len()];
+            upsample_bilinear2x_q(s, &x, &mut got);
+            assert_eq!(got, upsample_oracle(s, &x), "{s:?}");
+        }
+        // Corners copy, a constant map stays constant, a 1x1 map broadcasts, extremes survive.
+        let s = Upsample2x { c: 1, h: 2, w: 2 };
+        let mut out = [0i8; 16];
+        upsample_bilinear2x_q(s, &[-128, 127, 127, -128], &mut out);
+        assert_eq!([out[0], out[3], out[12], out[15]], [-128, 127, 127, -128]);
+        upsample_bilinear2x_q(s, &[-128; 4], &mut out);
+        assert_eq!(out, [-128; 16]);
+        let mut one = [0i8; 4];
+        upsample_bilinear2x_q(Upsample2x { c: 1, h: 1, w: 1 }, &[-7], &mut one);
+        assert_eq!(one, [-7; 4]);
+        // 0, 30 along a row of 2 -> 4: weights 0, 1/3, 2/3, 1: 10 and 20 exactly.
+        let mut row = [0i8; 8];
+        upsample_bilinear2x_q(Upsample2x { c: 1, h: 1, w: 2 }, &[0, 30], &mut row);
+        assert_eq!(row, [0, 10, 20, 30, 0, 10, 20, 30]);
+        // lambda for the preset sizes: i = 1 of 12 from 6 is 5/11 -> round(7447.27) = 7447.
+        assert_eq!(source_q(1, 6, 12), (0, 1, 7447));
+        assert_eq!(source_q(11, 6, 12), (5, 5, 0));
+    }
+
+    #[test]
+    fn upsample_q_is_close_to_f32() {
+        let mut rng = Rng::new(105);
+        let mut informative = 0;
+        for _ in 0..100 {
+            let s = Upsample2x { c: rng.range(1, 4), h: rng.range(1, 13), w: rng.range(1, 40) };
+            let (q, x, p) = quantised_input(&mut rng, s.input_len(), -1.5, 2.0);
+            let mut want = vec![0.0; s.output_len()];
+            upsample_bilinear2x(s, &x, &mut want);
+            let mut got = vec![0; s.output_len()];
+            upsample_bilinear2x_q(s, &q, &mut got);
+            informative += usize::from(assert_lsb(&got, &want, &p, 1, &std::format!("{s:?}")));
+        }
+        assert!(informative >= 50, "{informative}");
+    }
+
+    fn random_up_concat(rng: &mut Rng) -> UpConcatConv2dErp {
+        UpConcatConv2dErp {
+            c_deep: rng.range(1, 5),
+            c_skip: rng.range(0, 5),
+            cout: rng.range(1, 5),
+            h: 2 * rng.range(1, 6),
+            w: 2 * rng.range(1, 45),
+        }
+    }
+
+    /// The fused kernel against its definition: materialise up2(deep) with the oracle, concat,
+    /// padded conv with per-part zero points.
+    #[test]
+    fn up_concat_q_equals_upsample_concat_conv() {
+        let mut rng = Rng::new(106);
+        let mut shapes: Vec<_> = (0..200).map(|_| random_up_concat(&mut rng)).collect();
+        // The decoder's three at reduced width (channel counts cut down).
+        shapes.extend([
+            UpConcatConv2dErp { c_deep: 48, c_skip: 32, cout: 2, h: 12, w: 48 },
+            UpConcatConv2dErp { c_deep: 3, c_skip: 2, cout: 2, h: 24, w: 96 },
+            UpConcatConv2dErp { c_deep: 2, c_skip: 2, cout: 2, h: 48, w: 192 },
+        ]);
+        for (n, s) in shapes.into_iter().enumerate() {
+            let conv = s.conv();
+            let case = QCase::random(&mut rng, s.cout, 9 * conv.cin);
+            let z_skip = rng.zero();
+            let deep = rng.i8s(s.deep_len());
+            let skip = rng.i8s(s.skip_len());
+            let wt = rng.i8s(conv.weight_len());
+            let mut scratch = vec![0x33; s.scratch_len_q()];
+            let mut got = vec![0x55; conv.output_len()];
+            conv2d_erp_up_concat_q(
+                s,
+                &deep,
+                case.zx,
+                &skip,
+                z_skip,
+                &wt,
+                &case.bias,
+                case.rq(),
+                &mut scratch,
+                &mut got,
+            );
+            let mut concat =
+                upsample_oracle(Upsample2x { c: s.c_deep, h: s.h / 2, w: s.w / 2 }, &deep);
+            concat.extend_from_slice(&skip);
+            let mut zs = vec![case.zx; s.c_deep];
+            zs.resize(conv.cin, z_skip);
+            assert_eq!(got, conv_oracle(conv, &concat, &zs, &wt, &case), "case {n}: {s:?}");
+        }
+    }
+
+    /// Deep and skip with different scales and zero points; the weights of each channel block
+    /// quantised so both accumulate in one unit per output channel (`u[o] / s_part`, the doc's
+    /// general concat rule; with tied ranges it is the plain per-channel rule). Two checks:
+    /// within 1 LSB of the f32 conv on the dequantised *int8-upsampled* concat (everything but
+    /// the upsample's rounding), and within the analytic bound of that rounding (half a deep
+    /// step through the deep weights) of the f32 fused kernel, with a small mean error.
+    #[test]
+    fn up_concat_q_is_close_to_f32() {
+        let mut rng = Rng::new(107);
+        let mut informative = 0;
+        let (mut err_sum, mut err_n) = (0i64, 0usize);
+        for n in 0..60 {
+            let s = random_up_concat(&mut rng);
+            let conv = s.conv();
+            let relu = rng.range(0, 2) == 0;
+            let (dlo, dhi) = (-rng.uniform(0.0, 1.0), rng.uniform(0.1, 4.0));
+            let (qd, d, pd) = quantised_input(&mut rng, s.deep_len(), dlo, dhi);
+            let (slo, shi) = (-rng.uniform(0.0, 3.0), rng.uniform(0.1, 1.0));
+            let (qs, k, ps) = quantised_input(&mut rng, s.skip_len(), slo, shi);
+            let w = rng.vec(conv.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            let part_scale =
+                |i: usize| f64::from(if i / 9 % conv.cin < s.c_deep { pd.scale } else { ps.scale });
+            // u[o] = max over the parts of s_part * max |w[o, part]| / 127.
+            let mut unit = vec![0.0f64; s.cout];
+            for (i, &v) in w.iter().enumerate() {
+                let o = i / (9 * conv.cin);
+                unit[o] = unit[o].max(part_scale(i) * f64::from(v.abs()) / 127.0);
+            }
+            let u = unit.clone();
+            let chan_scale = |i: usize| (i / (9 * conv.cin), u[i / (9 * conv.cin)] / part_scale(i));
+            let layer = QLayer::from_units_by(&w, &b, chan_scale, unit);
+            let act = if relu { Act::Relu } else { Act::Identity };
+
+            // The f32 conv on the int8 upsample, dequantised: fixes the output quantisation.
+            let up_shape = Upsample2x { c: s.c_deep, h: s.h / 2, w: s.w / 2 };
+            let mut up = vec![0i8; up_shape.output_len()];
+            upsample_bilinear2x_q(up_shape, &qd, &mut up);
+            let mut concat: Vec<f32> = up.iter().map(|&q| pd.dequantize(q)).collect();
+            concat.extend_from_slice(&k);
+            let mut near = vec![0.0; conv.output_len()];
+            conv2d_erp(conv, &concat, &layer.w, Some(&layer.b), act, &mut near);
+            let (ylo, yhi) = range_of(&near);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            let mut scratch = vec![0; s.scratch_len_q()];
+            let mut got = vec![0; conv.output_len()];
+            let (zd, zs) = (pd.zero, ps.zero);
+            conv2d_erp_up_concat_q(
+                s,
+                &qd,
+                zd,
+                &qs,
+                zs,
+                &layer.qw,
+                &layer.qb,
+                rq,
+                &mut scratch,
+                &mut got,
+            );
+            let what = std::format!("case {n}: {s:?}");
+            informative += usize::from(assert_lsb(&got, &near, &y, 1, &what));
+
+            // The f32 fused kernel on the dequantised deep map itself.
+            let mut want = vec![0.0; conv.output_len()];
+            let mut fscratch = vec![0.0; s.scratch_len()];
+            conv2d_erp_up_concat(
+                s,
+                &d,
+                &k,
+                &layer.w,
+                Some(&layer.b),
+                act,
+                &mut fscratch,
+                &mut want,
+            );
+            let plane = s.h * s.w;
+            for o in 0..s.cout {
+                let deep_w: f32 =
+                    (0..s.c_deep * 9).map(|t| layer.w[o * 9 * conv.cin + t].abs()).sum();
+                // Half a deep step per tap, plus the 2^-14 lambda error on a 255-step range.
+                let bound = (0.5 + 255.0 / 16384.0) * f64::from(deep_w * pd.scale / y.scale);
+                let tol = 1 + libm::ceil(bound) as i32;
+                let (g, wv) = (&got[o * plane..][..plane], &want[o * plane..][..plane]);
+                assert_lsb(g, wv, &y, tol, &std::format!("{what} channel {o}"));
+                for (&g, &wv) in g.iter().zip(wv) {
+                    err_sum += i64::from((i32::from(g) - i32::from(y.quantize(wv))).abs());
+                    err_n += 1;
+                }
+            }
+        }
+        assert!(informative >= 40, "{informative}");
+        let mean = err_sum as f64 / err_n as f64;
+        assert!(mean < 1.0, "mean |error| {mean} LSB");
+    }
+}

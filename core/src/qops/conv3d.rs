@@ -1,0 +1,265 @@
+//! int8 3D convolution with zero padding, the quantised twin of [`crate::ops::conv3d`] (the
+//! Bottleneck3D axis convs and 1x1s, ASPP-dw's depthwise 3x3x3, the occupancy head's dense
+//! 3x3x3, OCA's convs).
+//!
+//! Kernel sizes 1 or 3 per axis (any odd size), per-axis stride and dilation, "same" padding
+//! `dilation * (k - 1) / 2`, grouped (dense and depthwise). Padded taps are real 0 and skipped;
+//! a dilation at least the axis length leaves only the centre tap.
+
+pub use crate::ops::conv3d::Conv3d;
+
+use super::check_layer;
+use super::requant::Requant;
+use super::row::{mac_zero, tiles3, Stage, TILE};
+
+/// Input index read by output `o` and tap `k` along one axis, or `None` in the padding.
+#[inline]
+fn tap_index(
+    o: usize,
+    k: usize,
+    stride: usize,
+    dilation: usize,
+    pad: usize,
+    n: usize,
+) -> Option<usize> {
+    let i = (o * stride + k * dilation).checked_sub(pad)?;
+    (i < n).then_some(i)
+}
+
+/// int8 3D convolution with zero padding (PyTorch's `Conv3d(cin, cout, kernel, stride,
+/// padding = dilation * (kernel - 1) / 2, dilation, groups)`):
+/// `acc[o, p] = sat(bias[o] + sum_{c in group(o)} sum_{kx, ky, kz}
+/// (x[c, s*p + d*k - pad] - zx) * w[o, c, kx, ky, kz])` over the taps inside the input, then
+/// `out = clamp(z_y + M[o] acc, lo, 127)` ([`Requant`]).
+///
+/// # Shapes
+/// - `input`: `cin x X x Y x Z`, zero point `zx`
+/// - `weight`: `[cout, cin / groups, kx, ky, kz]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+/// - `output`: `cout x X' x Y' x Z'` with the sizes of [`Conv3d::out_size`]
+///
+/// # Panics
+/// Debug builds assert the slice lengths, odd kernels, nonzero strides and dilations, that
+/// `groups` divides both channel counts, int8 zero points and `(cin / groups) kx ky kz <=`
+/// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
+/// with a too-short slice panics on an out-of-bounds index.
+pub fn conv3d_q(
+    shape: Conv3d,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    debug_assert!(
+        shape.groups >= 1 && shape.cin % shape.groups == 0 && shape.cout % shape.groups == 0
+    );
+    debug_assert!(shape.kernel.iter().all(|&k| k % 2 == 1));
+    debug_assert!(shape.stride.iter().chain(&shape.dilation).all(|&v| v >= 1));
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let cin_g = shape.cin / shape.groups.max(1);
+    let cout_g = shape.cout / shape.groups.max(1);
+    let taps = shape.taps();
+    check_layer(cin_g * taps, shape.cout, bias, &rq, zx);
+
+    let [nx, ny, nz] = shape.size;
+    let out_size = shape.out_size();
+    let [kx, ky, kz] = shape.kernel;
+    let [sx, sy, sz] = shape.stride;
+    let [dx, dy, dz] = shape.dilation;
+    let (px, py, pz) = (shape.pad(0), shape.pad(1), shape.pad(2));
+    let out_vol = out_size[0] * out_size[1] * out_size[2];
+    let in_vol = nx * ny * nz;
+    if out_vol == 0 {
+        return;
+    }
+    let mut tile = [0i32; TILE];
+    for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
+        let g = o / cout_g;
+        for t in tiles3(out_size) {
+            let acc = &mut tile[..t.len()];
+            acc.fill(0);
+            for ci in 0..cin_g {
+                let x = &input[(g * cin_g + ci) * in_vol..][..in_vol];
+                let wk = &weight[(o * cin_g + ci) * taps..][..taps];
+                for tx in 0..kx {
+                    let Some(xi) = tap_index(t.i, tx, sx, dx, px, nx) else { continue };
+                    for ty in 0..ky {
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
+                            let Some(yj) = tap_index(t.j0 + jj, ty, sy, dy, py, ny) else {
+                                continue;
+                            };
+                            let in_row = &x[(xi * ny + yj) * nz..][..nz];
+                            for tz in 0..kz {
+                                let wt = i32::from(wk[(tx * ky + ty) * kz + tz]);
+                                let first = (sz * t.k0 + tz * dz) as isize - pz as isize;
+                                mac_zero(acc_row, in_row, zx, wt, sz, first);
+                            }
+                        }
+                    }
+                }
+            }
+            t.finish(out_c, out_size, acc, Stage::of(&rq, bias, o));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::activation::Act;
+    use crate::ops::conv3d::conv3d;
+    use crate::qops::requant::{Multiplier, QParams};
+    use crate::qops::testutil::*;
+
+    /// Textbook grouped conv on an explicitly zero-padded volume of `q - zx` values.
+    fn oracle(s: Conv3d, x: &[i8], w: &[i8], case: &QCase) -> Vec<i8> {
+        let pad = [s.pad(0), s.pad(1), s.pad(2)];
+        let pn: [usize; 3] = core::array::from_fn(|a| s.size[a] + 2 * pad[a]);
+        let mut padded = vec![0i64; s.cin * pn[0] * pn[1] * pn[2]];
+        let [nx, ny, nz] = s.size;
+        for c in 0..s.cin {
+            for i in 0..nx {
+                for j in 0..ny {
+                    for k in 0..nz {
+                        let dst =
+                            ((c * pn[0] + i + pad[0]) * pn[1] + j + pad[1]) * pn[2] + k + pad[2];
+                        padded[dst] =
+                            i64::from(x[((c * nx + i) * ny + j) * nz + k]) - i64::from(case.zx);
+                    }
+                }
+            }
+        }
+        let o_size = s.out_size();
+        let (cin_g, cout_g) = (s.cin / s.groups, s.cout / s.groups);
+        let mut out = vec![0i8; s.output_len()];
+        for o in 0..s.cout {
+            for i in 0..o_size[0] {
+                for j in 0..o_size[1] {
+                    for k in 0..o_size[2] {
+                        let mut sum = 0i64;
+                        for ci in 0..cin_g {
+                            let c = (o / cout_g) * cin_g + ci;
+                            for tx in 0..s.kernel[0] {
+                                for ty in 0..s.kernel[1] {
+                                    for tz in 0..s.kernel[2] {
+                                        let qx = i * s.stride[0] + tx * s.dilation[0];
+                                        let qy = j * s.stride[1] + ty * s.dilation[1];
+                                        let qz = k * s.stride[2] + tz * s.dilation[2];
+                                        let v =
+                                            padded[((c * pn[0] + qx) * pn[1] + qy) * pn[2] + qz];
+                                        let widx = (((o * cin_g + ci) * s.kernel[0] + tx)
+                                            * s.kernel[1]
+                                            + ty)
+                                            * s.kernel[2]
+                                            + tz;
+                                        sum += i64::from(w[widx]) * v;
+                                    }
+                                }
+                            }
+                        }
+                        out[((o * o_size[0] + i) * o_size[1] + j) * o_size[2] + k] =
+                            case.out(o, sum);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn random_shape(rng: &mut Rng) -> Conv3d {
+        let depthwise = rng.range(0, 3) == 0;
+        let cin = rng.range(1, 5);
+        let (cout, groups) = if depthwise { (cin, cin) } else { (rng.range(1, 5), 1) };
+        Conv3d {
+            cin,
+            cout,
+            groups,
+            size: [rng.range(1, 7), rng.range(1, 7), rng.range(1, 9)],
+            kernel: core::array::from_fn(|_| rng.pick(&[1, 3])),
+            stride: core::array::from_fn(|_| rng.range(1, 3)),
+            dilation: core::array::from_fn(|_| rng.range(1, 5)),
+        }
+    }
+
+    fn preset_shapes() -> [Conv3d; 8] {
+        let l1 = [32, 32, 4];
+        [
+            Conv3d { dilation: [1, 1, 2], ..Conv3d::dense(4, 4, l1, [1, 1, 3]) },
+            Conv3d { stride: [1, 1, 2], ..Conv3d::dense(4, 4, l1, [1, 1, 3]) },
+            Conv3d { stride: [1, 2, 1], ..Conv3d::dense(4, 4, [32, 32, 2], [1, 3, 1]) },
+            Conv3d { stride: [2, 1, 1], ..Conv3d::dense(4, 4, [32, 16, 2], [3, 1, 1]) },
+            Conv3d { groups: 3, dilation: [3; 3], ..Conv3d::dense(3, 3, l1, [3, 3, 3]) },
+            Conv3d { dilation: [5, 5, 5], ..Conv3d::dense(2, 2, [8, 8, 1], [3, 3, 3]) },
+            Conv3d::dense(16, 2, [8, 8, 4], [3, 3, 3]),
+            // A row longer than a tile: Z cut into chunks.
+            Conv3d { groups: 2, ..Conv3d::dense(2, 2, [2, 3, 150], [3, 3, 3]) },
+        ]
+    }
+
+    #[test]
+    fn matches_padded_oracle_on_random_and_preset_shapes() {
+        let mut rng = Rng::new(401);
+        let mut shapes: Vec<_> = (0..400).map(|_| random_shape(&mut rng)).collect();
+        shapes.extend(preset_shapes());
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, s.taps() * s.cin / s.groups);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut got = vec![0x55; s.output_len()];
+            conv3d_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
+            assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+        }
+        assert_eq!(preset_shapes()[1].out_size(), [32, 32, 2]);
+    }
+
+    #[test]
+    fn known_values() {
+        // 1 x 3 x 1 x 1 input [1, 2, 3] - zx (zx = 1: [0, 1, 2]), kernel (3, 1, 1) = [1, 10, 100],
+        // M = 1/2: zero padding on x, a padded tap adds nothing (not -zx).
+        let s = Conv3d::dense(1, 1, [3, 1, 1], [3, 1, 1]);
+        let half = Multiplier::from_f64(0.5).unwrap().to_pair();
+        let rq = Requant { mult: &half, zero: 0, relu: false };
+        let mut out = [0i8; 3];
+        conv3d_q(s, &[1, 2, 3], 1, &[1, 10, 100], &[1], rq, &mut out);
+        // acc = 1 + [0*10 + 1*100, 0*1 + 1*10 + 2*100, 1*1 + 2*10] = [101, 211, 22] -> / 2
+        assert_eq!(out, [51, 106, 11]);
+        // Depthwise: channel 1 must not see channel 0.
+        let s = Conv3d { groups: 2, ..Conv3d::dense(2, 2, [1, 1, 1], [1, 1, 1]) };
+        let one = [Multiplier::from_f64(1.0).unwrap().to_pair(); 2].concat();
+        let rq = Requant { mult: &one, zero: 0, relu: false };
+        conv3d_q(s, &[1, 2], 0, &[3, 4], &[0, 0], rq, &mut out[..2]);
+        assert_eq!(out[..2], [3, 8]);
+    }
+
+    #[test]
+    fn is_close_to_f32() {
+        let mut rng = Rng::new(402);
+        let mut informative = 0;
+        let mut shapes: Vec<_> = (0..100).map(|_| random_shape(&mut rng)).collect();
+        shapes.extend(preset_shapes());
+        let count = shapes.len();
+        for (n, s) in shapes.into_iter().enumerate() {
+            let relu = rng.range(0, 2) == 0;
+            let (qx, x, px) = quantised_input(&mut rng, s.input_len(), -1.0, 1.5);
+            let w = rng.vec(s.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            let per_out = s.weight_len() / s.cout;
+            let layer = QLayer::new(&w, &b, s.cout, |i| i / per_out, px.scale, 1.0);
+            let act = if relu { Act::Relu } else { Act::Identity };
+            let mut want = vec![0.0; s.output_len()];
+            conv3d(s, &x, &layer.w, Some(&layer.b), act, &mut want);
+            let (ylo, yhi) = range_of(&want);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            let mut got = vec![0; s.output_len()];
+            conv3d_q(s, &qx, px.zero, &layer.qw, &layer.qb, rq, &mut got);
+            informative +=
+                usize::from(assert_lsb(&got, &want, &y, 1, &std::format!("case {n}: {s:?}")));
+        }
+        assert!(2 * informative >= count, "{informative}");
+    }
+}

@@ -1,0 +1,227 @@
+//! int8 transposed 3D convolution doubling every axis (k 3, s 2, p 1, op 1), the quantised twin
+//! of [`crate::ops::conv_transpose3d`] (the cube UNet's Up and the occupancy head's upsample).
+//!
+//! Along each axis input `i` and tap `k` land on output `2i - 1 + k`. Computed in gather form
+//! over x and y (output `t` reads input `(t + 1 - k) / 2` when that is a whole index inside the
+//! input: one tap for even `t`, two for odd) and scattered along z within a row, so the i32
+//! accumulators stay in one stack tile.
+
+pub use crate::ops::conv_transpose3d::ConvTranspose3dX2;
+
+use super::check_layer;
+use super::requant::Requant;
+use super::row::{tiles3, Stage, TILE};
+
+/// Input index `i` whose tap `k` lands on output `t = 2i - 1 + k`, or `None`.
+#[inline]
+fn source(t: usize, k: usize, n: usize) -> Option<usize> {
+    let twice = (t + 1).checked_sub(k)?;
+    let i = twice / 2;
+    (twice % 2 == 0 && i < n).then_some(i)
+}
+
+/// int8 transposed 3D convolution doubling every axis (kernel 3, stride 2, padding 1, output
+/// padding 1): `acc[o, t] = sat(bias[o] + sum_c sum_{k : t = 2i - 1 + k} (x[c, i] - zx) *
+/// w[c, o, k])` per axis, then `out = clamp(z_y + M[o] acc, lo, 127)` ([`Requant`]; the weight
+/// scales are per output channel, dim 1 of the weight).
+///
+/// # Shapes
+/// - `input`: `cin x X x Y x Z`, zero point `zx`
+/// - `weight`: `[cin, cout, 3, 3, 3]` (PyTorch's ConvTranspose layout); `bias`: `cout`;
+///   `rq.mult`: `cout` pairs
+/// - `output`: `cout x 2X x 2Y x 2Z`
+///
+/// # Panics
+/// Debug builds assert the slice lengths, int8 zero points and `27 cin <=`
+/// [`super::MAX_TAPS`] (at most `8 cin` taps land on one output); the pipeline guarantees them
+/// from the fixed preset. A release build with a too-short slice panics on an out-of-bounds
+/// index.
+pub fn conv_transpose3d_x2_q(
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    check_layer(27 * shape.cin, shape.cout, bias, &rq, zx);
+    let [nx, ny, nz] = shape.size;
+    let out_size = shape.out_size();
+    let in_vol = nx * ny * nz;
+    let out_vol = 8 * in_vol;
+    if out_vol == 0 {
+        return;
+    }
+    let mut tile = [0i32; TILE];
+    for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
+        for t in tiles3(out_size) {
+            let acc = &mut tile[..t.len()];
+            acc.fill(0);
+            let k_end = t.k0 + t.kn;
+            for c in 0..shape.cin {
+                let x = &input[c * in_vol..][..in_vol];
+                let wk = &weight[(c * shape.cout + o) * 27..][..27];
+                for kx in 0..3 {
+                    let Some(i) = source(t.i, kx, nx) else { continue };
+                    for ky in 0..3 {
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
+                            let Some(j) = source(t.j0 + jj, ky, ny) else { continue };
+                            let in_row = &x[(i * ny + j) * nz..][..nz];
+                            for kz in 0..3 {
+                                // First output of the chunk with the parity tap kz lands on.
+                                let k_first = t.k0 + (t.k0 + kz + 1) % 2;
+                                if k_first >= k_end {
+                                    continue;
+                                }
+                                let iz = (k_first + 1 - kz) / 2;
+                                if iz >= nz {
+                                    continue;
+                                }
+                                let wt = i32::from(wk[(kx * 3 + ky) * 3 + kz]);
+                                let outs = acc_row[k_first - t.k0..].iter_mut().step_by(2);
+                                for (a, &v) in outs.zip(&in_row[iz..]) {
+                                    *a += wt * (i32::from(v) - zx);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            t.finish(out_c, out_size, acc, Stage::of(&rq, bias, o));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::activation::Act;
+    use crate::ops::conv_transpose3d::conv_transpose3d_x2;
+    use crate::qops::requant::{Multiplier, QParams};
+    use crate::qops::testutil::*;
+
+    /// The scatter definition on the full output `2n + 1` per axis, then PyTorch's crop (drop
+    /// the first, keep `2n`).
+    fn oracle(s: ConvTranspose3dX2, x: &[i8], w: &[i8], case: &QCase) -> Vec<i8> {
+        let [nx, ny, nz] = s.size;
+        let full = [2 * nx + 1, 2 * ny + 1, 2 * nz + 1];
+        let mut acc = vec![0i64; s.cout * full[0] * full[1] * full[2]];
+        for c in 0..s.cin {
+            for o in 0..s.cout {
+                for i in 0..nx {
+                    for j in 0..ny {
+                        for k in 0..nz {
+                            let v =
+                                i64::from(x[((c * nx + i) * ny + j) * nz + k]) - i64::from(case.zx);
+                            for kx in 0..3 {
+                                for ky in 0..3 {
+                                    for kz in 0..3 {
+                                        let (u, t, q) = (2 * i + kx, 2 * j + ky, 2 * k + kz);
+                                        let wt = w[(((c * s.cout + o) * 3 + kx) * 3 + ky) * 3 + kz];
+                                        acc[((o * full[0] + u) * full[1] + t) * full[2] + q] +=
+                                            v * i64::from(wt);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let m = s.out_size();
+        let mut out = vec![0i8; s.output_len()];
+        for o in 0..s.cout {
+            for i in 0..m[0] {
+                for j in 0..m[1] {
+                    for k in 0..m[2] {
+                        let a = acc[((o * full[0] + i + 1) * full[1] + j + 1) * full[2] + k + 1];
+                        out[((o * m[0] + i) * m[1] + j) * m[2] + k] = case.out(o, a);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn random_shape(rng: &mut Rng) -> ConvTranspose3dX2 {
+        ConvTranspose3dX2 {
+            cin: rng.range(1, 5),
+            cout: rng.range(1, 5),
+            size: [rng.range(1, 6), rng.range(1, 6), rng.range(1, 40)],
+        }
+    }
+
+    #[test]
+    fn matches_scatter_oracle_on_random_and_preset_shapes() {
+        let mut rng = Rng::new(501);
+        let mut shapes: Vec<_> = (0..300).map(|_| random_shape(&mut rng)).collect();
+        // The UNet's Ups (l3 -> l2, l2 -> l1) and the head's 32x32x4 -> 64x64x8, narrowed.
+        shapes.extend([
+            ConvTranspose3dX2 { cin: 4, cout: 2, size: [8, 8, 1] },
+            ConvTranspose3dX2 { cin: 2, cout: 2, size: [16, 16, 2] },
+            ConvTranspose3dX2 { cin: 16, cout: 1, size: [32, 32, 4] },
+        ]);
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, 8 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut got = vec![0x55; s.output_len()];
+            conv_transpose3d_x2_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
+            assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn known_values_1d() {
+        // Input [1, 10] - zx (zx = 0) along x, kernel [1, 2, 4] at (ky, kz) = (1, 1), M = 1:
+        // x-line [2, 14, 20, 40] at (y, z) = (0, 0), everything else the zero point.
+        let s = ConvTranspose3dX2 { cin: 1, cout: 1, size: [2, 1, 1] };
+        let mut w = [0i8; 27];
+        for (kx, v) in [1, 2, 4].into_iter().enumerate() {
+            w[(kx * 3 + 1) * 3 + 1] = v;
+        }
+        let one = Multiplier::from_f64(1.0).unwrap().to_pair();
+        let rq = Requant { mult: &one, zero: -5, relu: false };
+        let mut out = [0i8; 16];
+        conv_transpose3d_x2_q(s, &[1, 10], 0, &w, &[0], rq, &mut out);
+        let line: Vec<i8> = (0..4).map(|t| out[t * 4]).collect();
+        assert_eq!(line, [-3, 9, 15, 35]);
+        assert!(out.iter().enumerate().all(|(i, &v)| i % 4 == 0 || v == -5));
+        assert_eq!(
+            [source(0, 0, 2), source(0, 1, 2), source(1, 0, 2), source(3, 2, 2)],
+            [None, Some(0), Some(1), Some(1)]
+        );
+        assert_eq!(source(3, 0, 2), None); // would be input 2
+    }
+
+    #[test]
+    fn is_close_to_f32() {
+        let mut rng = Rng::new(502);
+        let mut informative = 0;
+        for n in 0..100 {
+            let s = random_shape(&mut rng);
+            let relu = rng.range(0, 2) == 0;
+            let (qx, x, px) = quantised_input(&mut rng, s.input_len(), -1.0, 1.5);
+            let w = rng.vec(s.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            // Output channels on dim 1 of [cin, cout, 27].
+            let layer = QLayer::new(&w, &b, s.cout, |i| i / 27 % s.cout, px.scale, 1.0);
+            let act = if relu { Act::Relu } else { Act::Identity };
+            let mut want = vec![0.0; s.output_len()];
+            conv_transpose3d_x2(s, &x, &layer.w, Some(&layer.b), act, &mut want);
+            let (ylo, yhi) = range_of(&want);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            let mut got = vec![0; s.output_len()];
+            conv_transpose3d_x2_q(s, &qx, px.zero, &layer.qw, &layer.qb, rq, &mut got);
+            informative +=
+                usize::from(assert_lsb(&got, &want, &y, 1, &std::format!("case {n}: {s:?}")));
+        }
+        assert!(informative >= 50, "{informative}");
+    }
+}

@@ -1,0 +1,239 @@
+//! int8 1x1 convolutions and linear layers, the quantised twins of [`crate::ops::pointwise`].
+//!
+//! [`pointwise_q`] works on a channel-first `Cin x N` tensor and requantises;
+//! [`linear_q`] and [`linear_requant_q`] on one contiguous feature vector, the first returning
+//! the raw i32 accumulators for the f32 islands (`docs/QUANTIZATION.md`: the SSM's `x_proj`
+//! accumulators are dequantised to f32, `real = acc * s_x s_w[o]`).
+
+pub use crate::ops::pointwise::Pointwise;
+
+use super::requant::Requant;
+use super::row::{finish, Stage, TILE};
+use super::{check_layer, check_zero, MAX_TAPS};
+
+/// int8 1x1 convolution of a channel-first tensor:
+/// `acc[o, j] = sat(bias[o] + sum_c (x[c, j] - zx) * w[o, c])`,
+/// `out = clamp(z_y + M[o] acc, lo, 127)` ([`Requant`]).
+///
+/// # Shapes
+/// - `input`: `cin x n`, zero point `zx`
+/// - `weight`: `[cout, cin]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+/// - `output`: `cout x n`
+///
+/// A layer whose output rows go to tensors of different quantisations (the SSM's `in_proj`,
+/// `[a; z]`) is two calls on row ranges of `weight`, `bias` and `rq.mult`.
+///
+/// # Panics
+/// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
+/// pipeline guarantees them from the fixed preset. A release build with a too-short slice
+/// panics on an out-of-bounds index.
+pub fn pointwise_q(
+    shape: Pointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    check_layer(shape.cin, shape.cout, bias, &rq, zx);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    let (n, cin) = (shape.n, shape.cin);
+    if n == 0 {
+        return;
+    }
+    let mut tile = [0i32; TILE];
+    for (o, out_row) in output.chunks_exact_mut(n).enumerate() {
+        let w_row = &weight[o * cin..][..cin];
+        for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
+            let acc = &mut tile[..out_tile.len()];
+            acc.fill(0);
+            let j0 = t * TILE;
+            for (c, &wt) in w_row.iter().enumerate() {
+                let x = &input[c * n + j0..][..acc.len()];
+                let wt = i32::from(wt);
+                for (a, &v) in acc.iter_mut().zip(x) {
+                    *a += wt * (i32::from(v) - zx);
+                }
+            }
+            finish(out_tile, acc, Stage::of(&rq, bias, o));
+        }
+    }
+}
+
+/// The accumulators of an int8 linear layer on one vector, for an f32 island:
+/// `acc[o] = sat(bias[o] + sum_c (x[c] - zx) * w[o, c])` (the real value is
+/// `acc[o] * s_x s_w[o]`).
+///
+/// # Shapes
+/// - `input`: `cin`; `acc`: `cout`, with `cin = input.len()`, `cout = acc.len()`
+/// - `weight`: `[cout, cin]`; `bias`: `cout` (zeros for a bias-free layer)
+///
+/// # Panics
+/// Debug builds assert the slice lengths, an int8 zero point and `cin <=` [`MAX_TAPS`]; the
+/// pipeline guarantees them from the fixed preset. A release build with a too-short weight or
+/// bias slice panics on an out-of-bounds index.
+pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i32]) {
+    let cin = input.len();
+    debug_assert!(cin <= MAX_TAPS);
+    debug_assert_eq!(weight.len(), cin * acc.len());
+    debug_assert_eq!(bias.len(), acc.len());
+    check_zero(zx);
+    for (o, a) in acc.iter_mut().enumerate() {
+        let mut sum = 0i32;
+        for (&wt, &x) in weight[o * cin..][..cin].iter().zip(input) {
+            sum += i32::from(wt) * (i32::from(x) - zx);
+        }
+        *a = bias[o].saturating_add(sum);
+    }
+}
+
+/// int8 linear layer on one vector, requantised: [`linear_q`]'s accumulators through
+/// [`Requant`], `out[o] = clamp(z_y + M[o] acc[o], lo, 127)`.
+///
+/// # Shapes
+/// - `input`: `cin`; `output`: `cout`, with `cin = input.len()`, `cout = output.len()`
+/// - `weight`: `[cout, cin]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+///
+/// # Panics
+/// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
+/// pipeline guarantees them from the fixed preset. A release build with a too-short slice
+/// panics on an out-of-bounds index.
+pub fn linear_requant_q(
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let cin = input.len();
+    check_layer(cin, output.len(), bias, &rq, zx);
+    debug_assert_eq!(weight.len(), cin * output.len());
+    for (o, y) in output.iter_mut().enumerate() {
+        let mut sum = 0i32;
+        for (&wt, &x) in weight[o * cin..][..cin].iter().zip(input) {
+            sum += i32::from(wt) * (i32::from(x) - zx);
+        }
+        *y = rq.output(o, bias[o].saturating_add(sum));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::activation::Act;
+    use crate::ops::pointwise::{linear, pointwise};
+    use crate::qops::requant::QParams;
+    use crate::qops::testutil::*;
+
+    fn sums(s: Pointwise, x: &[i8], zx: i32, w: &[i8]) -> Vec<i64> {
+        let mut out = vec![0i64; s.output_len()];
+        for o in 0..s.cout {
+            for j in 0..s.n {
+                for c in 0..s.cin {
+                    let v = i64::from(x[c * s.n + j]) - i64::from(zx);
+                    out[o * s.n + j] += i64::from(w[o * s.cin + c]) * v;
+                }
+            }
+        }
+        out
+    }
+
+    fn random_shape(rng: &mut Rng) -> Pointwise {
+        Pointwise { cin: rng.range(1, 40), cout: rng.range(1, 12), n: rng.range(1, 200) }
+    }
+
+    #[test]
+    fn pointwise_and_linear_match_oracle_on_random_shapes() {
+        let mut rng = Rng::new(201);
+        let mut shapes: Vec<_> = (0..300).map(|_| random_shape(&mut rng)).collect();
+        // The Z collapse (128 -> 16) and a distiller row block (32 -> 512) on the cube.
+        shapes.push(Pointwise { cin: 128, cout: 3, n: 32 * 90 });
+        shapes.push(Pointwise { cin: 32, cout: 40, n: 4096 });
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, s.cin);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut got = vec![0x55; s.output_len()];
+            pointwise_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
+            let sum = sums(s, &x, case.zx, &w);
+            let want: Vec<i8> = (0..s.output_len()).map(|i| case.out(i / s.n, sum[i])).collect();
+            assert_eq!(got, want, "case {n}: {s:?}");
+
+            // linear on the features of position j is column j.
+            let j = rng.range(0, s.n);
+            let col: Vec<i8> = (0..s.cin).map(|c| x[c * s.n + j]).collect();
+            let mut y = vec![0x55; s.cout];
+            linear_requant_q(&col, case.zx, &w, &case.bias, case.rq(), &mut y);
+            let want_col: Vec<i8> = (0..s.cout).map(|o| want[o * s.n + j]).collect();
+            assert_eq!(y, want_col, "case {n}: linear");
+            let mut acc = vec![0x5555; s.cout];
+            linear_q(&col, case.zx, &w, &case.bias, &mut acc);
+            for (o, &a) in acc.iter().enumerate() {
+                let exact = i64::from(case.bias[o]) + sum[o * s.n + j];
+                assert_eq!(i64::from(a), exact.clamp(i32::MIN.into(), i32::MAX.into()));
+            }
+        }
+    }
+
+    #[test]
+    fn known_values() {
+        // [[1, 2], [-3, 4]] @ ([x0; x1] - 1) + [5, 0], M = 1, z_y = 0.
+        let s = Pointwise { cin: 2, cout: 2, n: 2 };
+        let x = [2, 0, 3, 1]; // x0 - 1 = [1, -1], x1 - 1 = [2, 0]
+        let one = [1 << 30, 1, 1 << 30, 1];
+        let rq = Requant { mult: &one, zero: 0, relu: false };
+        let mut out = [0i8; 4];
+        pointwise_q(s, &x, 1, &[1, 2, -3, 4], &[5, 0], rq, &mut out);
+        assert_eq!(out, [10, 4, 5, 3]);
+        pointwise_q(s, &x, 1, &[1, 2, -3, 4], &[-8, 0], Requant { relu: true, ..rq }, &mut out);
+        assert_eq!(out, [0, 0, 5, 3]);
+        let mut acc = [0i32; 2];
+        linear_q(&[2, 3], 1, &[1, 2, -3, 4], &[i32::MAX, 0], &mut acc);
+        assert_eq!(acc, [i32::MAX, 5]);
+    }
+
+    #[test]
+    fn pointwise_and_linear_are_close_to_f32() {
+        let mut rng = Rng::new(202);
+        let mut informative = 0;
+        for n in 0..80 {
+            let s = random_shape(&mut rng);
+            let relu = rng.range(0, 2) == 0;
+            let (lo, hi) = (-rng.uniform(0.0, 2.0), rng.uniform(0.1, 3.0));
+            let (qx, x, px) = quantised_input(&mut rng, s.input_len(), lo, hi);
+            let w = rng.vec(s.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            let layer = QLayer::new(&w, &b, s.cout, |i| i / s.cin, px.scale, 1.0);
+            let act = if relu { Act::Relu } else { Act::Identity };
+            let mut want = vec![0.0; s.output_len()];
+            pointwise(s, &x, &layer.w, Some(&layer.b), act, &mut want);
+            let (ylo, yhi) = range_of(&want);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            let mut got = vec![0; s.output_len()];
+            pointwise_q(s, &qx, px.zero, &layer.qw, &layer.qb, rq, &mut got);
+            let what = std::format!("case {n}: {s:?}");
+            informative += usize::from(assert_lsb(&got, &want, &y, 1, &what));
+
+            // The island's view: dequantised accumulators against the f32 linear.
+            let j = rng.range(0, s.n);
+            let col: Vec<i8> = (0..s.cin).map(|c| qx[c * s.n + j]).collect();
+            let colf: Vec<f32> = (0..s.cin).map(|c| x[c * s.n + j]).collect();
+            let mut acc = vec![0; s.cout];
+            linear_q(&col, px.zero, &layer.qw, &layer.qb, &mut acc);
+            let mut lin = vec![0.0; s.cout];
+            linear(&colf, &layer.w, Some(&layer.b), Act::Identity, &mut lin);
+            for o in 0..s.cout {
+                let real = (f64::from(acc[o]) * layer.unit[o]) as f32;
+                let tol = 1e-5 * (1.0 + lin[o].abs()) + 1e-6 * s.cin as f32;
+                assert!((real - lin[o]).abs() <= tol, "{what}: {real} vs {}", lin[o]);
+            }
+        }
+        assert!(informative >= 50, "{informative}");
+    }
+}

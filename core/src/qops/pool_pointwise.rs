@@ -1,0 +1,191 @@
+//! int8 Down-block shortcuts `1x1(AvgPool(...)(x))`, the quantised twin of
+//! [`crate::ops::pool_pointwise`]: a 2-tap (8-tap) stride-2 conv with the 1x1's int8 weight on
+//! every tap and no averaging rule (`docs/QUANTIZATION.md`, "Conv / linear"): the 1/2 (1/8)
+//! lives in the multiplier, `M[o] = s_x s_w[o] / (taps s_y)`, and the accumulator's unit is
+//! `s_x s_w[o] / taps`, which the bias is quantised in: `q_b = round(taps b / (s_x s_w[o]))`.
+//!
+//! Pooled axes shrink to `floor(n / 2)` (an odd last element is dropped).
+
+pub use crate::ops::pool_pointwise::{PoolAxes, PoolPointwise};
+
+use super::check_layer;
+use super::requant::Requant;
+use super::row::{mac_zero, tiles3, Stage, TILE};
+
+/// `Conv1x1(AvgPool(x))` in int8 as one strided tap conv:
+/// `acc[o, p] = sat(bias[o] + sum_c sum_{t in window(p)} (x[c, t] - zx) * w[o, c])`, then
+/// `out = clamp(z_y + M[o] acc, lo, 127)` with `M[o]` carrying the `1 / taps`
+/// ([`Requant`]).
+///
+/// # Shapes
+/// - `input`: `cin x X x Y x Z`, zero point `zx`
+/// - `weight`: `[cout, cin]` (the 1x1 conv's); `bias`: `cout`, in units of
+///   `s_x s_w[o] / taps`; `rq.mult`: `cout` pairs
+/// - `output`: `cout x X' x Y' x Z'` with the sizes of [`PoolPointwise::out_size`]
+///
+/// # Panics
+/// Debug builds assert the slice lengths, int8 zero points and `cin taps <=`
+/// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
+/// with a too-short slice panics on an out-of-bounds index.
+pub fn pool_pointwise_q(
+    shape: PoolPointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    check_layer(shape.cin * shape.taps(), shape.cout, bias, &rq, zx);
+    let [nx, ny, nz] = shape.size;
+    let [fx, fy, fz] = shape.axes.factors();
+    let out_size = shape.out_size();
+    let in_vol = nx * ny * nz;
+    let out_vol = out_size[0] * out_size[1] * out_size[2];
+    if out_vol == 0 {
+        return;
+    }
+    let mut tile = [0i32; TILE];
+    for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
+        for t in tiles3(out_size) {
+            let acc = &mut tile[..t.len()];
+            acc.fill(0);
+            for c in 0..shape.cin {
+                let x = &input[c * in_vol..][..in_vol];
+                let wt = i32::from(weight[o * shape.cin + c]);
+                for tx in 0..fx {
+                    let xi = fx * t.i + tx;
+                    for ty in 0..fy {
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
+                            let yj = fy * (t.j0 + jj) + ty;
+                            let in_row = &x[(xi * ny + yj) * nz..][..nz];
+                            for tz in 0..fz {
+                                mac_zero(acc_row, in_row, zx, wt, fz, (fz * t.k0 + tz) as isize);
+                            }
+                        }
+                    }
+                }
+            }
+            t.finish(out_c, out_size, acc, Stage::of(&rq, bias, o));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::activation::Act;
+    use crate::ops::pool_pointwise::pool_pointwise;
+    use crate::qops::requant::{Multiplier, QParams};
+    use crate::qops::testutil::*;
+
+    /// The literal definition: the integer window sums of `q - zx` (AvgPool without the
+    /// division), then the 1x1.
+    fn oracle(s: PoolPointwise, x: &[i8], w: &[i8], case: &QCase) -> Vec<i8> {
+        let [nx, ny, nz] = s.size;
+        let f = s.axes.factors();
+        let [ox, oy, oz] = s.out_size();
+        let n = ox * oy * oz;
+        let mut pooled = vec![0i64; s.cin * n];
+        for c in 0..s.cin {
+            for i in 0..ox {
+                for j in 0..oy {
+                    for k in 0..oz {
+                        for a in 0..f[0] {
+                            for b in 0..f[1] {
+                                for d in 0..f[2] {
+                                    let (xi, yj, zk) = (f[0] * i + a, f[1] * j + b, f[2] * k + d);
+                                    let v = x[((c * nx + xi) * ny + yj) * nz + zk];
+                                    pooled[c * n + (i * oy + j) * oz + k] +=
+                                        i64::from(v) - i64::from(case.zx);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let mut out = vec![0i8; s.output_len()];
+        for o in 0..s.cout {
+            for p in 0..n {
+                let sum = (0..s.cin).map(|c| i64::from(w[o * s.cin + c]) * pooled[c * n + p]).sum();
+                out[o * n + p] = case.out(o, sum);
+            }
+        }
+        out
+    }
+
+    const ALL: [PoolAxes; 4] = [PoolAxes::X, PoolAxes::Y, PoolAxes::Z, PoolAxes::Xyz];
+
+    fn random_shape(rng: &mut Rng) -> PoolPointwise {
+        PoolPointwise {
+            cin: rng.range(1, 6),
+            cout: rng.range(1, 6),
+            size: [rng.range(1, 8), rng.range(1, 8), rng.range(1, 150)],
+            axes: rng.pick(&ALL),
+        }
+    }
+
+    #[test]
+    fn matches_oracle_on_random_and_preset_shapes() {
+        let mut rng = Rng::new(601);
+        let mut shapes: Vec<_> = (0..400).map(|_| random_shape(&mut rng)).collect();
+        shapes.extend([
+            PoolPointwise { cin: 16, cout: 4, size: [32, 32, 4], axes: PoolAxes::Xyz },
+            PoolPointwise { cin: 4, cout: 4, size: [32, 32, 2], axes: PoolAxes::Y },
+            PoolPointwise { cin: 4, cout: 4, size: [32, 16, 2], axes: PoolAxes::X },
+        ]);
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, s.cin * s.taps());
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut got = vec![0x55; s.output_len()];
+            pool_pointwise_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
+            assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn known_values() {
+        // z = [1, 3, 5] (zx = 1: [0, 2, 4]) pooled along z -> window [0, 2] (5 dropped), w = 3,
+        // M = 1/2 (1 / taps): 3 * (0 + 2) / 2 = 3, plus a bias of 2 in units of s_x s_w / 2: 4.
+        let s = PoolPointwise { cin: 1, cout: 1, size: [1, 1, 3], axes: PoolAxes::Z };
+        let half = Multiplier::from_f64(0.5).unwrap().to_pair();
+        let rq = Requant { mult: &half, zero: 0, relu: false };
+        let mut out = [0i8];
+        pool_pointwise_q(s, &[1, 3, 5], 1, &[3], &[2], rq, &mut out);
+        assert_eq!(out, [4]);
+    }
+
+    /// The float layer `1x1(AvgPool(x))` quantised with the multiplier carrying `1 / taps` and
+    /// the bias in the accumulator's unit `s_x s_w / taps`: within 1 LSB of the f32 kernel.
+    #[test]
+    fn is_close_to_f32() {
+        let mut rng = Rng::new(602);
+        let mut informative = 0;
+        for n in 0..120 {
+            let s = random_shape(&mut rng);
+            let relu = rng.range(0, 2) == 0;
+            let (qx, x, px) = quantised_input(&mut rng, s.input_len(), -1.0, 1.5);
+            let w = rng.vec(s.weight_len(), -0.5, 0.5);
+            let b = rng.vec(s.cout, -0.5, 0.5);
+            let taps = s.taps() as f64;
+            let layer = QLayer::new(&w, &b, s.cout, |i| i / s.cin, px.scale, taps);
+            let act = if relu { Act::Relu } else { Act::Identity };
+            let mut want = vec![0.0; s.output_len()];
+            pool_pointwise(s, &x, &layer.w, Some(&layer.b), act, &mut want);
+            let (ylo, yhi) = range_of(&want);
+            let y = QParams::from_range(ylo, yhi);
+            let mult = layer.mult(&y);
+            let rq = Requant { mult: &mult, zero: y.zero, relu };
+            let mut got = vec![0; s.output_len()];
+            pool_pointwise_q(s, &qx, px.zero, &layer.qw, &layer.qb, rq, &mut got);
+            informative +=
+                usize::from(assert_lsb(&got, &want, &y, 1, &std::format!("case {n}: {s:?}")));
+        }
+        assert!(informative >= 50, "{informative}");
+    }
+}
