@@ -382,3 +382,169 @@ pub fn to_blob(params: &CalibParams) -> Result<Vec<u8>> {
 pub fn default_blob() -> Result<Vec<u8>> {
     to_blob(&CalibParams::default())
 }
+
+// Projection helpers for the pictures (`o3n run`'s overlay) and the evaluation (`o3n eval
+// --fov`). They reuse the table code above unchanged, so what they say is in view is what the
+// tables say.
+
+impl CalibParams {
+    /// The parameters recorded in a calibration blob's `params` tensor (e_min, e_max, fov, yaw,
+    /// pitch, roll, tx, ty, tz, z_min; see [`CalibParams::to_f32`]), widened back to f64, for
+    /// the preset's image size. They are the blob's f32 roundings: tables recomputed from them
+    /// can differ from the blob's own at a voxel centre lying exactly on a pixel border, so use
+    /// them for pictures and masks, and the blob's tables for inference.
+    ///
+    /// # Errors
+    /// Fewer than [`PARAMS`] values, or parameters that fail [`CalibParams::validate`].
+    pub fn from_recorded(params: &[f32]) -> Result<Self> {
+        ensure!(params.len() >= PARAMS, "{} calibration parameters, {PARAMS} needed", params.len());
+        let p: Vec<f64> = params.iter().map(|&x| f64::from(x)).collect();
+        let c = CalibParams {
+            band_deg: [p[0], p[1]],
+            fov_deg: p[2],
+            rotation_deg: [p[3], p[4], p[5]],
+            translation: [p[6], p[7], p[8]],
+            z_min: p[9],
+            ..CalibParams::default()
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Whether a camera-frame azimuth `theta` (radians) lies inside the field of view: the
+    /// tables' test, `(theta - a_min) mod 2 pi <= (a_max - a_min) mod 2 pi`, and always true at
+    /// 360 degrees.
+    pub fn azimuth_in_view(&self, theta: f64) -> bool {
+        if self.fov_deg >= 360.0 {
+            return true;
+        }
+        let (a_min, a_max) = (rad(-self.fov_deg / 2.0), rad(self.fov_deg / 2.0));
+        (theta - a_min).rem_euclid(TWO_PI) <= (a_max - a_min).rem_euclid(TWO_PI)
+    }
+
+    /// The camera-frame azimuth (radians) at the centre of image column `u`:
+    /// `pi - (u + 0.5) 2 pi / W` (the inverse of the tables' column formula).
+    pub fn column_azimuth(&self, u: usize) -> f64 {
+        PI - (u as f64 + 0.5) * TWO_PI / self.width as f64
+    }
+}
+
+/// Camera-frame coordinates `q = R p + t` of the voxel-frame point `p`, summed as the tables
+/// do. `r` is [`CalibParams::rotation`].
+pub fn camera_point(params: &CalibParams, r: &Rotation3<f64>, p: [f64; 3]) -> [f64; 3] {
+    to_camera(r, &params.translation, p)
+}
+
+/// The table pixel `(u, v)` of a voxel-frame point (SPEC section 2: `floor` with the `1e-6`
+/// tie rule), or `None` when it is out of view. `params` must be valid; `r` is
+/// [`CalibParams::rotation`].
+pub fn project_pixel(params: &CalibParams, r: &Rotation3<f64>, p: [f64; 3]) -> Option<[usize; 2]> {
+    // `project` returns u in 0..W and v in 0..H.
+    project(params, r, p).map(|(u, v)| [u as usize, v as usize])
+}
+
+/// Continuous image coordinates `[u, v]` of a voxel-frame point, in pixels of the
+/// `W x H` panorama (`u` in `[0, W)`, left edge 0; `v` in `[0, H]`, top edge 0), or `None` when
+/// it is out of view (the same test as the tables). The table's pixel is `floor(u + 1e-6)
+/// mod W`, `min(H - 1, floor(v + 1e-6))`. `params` must be valid; `r` is
+/// [`CalibParams::rotation`].
+pub fn project_point(params: &CalibParams, r: &Rotation3<f64>, p: [f64; 3]) -> Option<[f64; 2]> {
+    project(params, r, p)?;
+    let [x, y, z] = to_camera(r, &params.translation, p);
+    let theta = y.atan2(x);
+    let e = z.atan2((x * x + y * y).sqrt());
+    let (e_min, e_max) = (rad(params.band_deg[0]), rad(params.band_deg[1]));
+    let (w, h) = (params.width as f64, params.height as f64);
+    let u = (w * (PI - theta) / TWO_PI).rem_euclid(w);
+    let v = h * (e_max - e) / (e_max - e_min);
+    Some([u, v])
+}
+
+/// Centre of voxel `(ix, iy, iz)` of the output grid (64 x 64 x 8, voxel 0.4 m), voxel frame.
+pub fn grid_centre(params: &CalibParams, [ix, iy, iz]: [usize; 3]) -> [f64; 3] {
+    cube_centre(params, ix, iy, iz, 1)
+}
+
+/// In-view mask (1 in view, else 0) of the cube at `scale` (1: the 64 x 64 x 8 output grid;
+/// 2: the FLoSP cube, equal to [`Tables`]' `cube.mask`), flat `(x * Y + y) * Z + z`.
+///
+/// # Errors
+/// Invalid parameters ([`CalibParams::validate`]).
+pub fn in_view_mask(params: &CalibParams, scale: usize) -> Result<Vec<u8>> {
+    params.validate()?;
+    ensure!(scale > 0 && TINY.grid[2] % scale == 0, "cube scale {scale} does not divide the grid");
+    let t = pixel_table(params, TINY.cube(scale), |[ix, iy, iz]| {
+        cube_centre(params, ix, iy, iz, scale)
+    })?;
+    Ok(t.mask)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rotated() -> CalibParams {
+        CalibParams {
+            band_deg: [-55.0, 35.0],
+            fov_deg: 220.0,
+            rotation_deg: [15.0, 4.0, -3.0],
+            translation: [0.2, -0.1, 0.0],
+            ..CalibParams::default()
+        }
+    }
+
+    #[test]
+    fn in_view_mask_at_scale_2_is_the_cube_table() {
+        for p in [CalibParams::default(), rotated()] {
+            assert_eq!(in_view_mask(&p, 2).unwrap(), tables(&p).unwrap().cube.mask);
+            let full = in_view_mask(&p, 1).unwrap();
+            assert_eq!(full.len(), TINY.grid_voxels());
+        }
+    }
+
+    #[test]
+    fn continuous_projection_floors_to_the_table_pixel() {
+        for p in [CalibParams::default(), rotated()] {
+            let t = tables(&p).unwrap();
+            let r = p.rotation();
+            let [nx, ny, nz] = t.cube.dims;
+            for ix in 0..nx {
+                for iy in 0..ny {
+                    for iz in 0..nz {
+                        let i = (ix * ny + iy) * nz + iz;
+                        let c = cube_centre(&p, ix, iy, iz, CUBE_SCALE);
+                        let got = project_point(&p, &r, c);
+                        assert_eq!(got.is_some(), t.cube.mask[i] == 1);
+                        assert_eq!(project_pixel(&p, &r, c).is_some(), t.cube.mask[i] == 1);
+                        if let Some([u, v]) = got {
+                            let u = ((u + EPS).floor() as usize) % p.width;
+                            let v = ((v + EPS).floor() as usize).min(p.height - 1);
+                            assert_eq!(
+                                [u, v],
+                                [usize::from(t.cube.u[i]), usize::from(t.cube.v[i])]
+                            );
+                            assert_eq!(project_pixel(&p, &r, c), Some([u, v]));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn recorded_parameters_round_trip_and_columns_follow_the_azimuth_test() {
+        let p = rotated();
+        let back = CalibParams::from_recorded(&p.to_f32()).unwrap();
+        assert_eq!(back.fov_deg, 220.0);
+        assert_eq!(back.rotation_deg, [15.0, 4.0, -3.0]);
+        assert!((back.translation[0] - 0.2).abs() < 1e-7);
+        assert!(CalibParams::from_recorded(&[0.0; 3]).is_err());
+        let d = CalibParams { fov_deg: 90.0, ..CalibParams::default() };
+        let kept: Vec<usize> =
+            (0..d.width).filter(|&u| d.azimuth_in_view(d.column_azimuth(u))).collect();
+        // 90 of 360 degrees of 384 columns, centred on column 192 (forward).
+        assert_eq!(kept.len(), 96);
+        assert_eq!((kept[0], kept[95]), (144, 239));
+        assert!((0..384).all(|u| CalibParams::default().azimuth_in_view(d.column_azimuth(u))));
+    }
+}

@@ -1,5 +1,6 @@
 //! `o3n-host`: the std side of O3N: checkpoint conversion, vocabulary compilation (NMA and
-//! folding), calibration tables, traces. The `o3n` binary is a thin clap front end over this.
+//! folding), calibration tables, traces, runs with pictures and point clouds, evaluation. The
+//! `o3n` binary is a thin clap front end over this.
 #![deny(missing_docs)]
 
 pub mod blob;
@@ -9,4 +10,6 @@ pub mod convert;
 pub mod image_io;
 pub mod nma;
 pub mod npy;
+pub mod quantize;
+pub mod render;
 pub mod vocab;

@@ -15,6 +15,13 @@ pub struct Args {
     /// The model blob to write (written whole or not at all).
     #[arg(long)]
     pub out: PathBuf,
+    /// Quantise to int8 (SPEC section 10, docs/QUANTIZATION.md); needs --calib.
+    #[arg(long, requires = "calib")]
+    pub int8: bool,
+    /// Folder of at least 32 representative 384 x 96 panoramas to calibrate activation ranges
+    /// on (tests/golden/calib-scenes has 32).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
 }
 
 /// Run `o3n convert`.
@@ -25,13 +32,25 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let bytes = std::fs::read(&a.checkpoint)
         .with_context(|| format!("cannot read checkpoint {}", a.checkpoint.display()))?;
-    let blob = crate::convert::convert_f32(&bytes)
-        .with_context(|| format!("{}: cannot convert", a.checkpoint.display()))?;
-    // Check what we wrote with the core's own parser before it reaches the disk.
-    let aligned = Aligned::from_bytes(&blob);
-    o3n_core::Weights::parse(aligned.bytes())
-        .map_err(|e| anyhow::anyhow!("internal error: converted blob does not parse: {e}"))?;
+    let (blob, kind) = match (&a.calib, a.int8) {
+        (Some(dir), true) => {
+            let blob = crate::quantize::convert_int8(&bytes, dir)
+                .with_context(|| format!("{}: cannot quantise", a.checkpoint.display()))?;
+            (blob, "int8")
+        }
+        (Some(_), false) => anyhow::bail!("--calib is for --int8; drop it for an f32 model"),
+        _ => {
+            let blob = crate::convert::convert_f32(&bytes)
+                .with_context(|| format!("{}: cannot convert", a.checkpoint.display()))?;
+            // Check what we wrote with the core's own parser before it reaches the disk.
+            let aligned = Aligned::from_bytes(&blob);
+            o3n_core::Weights::parse(aligned.bytes()).map_err(|e| {
+                anyhow::anyhow!("internal error: converted blob does not parse: {e}")
+            })?;
+            (blob, "f32")
+        }
+    };
     write_atomic(&a.out, &blob)?;
-    println!("wrote {} ({} bytes, f32, preset tiny)", a.out.display(), blob.len());
+    println!("wrote {} ({} bytes, {kind}, preset tiny)", a.out.display(), blob.len());
     Ok(())
 }

@@ -2,5 +2,8 @@
 
 pub mod calib;
 pub mod convert;
+pub mod demo;
+pub mod eval;
+pub mod run;
 pub mod trace;
 pub mod vocab;

@@ -1,0 +1,343 @@
+//! int8 conversion (`o3n convert --int8 --calib DIR`): calibrate every activation's range on
+//! representative panoramas with the f32 pass, then quantise the checkpoint as
+//! `docs/QUANTIZATION.md` says, in the order the core's weight tree takes it.
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context, Result};
+use o3n_core::blob::{Kind, Name, Precision};
+use o3n_core::ops::activation::{gelu_tanh, silu};
+use o3n_core::qops::{Multiplier, QParams};
+use o3n_core::qtensor as qt;
+use o3n_core::weights::{Int8, Layer, LutFn, ModelT, QConv, QLin, Source};
+use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
+
+use crate::blob::{Aligned, BlobWriter};
+use crate::convert::{convert_f32, read_checkpoint, Tensors};
+
+type LayerQ = (Vec<i8>, Vec<i32>, Vec<f64>);
+
+/// Fewest calibration panoramas accepted.
+pub const MIN_IMAGES: usize = 32;
+
+/// Tensors whose quantisation is shared (their union range): the decoder's concats read an
+/// upsampled deep map and a skip map through one conv, OCA's fuse reads `[x; gs]`.
+pub const TIES: [(u16, u16); 4] = [
+    (qt::ENC + 7, qt::ENC + 5),
+    (qt::DEC + 1, qt::ENC + 3),
+    (qt::DEC + 3, qt::ENC + 1),
+    (qt::OCA + qt::oca::EMBED, qt::OCA + qt::oca::GS),
+];
+
+/// Min and max of every quantised activation over the calibration images.
+#[derive(Clone, Debug)]
+pub struct Ranges {
+    /// Lower bounds by id.
+    pub lo: Vec<f32>,
+    /// Upper bounds by id.
+    pub hi: Vec<f32>,
+}
+
+impl Default for Ranges {
+    fn default() -> Self {
+        let n = usize::from(qt::COUNT);
+        Ranges { lo: vec![f32::INFINITY; n], hi: vec![f32::NEG_INFINITY; n] }
+    }
+}
+
+impl Observer for Ranges {
+    fn tensor(&mut self, id: u16, data: &[f32]) {
+        let i = usize::from(id);
+        for &x in data {
+            self.lo[i] = self.lo[i].min(x);
+            self.hi[i] = self.hi[i].max(x);
+        }
+    }
+}
+
+impl Ranges {
+    /// The quantisation of every activation, ties joined.
+    pub fn qparams(&self) -> Vec<QParams> {
+        let (mut lo, mut hi) = (self.lo.clone(), self.hi.clone());
+        for (a, b) in TIES {
+            let (a, b) = (usize::from(a), usize::from(b));
+            let (l, h) = (lo[a].min(lo[b]), hi[a].max(hi[b]));
+            (lo[a], lo[b], hi[a], hi[b]) = (l, l, h, h);
+        }
+        lo.iter().zip(&hi).map(|(&l, &h)| QParams::from_range(l, h)).collect()
+    }
+}
+
+/// The panoramas of `dir` (PNG or JPEG, the preset's size), sorted by name.
+///
+/// # Errors
+/// An unreadable folder or image, an image of another size, fewer than [`MIN_IMAGES`].
+pub fn read_images(dir: &Path) -> Result<Vec<Vec<u8>>> {
+    let mut paths: Vec<_> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read calibration folder {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+            ext == "png" || ext == "jpg" || ext == "jpeg"
+        })
+        .collect();
+    paths.sort();
+    if paths.len() < MIN_IMAGES {
+        bail!(
+            "{}: {} panoramas; int8 calibration needs at least {MIN_IMAGES}",
+            dir.display(),
+            paths.len()
+        );
+    }
+    paths.iter().map(|p| crate::image_io::read_rgb_exact(p, TINY.image)).collect()
+}
+
+/// Calibrate: run the f32 model on every image (default calibration; the vocabulary is the
+/// six QuadOcc names with the model's own prototypes as their texts) and record the ranges.
+///
+/// # Errors
+/// A model that does not parse or a failing pass.
+pub fn calibrate(f32_blob: &[u8], images: &[Vec<u8>]) -> Result<Ranges> {
+    let model = Aligned::from_bytes(f32_blob);
+    let weights = Weights::parse(model.bytes()).map_err(|e| anyhow!("f32 model: {e}"))?;
+    let protos = weights.model.prototypes;
+    let names = crate::vocab::PROTOTYPE_ROWS;
+    let rows: Vec<&[f32]> = protos.chunks(TINY.emb).collect();
+    let vocab_blob =
+        Aligned::from_bytes(&crate::vocab::compile(model.bytes(), &names, &rows)?.bytes);
+    let vocab = Vocab::parse(vocab_blob.bytes(), &TINY)
+        .map_err(|e| anyhow!("calibration vocabulary: {e}"))?;
+    let cal_blob = Aligned::from_bytes(&crate::calib::default_blob()?);
+    let cal =
+        Calibration::parse(cal_blob.bytes(), &TINY).map_err(|e| anyhow!("calibration: {e}"))?;
+    let mut arena = vec![0u128; o3n_core::plan::ARENA_BYTES.div_ceil(16)];
+    let mut labels = vec![0u8; TINY.grid_voxels()];
+    let mut ranges = Ranges::default();
+    for img in images {
+        o3n_core::infer_observed(
+            &weights,
+            img,
+            &cal,
+            &vocab,
+            bytemuck::cast_slice_mut(&mut arena),
+            &mut labels,
+            &mut ranges,
+        )
+        .map_err(|e| anyhow!("calibration pass: {e}"))?;
+    }
+    Ok(ranges)
+}
+
+/// Writes the int8 blob as the core's weight tree asks for it.
+struct Writer {
+    t: Tensors,
+    q: Vec<QParams>,
+    w: BlobWriter,
+    failure: Option<anyhow::Error>,
+}
+
+fn name_of(name: Name<'_>) -> String {
+    let mut s = String::new();
+    // Writing to a String cannot fail.
+    let _ = name.write_to(&mut s);
+    s
+}
+
+/// Per-output-channel symmetric int8 weights: `(q_w, s_w)`; `axis` is the output axis (0, or 1
+/// for a transposed conv).
+pub fn quantise_weights(w: &[f32], shape: &[usize], axis: usize) -> (Vec<i8>, Vec<f32>) {
+    let cout = shape[axis];
+    let inner: usize = shape[axis + 1..].iter().product();
+    let outer: usize = shape[..axis].iter().product();
+    let idx = |a: usize, o: usize, i: usize| (a * cout + o) * inner + i;
+    let mut scales = vec![0f32; cout];
+    for (o, s) in scales.iter_mut().enumerate() {
+        let mut m = 0f32;
+        for a in 0..outer {
+            for i in 0..inner {
+                m = m.max(w[idx(a, o, i)].abs());
+            }
+        }
+        *s = if m > 0.0 { m / 127.0 } else { 1.0 };
+    }
+    let mut q = vec![0i8; w.len()];
+    for a in 0..outer {
+        for (o, &s) in scales.iter().enumerate() {
+            for i in 0..inner {
+                let k = idx(a, o, i);
+                q[k] = (f64::from(w[k]) / f64::from(s)).round().clamp(-127.0, 127.0) as i8;
+            }
+        }
+    }
+    (q, scales)
+}
+
+impl Writer {
+    fn tensor(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        let (got, data) =
+            self.t.remove(name).ok_or_else(|| anyhow!("checkpoint has no tensor {name}"))?;
+        if got != shape {
+            bail!("tensor {name} has shape {got:?}, the tiny preset needs {shape:?}");
+        }
+        if data.iter().any(|x| !x.is_finite()) {
+            bail!("tensor {name} holds a non-finite value");
+        }
+        Ok(data)
+    }
+
+    /// Weight, bias and per-channel `s_x s_w[o]` of a layer.
+    fn layer(&mut self, name: &str, wshape: &[usize], cout: usize, l: Layer) -> Result<LayerQ> {
+        let w = self.tensor(&format!("{name}.weight"), wshape)?;
+        let b =
+            if l.bias { self.tensor(&format!("{name}.bias"), &[cout])? } else { vec![0.0; cout] };
+        // A transposed conv (Cin x Cout x k) has its output channels on axis 1.
+        let axis = usize::from(wshape[0] != cout);
+        let (q, sw) = quantise_weights(&w, wshape, axis);
+        let sx = f64::from(self.q[usize::from(l.input)].scale);
+        let acc_scale: Vec<f64> = sw.iter().map(|&s| sx * f64::from(s)).collect();
+        // An AvgPool shortcut's multiplier carries 1 / taps, so its bias unit is s_x s_w / taps.
+        let taps = f64::from(l.taps);
+        let bias: Vec<i32> = b
+            .iter()
+            .zip(&acc_scale)
+            .map(|(&b, &s)| {
+                (taps * f64::from(b) / s).round().clamp(f64::from(i32::MIN), f64::from(i32::MAX))
+                    as i32
+            })
+            .collect();
+        self.w.add_i8(&format!("{name}.weight"), wshape, &q)?;
+        self.w.add_i32(&format!("{name}.bias"), &[cout], &bias)?;
+        Ok((q, bias, acc_scale))
+    }
+
+    fn conv_impl(&mut self, name: &str, wshape: &[usize], cout: usize, l: Layer) -> Result<()> {
+        let (_, _, acc_scale) = self.layer(name, wshape, cout, l)?;
+        let in_proj = name.ends_with("in_proj");
+        let mut rq = Vec::with_capacity(2 * cout);
+        for (o, s) in acc_scale.iter().enumerate() {
+            // in_proj's rows [a; z] write two activations (A, then Z).
+            let out = if in_proj && o >= cout / 2 { l.output + 1 } else { l.output };
+            let sy = f64::from(self.q[usize::from(out)].scale);
+            let real = s / (f64::from(l.taps) * sy);
+            let m = match Multiplier::from_f64(real) {
+                Some(m) => m,
+                // Below 2^-32 the output is z_y whatever the accumulator: store M = 0.
+                None if real < 2f64.powi(-32) => Multiplier::ZERO,
+                None => bail!("{name}: requantisation multiplier {real:e} is not representable"),
+            };
+            rq.push(m.m);
+            rq.push(m.shift);
+        }
+        self.w.add_i32(&format!("{name}.rq"), &[cout, 2], &rq)
+    }
+
+    fn fail<T: Default>(&mut self, r: Result<()>) -> Result<T, o3n_core::Error> {
+        match r {
+            Ok(()) => Ok(T::default()),
+            Err(e) => {
+                self.failure = Some(e);
+                Err(o3n_core::Error::MissingTensor)
+            }
+        }
+    }
+}
+
+impl Source<'static, Int8> for Writer {
+    fn conv(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        l: Layer,
+    ) -> Result<QConv<'static>, o3n_core::Error> {
+        let n = name_of(name);
+        let r = self.conv_impl(&n, wshape, cout, l);
+        self.fail(r)
+    }
+
+    fn to_f32(
+        &mut self,
+        name: Name<'_>,
+        wshape: &[usize],
+        cout: usize,
+        l: Layer,
+    ) -> Result<QLin<'static>, o3n_core::Error> {
+        let n = name_of(name);
+        let r = self.layer(&n, wshape, cout, l).and_then(|(_, _, s)| {
+            let deq: Vec<f32> = s.iter().map(|&x| x as f32).collect();
+            self.w.add_f32(&format!("{n}.deq"), &[cout], &deq)
+        });
+        self.fail(r)
+    }
+
+    fn lut(
+        &mut self,
+        name: Name<'_>,
+        f: LutFn,
+        input: u16,
+        output: u16,
+    ) -> Result<&'static [i8], o3n_core::Error> {
+        let n = name_of(name);
+        let (qi, qo) = (self.q[usize::from(input)], self.q[usize::from(output)]);
+        let table: Vec<i8> = match f {
+            LutFn::Input => (0..3)
+                .flat_map(|c| {
+                    let mean = o3n_core::blocks::encoder::MEAN[c];
+                    let std = o3n_core::blocks::encoder::STD[c];
+                    (0..256u16).map(move |v| qo.quantize((f32::from(v) - mean) / std))
+                })
+                .collect(),
+            LutFn::Silu | LutFn::Gelu => (-128..=127i32)
+                .map(|q| {
+                    let x = qi.dequantize(q as i8);
+                    qo.quantize(if f == LutFn::Silu { silu(x) } else { gelu_tanh(x) })
+                })
+                .collect(),
+        };
+        let shape: &[usize] = if f == LutFn::Input { &[3, 256] } else { &[256] };
+        let r = self.w.add_i8(&n, shape, &table);
+        self.fail(r).map(|()| &[][..])
+    }
+
+    fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'static [f32], o3n_core::Error> {
+        let n = name_of(name);
+        let r = self.tensor(&n, shape).and_then(|d| self.w.add_f32(&n, shape, &d));
+        self.fail(r).map(|()| &[][..])
+    }
+}
+
+/// Quantise a checkpoint with calibrated ranges into an int8 model blob.
+///
+/// # Errors
+/// A tensor missing or mis-shaped, or a blob the core refuses.
+pub fn quantise(checkpoint: &[u8], ranges: &Ranges) -> Result<Vec<u8>> {
+    let q = ranges.qparams();
+    let mut w = BlobWriter::new(Kind::Weights, Precision::Int8, TINY);
+    let n = usize::from(qt::COUNT);
+    w.add_f32("q.scale", &[n], &q.iter().map(|p| p.scale).collect::<Vec<_>>())?;
+    w.add_i32("q.zero", &[n], &q.iter().map(|p| p.zero).collect::<Vec<_>>())?;
+    w.add_f32("q.inv", &[n], &q.iter().map(|p| p.inv_scale).collect::<Vec<_>>())?;
+    let mut writer = Writer { t: read_checkpoint(checkpoint)?, q, w, failure: None };
+    ModelT::<Int8>::build(&mut writer, &TINY)
+        .map_err(|e| writer.failure.take().unwrap_or_else(|| anyhow!("{e}")))?;
+    if !writer.t.is_empty() {
+        let mut extra: Vec<_> = writer.t.keys().cloned().collect();
+        extra.sort();
+        bail!("checkpoint has tensors the tiny preset does not use: {}", extra.join(", "));
+    }
+    let blob = writer.w.finish()?;
+    let aligned = Aligned::from_bytes(&blob);
+    o3n_core::qweights::QWeights::parse(aligned.bytes())
+        .map_err(|e| anyhow!("internal error: int8 blob does not parse: {e}"))?;
+    Ok(blob)
+}
+
+/// `o3n convert --int8`: calibrate on the panoramas of `calib_dir`, then quantise.
+///
+/// # Errors
+/// As [`read_images`], [`calibrate`] and [`quantise`].
+pub fn convert_int8(checkpoint: &[u8], calib_dir: &Path) -> Result<Vec<u8>> {
+    let images = read_images(calib_dir)?;
+    let ranges = calibrate(&convert_f32(checkpoint)?, &images)?;
+    quantise(checkpoint, &ranges)
+}
