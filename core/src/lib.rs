@@ -25,6 +25,7 @@ pub mod plan;
 pub mod preset;
 pub mod qops;
 pub mod qtensor;
+pub mod qweights;
 pub mod vocab;
 pub mod weights;
 
