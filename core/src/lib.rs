@@ -23,6 +23,7 @@ pub mod ops;
 pub mod pipeline;
 pub mod plan;
 pub mod preset;
+pub mod qpipeline;
 pub mod qops;
 pub mod qtensor;
 pub mod qweights;

@@ -30,6 +30,12 @@ pub trait Observer {
     /// schedule where the int8 pass stores it (the host calibrates ranges with this). For a
     /// tensor computed per class (OCA) or per position, it is called once per slice.
     fn tensor(&mut self, _id: u16, _data: &[f32]) {}
+
+    /// An int8 block output of the int8 pass with its quantisation (`real = scale (q - zero)`);
+    /// the same names and shapes as [`Observer::block`].
+    fn qblock(&mut self, _name: &'static str, _shape: &[usize], _data: &[i8], _q: crate::qops::QParams) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
 }
 
 /// Observes nothing.
@@ -147,6 +153,9 @@ pub fn infer_observed<O: Observer>(
     }
     if vocab.model_checksum != weights.checksum {
         return Err(Error::VocabModelMismatch);
+    }
+    if vocab.precision != crate::blob::Precision::F32 {
+        return Err(Error::WrongPrecision);
     }
     let pl = plan(vocab.len());
     if arena.len() < pl.peak {

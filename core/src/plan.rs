@@ -120,7 +120,9 @@ pub mod id {
     pub const OTB: usize = 63;
     pub const X: usize = 64;
     pub const P: usize = 65;
-    pub const COUNT: usize = 66;
+    pub const HTC: usize = 66;
+    pub const OTC: usize = 67;
+    pub const COUNT: usize = 68;
 }
 
 /// Alignment of every buffer in the arena.
@@ -180,7 +182,8 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(map2(e[2], 8, h, w), ENC[5], DEC8A),
         f!(map2(e[3], 16, h, w), ENC[6], ENC[7]),
         f!(map2(e[3], 16, h, w), ENC[7], DEC8A),
-        f!(3 * (w / 2), DEC8A, DEC2A),
+        // The f32 fused conv keeps three upsampled rows; the int8 one three per deep channel.
+        Buf { bytes: if int8 { up_rows_q(p) } else { 3 * (w / 2) * 4 }, first: DEC8A, last: DEC2A },
         f!(map2(e[2], 8, h, w), DEC8A, DEC8B),
         f!(map2(e[2], 8, h, w), DEC8B, DEC4A),
         f!(map2(p.f2d, 8, h, w), HEAD8, FLOSP_CYL),
@@ -237,7 +240,17 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(d * v1, OCA, OCA),
         f!(nc * d * v1, OCA, OCA),
         f!(nc * v1, OCA, MERGE),
+        // The int8 ASPPs keep their three branch outputs for one sum: a third temporary.
+        f!(if int8 { f3 * v1 } else { 0 }, HEAD, HEAD),
+        f!(if int8 { d * v1 } else { 0 }, OCA, OCA),
     ]
+}
+
+/// Bytes of the int8 decoder's upsampled rows: `3 * c_deep * w` at its widest step.
+const fn up_rows_q(p: &Preset) -> usize {
+    let [_, w] = p.image;
+    let e = p.enc;
+    max(max(3 * e[3] * (w / 8), 3 * e[2] * (w / 4)), 3 * e[1] * (w / 2))
 }
 
 const fn max(a: usize, b: usize) -> usize {

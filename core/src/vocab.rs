@@ -39,6 +39,13 @@ pub struct Vocab<'a> {
     pub b_sq: f32,
     /// Text guidance `gt_l = ReLU(Linear(512 -> 8)(T~_l))` (Nc x 8).
     pub guidance: &'a [f32],
+    /// int8 vocabularies only (empty otherwise): OCA's q and k biases per class at the
+    /// accumulator's scale, the guidance term folded in (Nc x d_o each).
+    pub q_bias: &'a [i32],
+    /// See [`Vocab::q_bias`].
+    pub k_bias: &'a [i32],
+    /// The blob's precision: an int8 vocabulary is for an int8 model.
+    pub precision: crate::blob::Precision,
 }
 
 impl<'a> Vocab<'a> {
@@ -81,6 +88,16 @@ impl<'a> Vocab<'a> {
         let g = dim(c.take_any("g", Dtype::F32)?, &[h])?;
         let b_sq = dim(c.take_any("b_sq", Dtype::F32)?, &[1])?;
         let guidance = dim(c.take_any("guidance", Dtype::F32)?, &[nc, preset.d_o])?;
+        let precision = blob.precision();
+        let (mut q_bias, mut k_bias): (&[i32], &[i32]) = (&[], &[]);
+        if precision == crate::blob::Precision::Int8 {
+            let shape = [nc, preset.d_o];
+            q_bias = c.take_any("q_bias", Dtype::I32)?.i32s()?;
+            k_bias = c.take_any("k_bias", Dtype::I32)?.i32s()?;
+            if q_bias.len() != nc * preset.d_o || k_bias.len() != shape[0] * shape[1] {
+                return Err(Error::VocabDimension);
+            }
+        }
         if !c.at_end() {
             return Err(Error::BadTensorEntry);
         }
@@ -112,6 +129,9 @@ impl<'a> Vocab<'a> {
             g,
             b_sq: b_sq[0],
             guidance,
+            q_bias,
+            k_bias,
+            precision,
         })
     }
 

@@ -5,6 +5,7 @@
 
 pub mod blob;
 pub mod calib;
+pub mod compare;
 pub mod cmd;
 pub mod convert;
 pub mod image_io;

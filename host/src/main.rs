@@ -38,6 +38,8 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Run one image and write every block's output as .npy (the reference's names).
     Trace(cmd::trace::Args),
+    /// Compare an int8 model with its f32 one: SQNR and cosine per block, label agreement.
+    Compare(cmd::compare::Args),
     /// Run the bundled model and vocabulary on the sample panoramas; pictures in ./o3n-demo/.
     #[command(after_long_help = cmd::demo::AFTER_HELP)]
     Demo(cmd::demo::Args),
@@ -109,6 +111,7 @@ fn main() -> ExitCode {
         Command::Run(a) => cmd::run::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Trace(a) => cmd::trace::run(a),
+        Command::Compare(a) => cmd::compare::run(a),
         Command::Demo(a) => cmd::demo::run(a),
     };
     match result {

@@ -373,7 +373,11 @@ pub fn compile_with<S: AsRef<str>, R: AsRef<[f32]>>(
 
     let h = PRESET.dist_hidden;
     let internal = |e: anyhow::Error| VocabError::Internal(format!("{e:#}"));
-    let mut w = BlobWriter::new(Kind::Vocab, Precision::F32, PRESET);
+    // A vocabulary for an int8 model is int8 too: it carries OCA's q and k biases with the
+    // guidance folded in, at the int8 model's accumulator scales.
+    let int8_model = o3n_core::qweights::QWeights::parse(model).ok();
+    let precision = if int8_model.is_some() { Precision::Int8 } else { Precision::F32 };
+    let mut w = BlobWriter::new(Kind::Vocab, precision, PRESET);
     w.add_u8("names", &[nc, NAME_BYTES], &name_bytes).map_err(internal)?;
     w.add_u8("roles", &[nc], &roles).map_err(internal)?;
     w.add_i32("model_checksum", &[1], &[host.checksum as i32]).map_err(internal)?;
@@ -387,6 +391,11 @@ pub fn compile_with<S: AsRef<str>, R: AsRef<[f32]>>(
     w.add_f32("b_sq", &[1], &finite_f32("b_sq", vec![b_sq as f32])?).map_err(internal)?;
     let guidance = finite_f32("guidance", row_major_f32(&guidance))?;
     w.add_f32("guidance", &[nc, PRESET.d_o], &guidance).map_err(internal)?;
+    if let Some(qw) = &int8_model {
+        let [qb, kb] = qk_biases(qw, &guidance, nc);
+        w.add_i32("q_bias", &[nc, PRESET.d_o], &qb).map_err(internal)?;
+        w.add_i32("k_bias", &[nc, PRESET.d_o], &kb).map_err(internal)?;
+    }
     let bytes = w.finish().map_err(internal)?;
 
     // The device's reader must take what we wrote.
@@ -396,6 +405,28 @@ pub fn compile_with<S: AsRef<str>, R: AsRef<[f32]>>(
 
     let entries = report(names, &t0, &aligned, p0);
     Ok(Compiled { bytes, aligned, entries, model_checksum: host.checksum, spectral_radius })
+}
+
+/// OCA's q and k biases per class for an int8 model, in accumulator units: the model's bias
+/// plus the guidance columns' contribution, `round(sum_g w[o, d_o + g] gt_l[g] / s_ln1)`
+/// (the int8 weights act on the quantised LayerNorm output of scale `s_ln1`).
+fn qk_biases(qw: &o3n_core::qweights::QWeights<'_>, guidance: &[f32], nc: usize) -> [Vec<i32>; 2] {
+    let d = PRESET.d_o;
+    let s_ln1 = f64::from(qw.q.get(o3n_core::qtensor::OCA + o3n_core::qtensor::oca::LN1).scale);
+    let cin = d + 8;
+    [qw.model.oca.q, qw.model.oca.k].map(|lin| {
+        let mut out = Vec::with_capacity(nc * d);
+        for l in 0..nc {
+            for o in 0..d {
+                let g: f64 = (0..8)
+                    .map(|j| f64::from(lin.w[o * cin + d + j]) * f64::from(guidance[l * 8 + j]))
+                    .sum();
+                let b = f64::from(lin.bias[o]) + (g / s_ln1).round();
+                out.push(b.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
+            }
+        }
+        out
+    })
 }
 
 /// Before/after cosines of every entry to its own prototype (or the most similar one).

@@ -1,6 +1,7 @@
 //! One module per `o3n` subcommand: its clap `Args` and its `run`.
 
 pub mod calib;
+pub mod compare;
 pub mod convert;
 pub mod demo;
 pub mod eval;

@@ -1,0 +1,982 @@
+//! The int8 forward pass of O3N-tiny (SPEC section 10, `docs/QUANTIZATION.md`): the block
+//! schedule of the f32 pass over int8 activations, with the f32 islands (LayerNorm, the scan,
+//! the cosine cost, OCA's attention, the softmax) on dequantised values. Every step is integer
+//! arithmetic or f32 arithmetic in a fixed order with `libm`, so the result is the same bits on
+//! any target and at any optimisation level.
+
+use core::ops::ControlFlow;
+
+use crate::blob::Precision;
+use crate::blocks::merge::{EMPTY, UNNAMED};
+use crate::calib::Calibration;
+use crate::error::Error;
+use crate::ops::activation::{elu_plus_one, silu, softplus};
+use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp};
+use crate::ops::conv3d::Conv3d;
+use crate::ops::conv_transpose3d::ConvTranspose3dX2;
+use crate::ops::layer_norm::layer_norm_vec;
+use crate::ops::pointwise::Pointwise;
+use crate::ops::polar::PolarDw3x3;
+use crate::ops::pool_pointwise::{PoolAxes, PoolPointwise};
+use crate::pipeline::{Observer, Summary};
+use crate::plan::{id, qplan, Plan};
+use crate::preset::{Preset, TINY};
+use crate::qops::conv2d::{conv2d_erp_q, conv2d_erp_up_concat_q};
+use crate::qops::conv3d::conv3d_q;
+use crate::qops::conv_transpose3d::conv_transpose3d_x2_q;
+use crate::qops::elementwise::{add_q, argmax_classes_q, lut_q_inplace, AddInput};
+use crate::qops::pointwise::{linear_q, linear_requant_q, pointwise_q};
+use crate::qops::polar::polar_dw3x3_q;
+use crate::qops::pool_pointwise::pool_pointwise_q;
+use crate::qops::{add_ratio, rdbpot_i64, QParams, Requant};
+use crate::qtensor as qt;
+use crate::qweights::{QTable, QWeights};
+use crate::vocab::{Role, Vocab};
+use crate::weights::{AsppT, BottleneckT, DownT, Int8, PsmBlockT, QConv};
+
+type Aspp<'a> = AsppT<'a, Int8>;
+type Bottleneck<'a> = BottleneckT<'a, Int8>;
+type Down<'a> = DownT<'a, Int8>;
+type PsmBlock<'a> = PsmBlockT<'a, Int8>;
+
+/// The arena carved by the int8 plan (bytes; f32 islands cast their buffers).
+struct Arena<'a> {
+    bytes: &'a mut [u8],
+    plan: Plan,
+}
+
+impl Arena<'_> {
+    fn bytes<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [u8]; N], Error> {
+        let mut order = [0usize; N];
+        for (i, o) in order.iter_mut().enumerate() {
+            *o = i;
+        }
+        let off = |i: usize| self.plan.offset.get(ids[i]).copied().unwrap_or(usize::MAX);
+        order.sort_unstable_by_key(|&i| off(i));
+        let mut slots: [Option<&mut [u8]>; N] = [const { None }; N];
+        let mut rest: &mut [u8] = self.bytes;
+        let mut pos = 0;
+        for &i in &order {
+            let o = off(i);
+            let len = self.plan.bytes.get(ids[i]).copied().ok_or(Error::Internal)?;
+            if o < pos {
+                return Err(Error::Internal);
+            }
+            let (_, tail) = rest.split_at_mut_checked(o - pos).ok_or(Error::Internal)?;
+            let (mine, tail) = tail.split_at_mut_checked(len).ok_or(Error::Internal)?;
+            slots[i] = Some(mine);
+            rest = tail;
+            pos = o + len;
+        }
+        Ok(slots.map(|s| s.unwrap_or_default()))
+    }
+
+    fn i8s<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [i8]; N], Error> {
+        Ok(self.bytes(ids)?.map(|b| bytemuck::cast_slice_mut(b)))
+    }
+}
+
+fn f32s(b: &mut [u8]) -> Result<&mut [f32], Error> {
+    bytemuck::try_cast_slice_mut(b).map_err(|_| Error::Internal)
+}
+
+fn lut(t: &[i8]) -> Result<&[i8; 256], Error> {
+    t.try_into().map_err(|_| Error::Internal)
+}
+
+/// The context every block needs: the activation table.
+#[derive(Clone, Copy)]
+struct Q<'a> {
+    t: QTable<'a>,
+}
+
+impl Q<'_> {
+    fn p(&self, id: u16) -> QParams {
+        self.t.get(id)
+    }
+    fn z(&self, id: u16) -> i32 {
+        self.t.get(id).zero
+    }
+    fn rq<'c>(&self, c: &QConv<'c>, out: u16, relu: bool) -> Requant<'c> {
+        Requant { mult: c.rq, zero: self.z(out), relu }
+    }
+    /// A summand of a sum into `out`.
+    fn add_in<'x>(&self, q: &'x [i8], id: u16, out: u16) -> AddInput<'x> {
+        AddInput { q, zero: self.z(id), ratio: add_ratio(self.p(id).scale, self.p(out).scale) }
+    }
+}
+
+fn see<O: Observer>(obs: &mut O, name: &'static str, shape: &[usize], data: &[i8], q: QParams) -> Result<(), Error> {
+    match obs.qblock(name, shape, data, q) {
+        ControlFlow::Continue(()) => Ok(()),
+        ControlFlow::Break(()) => Err(Error::Stopped),
+    }
+}
+
+/// Run the int8 pass on one image.
+///
+/// # Shapes
+/// As [`crate::infer`]; the arena needs `qplan(vocab.len()).peak` bytes
+/// ([`crate::plan::QARENA_BYTES`] fits any vocabulary).
+///
+/// # Errors
+/// [`Error::WrongImageSize`], [`Error::WrongOutputSize`], [`Error::ArenaTooSmall`],
+/// [`Error::ArenaMisaligned`], [`Error::VocabModelMismatch`], [`Error::WrongPrecision`] (an
+/// f32 vocabulary).
+pub fn infer_int8(
+    weights: &QWeights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    arena: &mut [u8],
+    labels: &mut [u8],
+) -> Result<Summary, Error> {
+    infer_int8_observed(weights, image, cal, vocab, arena, labels, &mut ())
+}
+
+/// [`infer_int8`], handing every block's int8 output to [`Observer::qblock`].
+///
+/// # Shapes
+/// As [`infer_int8`].
+///
+/// # Errors
+/// As [`infer_int8`], and [`Error::Stopped`].
+pub fn infer_int8_observed<O: Observer>(
+    weights: &QWeights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    arena: &mut [u8],
+    labels: &mut [u8],
+    obs: &mut O,
+) -> Result<Summary, Error> {
+    let p: &Preset = &TINY;
+    if image.len() != p.image_bytes() {
+        return Err(Error::WrongImageSize);
+    }
+    if labels.len() != p.grid_voxels() {
+        return Err(Error::WrongOutputSize);
+    }
+    if vocab.model_checksum != weights.checksum {
+        return Err(Error::VocabModelMismatch);
+    }
+    if vocab.precision != Precision::Int8 {
+        return Err(Error::WrongPrecision);
+    }
+    let pl = qplan(vocab.len());
+    if arena.len() < pl.peak {
+        return Err(Error::ArenaTooSmall);
+    }
+    if bytemuck::try_cast_slice_mut::<u8, f32>(&mut arena[..4]).is_err() {
+        return Err(Error::ArenaMisaligned);
+    }
+    let mut a = Arena { bytes: &mut arena[..pl.peak], plan: pl };
+    run(weights, image, cal, vocab, &mut a, labels, obs)?;
+    Ok(Summary { arena_bytes: pl.peak })
+}
+
+#[allow(clippy::too_many_lines)]
+fn run<O: Observer>(
+    weights: &QWeights<'_>,
+    image: &[u8],
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    a: &mut Arena<'_>,
+    labels: &mut [u8],
+    obs: &mut O,
+) -> Result<(), Error> {
+    let p: &Preset = &TINY;
+    let m = &weights.model;
+    let q = Q { t: weights.q };
+    let [h, w] = p.image;
+    let e = p.enc;
+    let hw = |s: usize| [h / s, w / s];
+
+    // Block 0: the input tables.
+    {
+        let [x0] = a.i8s([id::X0])?;
+        let table = m.input;
+        let n = h * w;
+        for (i, px) in image.chunks_exact(3).take(n).enumerate() {
+            for c in 0..3 {
+                x0[c * n + i] = table.get(c * 256 + usize::from(px[c])).copied().unwrap_or(0);
+            }
+        }
+        see(obs, "00_input", &[3, h, w], x0, q.p(qt::INPUT))?;
+    }
+
+    // Block 1: the encoder.
+    let stages = [(id::X0, id::E2A, id::E2), (id::E2, id::E4A, id::E4), (id::E4, id::E8A, id::E8), (id::E8, id::E16A, id::E16)];
+    let names = ["01_encoder_1_2", "01_encoder_1_4", "01_encoder_1_8", "01_encoder_1_16"];
+    let mut cin = 3;
+    let mut size = [h, w];
+    let mut xin = qt::INPUT;
+    for (i, &(src, mid, dst)) in stages.iter().enumerate() {
+        let half = [size[0] / 2, size[1] / 2];
+        let (q0, q1) = (qt::ENC + 2 * i as u16, qt::ENC + 2 * i as u16 + 1);
+        let [x, y] = a.i8s([src, mid])?;
+        let c0 = &m.enc[i][0];
+        conv2d_erp_q(Conv2dErp { cin, cout: e[i], h: size[0], w: size[1], stride: 2 }, x, q.z(xin), c0.w, c0.bias, q.rq(c0, q0, true), y);
+        let [y, z] = a.i8s([mid, dst])?;
+        let c1 = &m.enc[i][1];
+        conv2d_erp_q(Conv2dErp { cin: e[i], cout: e[i], h: half[0], w: half[1], stride: 1 }, y, q.z(q0), c1.w, c1.bias, q.rq(c1, q1, true), z);
+        see(obs, names[i], &[e[i], half[0], half[1]], z, q.p(q1))?;
+        cin = e[i];
+        size = half;
+        xin = q1;
+    }
+
+    // Block 2: the decoder and its heads.
+    let steps = [
+        (id::E16, id::E8, id::D8A, id::D8, id::F8, 8usize, e[3], e[2], 2usize),
+        (id::D8, id::E4, id::D4A, id::D4, id::F4, 4, e[2], e[1], 1),
+        (id::D4, id::E2, id::D2A, id::D2, id::F2, 2, e[1], e[0], 0),
+    ];
+    let skips = [qt::ENC + 5, qt::ENC + 3, qt::ENC + 1];
+    let mut deep_q = qt::ENC + 7;
+    for (k, &(deep, skip, mid, dst, head_out, s, c_deep, c, hi)) in steps.iter().enumerate() {
+        let (q0, q1) = (qt::DEC + 2 * k as u16, qt::DEC + 2 * k as u16 + 1);
+        let [dp, sk, md, rows] = a.i8s([deep, skip, mid, id::UPROWS])?;
+        let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hw(s)[0], w: hw(s)[1] };
+        let l0 = &m.dec[k][0];
+        let rows = rows.get_mut(..shape.scratch_len_q()).ok_or(Error::Internal)?;
+        conv2d_erp_up_concat_q(shape, dp, q.z(deep_q), sk, q.z(skips[k]), l0.w, l0.bias, q.rq(l0, q0, true), rows, md);
+        let [md, ds] = a.i8s([mid, dst])?;
+        let l1 = &m.dec[k][1];
+        conv2d_erp_q(Conv2dErp { cin: c, cout: c, h: hw(s)[0], w: hw(s)[1], stride: 1 }, md, q.z(q0), l1.w, l1.bias, q.rq(l1, q1, true), ds);
+        let [ds, ho] = a.i8s([dst, head_out])?;
+        let hd = &m.heads[hi];
+        let n = hw(s)[0] * hw(s)[1];
+        pointwise_q(Pointwise { cin: c, cout: p.f2d, n }, ds, q.z(q1), hd.w, hd.bias, q.rq(hd, qt::HEAD + hi as u16, false), ho);
+        deep_q = q1;
+    }
+    for (name, buf, s, hi) in [("02_decoder_1_2", id::F2, 2, 0u16), ("02_decoder_1_4", id::F4, 4, 1), ("02_decoder_1_8", id::F8, 8, 2)] {
+        let [f] = a.i8s([buf])?;
+        see(obs, name, &[p.f2d, h / s, w / s], f, q.p(qt::HEAD + hi))?;
+    }
+
+    // Blocks 3 and 4: FLoSP.
+    let cube = p.cube(2);
+    let v1 = p.cube_voxels();
+    let [r1, p1] = p.cyl1;
+    let [r2, p2] = p.cyl2;
+    let (c1, c2) = (p.psm[0], p.psm[1]);
+    {
+        let [f2, f4, f8, vc1, xp] = a.i8s([id::F2, id::F4, id::F8, id::VC1, id::XP])?;
+        let maps = [(&*f2, hw(2), 2usize), (&*f4, hw(4), 4), (&*f8, hw(8), 8)];
+        let gather = |out: u16, c: usize, u: usize, v: usize| -> i8 {
+            let mut sum: i64 = 0;
+            for (k, &(map, mhw, s)) in maps.iter().enumerate() {
+                let id = qt::HEAD + k as u16;
+                let qv = map.get((c * mhw[0] + v / s) * mhw[1] + u / s).copied().unwrap_or(0);
+                sum += i64::from(i32::from(qv) - q.z(id)) * i64::from(add_ratio(q.p(id).scale, q.p(out).scale));
+            }
+            (i64::from(q.z(out)) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
+        };
+        let n = cal.cube_mask.len();
+        let zc = q.z(qt::VC1) as i8;
+        for i in 0..n {
+            let (u, v) = (usize::from(cal.cube_u[i]), usize::from(cal.cube_v[i]));
+            for c in 0..p.f2d {
+                vc1[c * n + i] = if cal.cube_mask[i] == 1 { gather(qt::VC1, c, u, v) } else { zc };
+            }
+        }
+        see(obs, "03_flosp_cube", &[p.f3d, cube[0], cube[1], cube[2]], vc1, q.p(qt::VC1))?;
+        let z = p.cyl_z;
+        let cells = cal.cyl_mask.len() / z;
+        let mut g = [0i8; 256];
+        let mut o = [0i8; 64];
+        let (g, o) = (&mut g[..p.f2d * z], &mut o[..c1]);
+        let zg = q.z(qt::CYL_GATHER) as i8;
+        let col = &m.collapse;
+        for cell in 0..cells {
+            for iz in 0..z {
+                let t = cell * z + iz;
+                let (u, v) = (usize::from(cal.cyl_u[t]), usize::from(cal.cyl_v[t]));
+                for c in 0..p.f2d {
+                    g[c * z + iz] = if cal.cyl_mask[t] == 1 { gather(qt::CYL_GATHER, c, u, v) } else { zg };
+                }
+            }
+            linear_requant_q(g, q.z(qt::CYL_GATHER), col.w, col.bias, q.rq(col, qt::CYL, false), o);
+            for (k, &val) in o.iter().enumerate() {
+                xp[k * cells + cell] = val;
+            }
+        }
+        see(obs, "04_flosp_cylinder", &[c1, r1, p1], xp, q.p(qt::CYL))?;
+    }
+
+    // Blocks 5 and 6: P-SMamba.
+    {
+        let [xp, t, pa, pz, pu, ph, pc, pd1, pd2, xq] = a.bytes([
+            id::XP, id::PS_T, id::PS_A, id::PS_Z, id::PS_U, id::PS_H, id::PS_C, id::PD1, id::PD2, id::XQ,
+        ])?;
+        let (xp, t, pa, pz, pu): (&mut [i8], &mut [i8], &mut [i8], &mut [i8], &mut [i8]) = (
+            bytemuck::cast_slice_mut(xp),
+            bytemuck::cast_slice_mut(t),
+            bytemuck::cast_slice_mut(pa),
+            bytemuck::cast_slice_mut(pz),
+            bytemuck::cast_slice_mut(pu),
+        );
+        let (ph, pc) = (f32s(ph)?, f32s(pc)?);
+        let mut s = PsmScratch { t, a: pa, z: pz, u: pu, h: ph, cc: pc };
+        let mut x_id = qt::CYL;
+        let mut base = qt::PSM;
+        for blk in &m.psm1 {
+            psm_block(blk, &q, c1, [r1, p1], xp, x_id, base, &mut s)?;
+            x_id = base + qt::psm::X4;
+            base += qt::psm::COUNT;
+        }
+        see(obs, "05_psm_stage1", &[c1, r1, p1], xp, q.p(x_id))?;
+        let (pd1, pd2, xq): (&mut [i8], &mut [i8], &mut [i8]) =
+            (bytemuck::cast_slice_mut(pd1), bytemuck::cast_slice_mut(pd2), bytemuck::cast_slice_mut(xq));
+        let l1 = r1 * p1;
+        let w0 = &m.pdown[0];
+        pointwise_q(Pointwise { cin: c1, cout: c1, n: l1 }, xp, q.z(x_id), w0.w, w0.bias, q.rq(w0, qt::PDOWN, true), pd1);
+        let w1 = &m.pdown[1];
+        let dws = PolarDw3x3 { c: c1, r: r1, p: p1, dilation: 1, stride: 2 };
+        polar_dw3x3_q(dws, pd1, q.z(qt::PDOWN), w1.w, w1.bias, q.rq(w1, qt::PDOWN + 1, true), pd2);
+        let w2 = &m.pdown[2];
+        pointwise_q(Pointwise { cin: c1, cout: c2, n: r2 * p2 }, pd2, q.z(qt::PDOWN + 1), w2.w, w2.bias, q.rq(w2, qt::PDOWN + 2, false), xq);
+        let mut x_id = qt::PDOWN + 2;
+        for blk in &m.psm2 {
+            psm_block(blk, &q, c2, [r2, p2], xq, x_id, base, &mut s)?;
+            x_id = base + qt::psm::X4;
+            base += qt::psm::COUNT;
+        }
+        see(obs, "06_psm_stage2", &[c2, r2, p2], xq, q.p(x_id))?;
+    }
+    let stage1 = qt::PSM + 2 * qt::psm::COUNT - qt::psm::COUNT + qt::psm::X4;
+    let stage2 = qt::PSM + 6 * qt::psm::COUNT - qt::psm::COUNT + qt::psm::X4;
+
+    // Block 7: voxelise.
+    let (l2c, l3c) = (p.cube(4), p.cube(8));
+    {
+        let [xp, xq, phi2, phi3] = a.i8s([id::XP, id::XQ, id::PHI2, id::PHI3])?;
+        voxelise(&m.vox[0], &q, c1, 2 * p.f3d, 2, xp, stage1, qt::VOX, cal.p2c_l2_cell, cal.p2c_l2_slot, phi2);
+        see(obs, "07_voxelise_l2", &[2 * p.f3d, l2c[0], l2c[1], l2c[2]], phi2, q.p(qt::VOX))?;
+        voxelise(&m.vox[1], &q, c2, 4 * p.f3d, 1, xq, stage2, qt::VOX + 1, cal.p2c_l3_cell, cal.p2c_l3_slot, phi3);
+        see(obs, "07_voxelise_l3", &[4 * p.f3d, l3c[0], l3c[1], l3c[2]], phi3, q.p(qt::VOX + 1))?;
+    }
+
+    // Block 8: the cube UNet.
+    let f3 = p.f3d;
+    let bc = qt::BOTTLENECK_COUNT;
+    let b = id::BN;
+    {
+        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] =
+            a.i8s([id::VC1, id::UA, id::UB, id::L2, id::PHI2, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])?;
+        let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
+        process(&m.p1, &q, f3, cube, vc1, qt::VC1, ua, ub, &mut bn, qt::BOTTLENECK);
+        let x = qt::BOTTLENECK + 2 * bc + 7;
+        down(&m.d1, &q, f3, cube, ua, x, &mut bn, qt::DOWN)?;
+        let n2 = 2 * f3 * (v1 / 8);
+        let ins = [q.add_in(&bn[7][..n2], qt::DOWN + 11, qt::SKIP), q.add_in(phi2, qt::VOX, qt::SKIP)];
+        add_q(&ins, q.z(qt::SKIP), false, &mut l2[..n2]);
+    }
+    {
+        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] =
+            a.i8s([id::L2, id::VA, id::VB, id::L3, id::PHI3, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])?;
+        let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
+        let q0 = qt::BOTTLENECK + 3 * bc;
+        process(&m.p2, &q, 2 * f3, l2c, l2, qt::SKIP, va, vb, &mut bn, q0);
+        let x = q0 + 2 * bc + 7;
+        down(&m.d2, &q, 2 * f3, l2c, va, x, &mut bn, qt::DOWN + qt::DOWN_COUNT)?;
+        let n3 = 4 * f3 * (v1 / 64);
+        let d2 = qt::DOWN + qt::DOWN_COUNT + 11;
+        let ins = [q.add_in(&bn[7][..n3], d2, qt::SKIP + 1), q.add_in(phi3, qt::VOX + 1, qt::SKIP + 1)];
+        add_q(&ins, q.z(qt::SKIP + 1), false, &mut l3[..n3]);
+    }
+    {
+        let [l3, l2, u2] = a.i8s([id::L3, id::L2, id::U2])?;
+        up(&m.up2, &q, 4 * f3, 2 * f3, l3c, l3, qt::SKIP + 1, qt::UP, u2);
+        residual(&q, u2, qt::UP, l2, qt::SKIP, qt::UP + 1);
+        let [u2, vc1, v3d] = a.i8s([id::U2, id::VC1, id::V3D])?;
+        up(&m.up1, &q, 2 * f3, f3, l2c, u2, qt::UP + 1, qt::UP + 2, v3d);
+        residual(&q, v3d, qt::UP + 2, vc1, qt::VC1, qt::UP + 3);
+        see(obs, "08_unet", &[f3, cube[0], cube[1], cube[2]], v3d, q.p(qt::UP + 3))?;
+    }
+    let v3d_q = qt::UP + 3;
+
+    // Block 9: the occupancy head, reduced to an argmax byte per voxel.
+    let g = p.grid;
+    let gv = p.grid_voxels();
+    {
+        let [v3d, hc, hacc, hta, htb, htc, hu, logits, yarg] =
+            a.i8s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HTC, id::HU, id::LOGITS, id::YARG])?;
+        let hcv = &m.head_conv;
+        conv3d_q(Conv3d::dense(f3, f3, cube, [3, 3, 3]), v3d, q.z(v3d_q), hcv.w, hcv.bias, q.rq(hcv, qt::HEAD_CONV, true), hc);
+        aspp(&m.head_aspp, &q, f3, cube, hc, qt::HEAD_CONV, hacc, hta, htb, htc, qt::HEAD_ASPP);
+        up(&m.head_up, &q, f3, f3 / 2, cube, hacc, qt::HEAD_ASPP + 12, qt::HEAD_UP, hu);
+        let cls = &m.head_cls;
+        pointwise_q(Pointwise { cin: f3 / 2, cout: p.occ_classes, n: gv }, hu, q.z(qt::HEAD_UP), cls.w, cls.bias, q.rq(cls, qt::HEAD_UP + 1, false), logits);
+        see(obs, "09_occupancy_logits", &[p.occ_classes, g[0], g[1], g[2]], logits, q.p(qt::HEAD_UP + 1))?;
+        argmax_classes_q(logits, p.occ_classes, bytemuck::cast_slice_mut(yarg));
+    }
+
+    // Blocks 10 and 11: the distiller, then the folded cosine cost (f32 island); OCA's gs.
+    let hd = p.dist_hidden;
+    let nc = vocab.len();
+    let d = p.d_o;
+    {
+        let [v3d, dh1, dh2, hid, eg] = a.i8s([id::V3D, id::DH1, id::DH2, id::HID, id::EG])?;
+        let ws = &m.dist;
+        pointwise_q(Pointwise { cin: f3, cout: hd, n: v1 }, v3d, q.z(v3d_q), ws[0].w, ws[0].bias, q.rq(&ws[0], qt::DIST, true), dh1);
+        pointwise_q(Pointwise { cin: hd, cout: hd, n: v1 }, dh1, q.z(qt::DIST), ws[1].w, ws[1].bias, q.rq(&ws[1], qt::DIST + 1, true), dh2);
+        pointwise_q(Pointwise { cin: hd, cout: hd, n: v1 }, dh2, q.z(qt::DIST + 1), ws[2].w, ws[2].bias, q.rq(&ws[2], qt::DIST + 2, true), hid);
+        see(obs, "10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], hid, q.p(qt::DIST + 2))?;
+        let gs = &m.oca.gs;
+        let o_gs = qt::OCA + qt::oca::GS;
+        pointwise_q(Pointwise { cin: f3, cout: 8, n: v1 }, v3d, q.z(v3d_q), gs.w, gs.bias, q.rq(gs, o_gs, true), &mut eg[d * v1..]);
+    }
+    {
+        let [hid, cst] = a.i8s([id::HID, id::COST])?;
+        cost(vocab, &q, hd, hid, cst);
+        see(obs, "11_cost", &[nc, cube[0], cube[1], cube[2]], cst, q.p(qt::COST))?;
+    }
+
+    // Block 12: OCA.
+    {
+        let [cst, eg, of, ota, otb, otc, x, pp] =
+            a.i8s([id::COST, id::EG, id::OF, id::OTA, id::OTB, id::OTC, id::X, id::P])?;
+        oca(&m.oca, vocab, &q, d, cube, cst, eg, of, [ota, otb, otc], x, pp)?;
+        see(obs, "12_oca", &[nc, cube[0], cube[1], cube[2]], pp, q.p(qt::OCA + qt::oca::P))?;
+    }
+
+    // Block 13: merge.
+    let [y, cst, pp] = a.i8s([id::YARG, id::COST, id::P])?;
+    merge(vocab, &q, g, bytemuck::cast_slice(y), cst, pp, labels);
+    Ok(())
+}
+
+struct PsmScratch<'s> {
+    t: &'s mut [i8],
+    a: &'s mut [i8],
+    z: &'s mut [i8],
+    u: &'s mut [i8],
+    h: &'s mut [f32],
+    cc: &'s mut [f32],
+}
+
+fn dw(c: usize, rp: [usize; 2], dilation: usize) -> PolarDw3x3 {
+    PolarDw3x3 { c, r: rp[0], p: rp[1], dilation, stride: 1 }
+}
+
+/// The sum `x <- x + t` into `out` (in place in `x`), each in its own quantisation.
+fn residual(q: &Q<'_>, x: &mut [i8], x_id: u16, t: &[i8], t_id: u16, out: u16) {
+    let ratio_x = add_ratio(q.p(x_id).scale, q.p(out).scale);
+    let others = [q.add_in(t, t_id, out)];
+    crate::qops::elementwise::add_q_inplace(x, q.z(x_id), ratio_x, &others, q.z(out), false);
+}
+
+/// One P-SMamba block in int8 on `x` (`C x R x P`, quantised as `x_id`), in place; on return
+/// `x` is quantised as `base + X4`.
+#[allow(clippy::too_many_arguments)]
+fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8], x_id: u16, base: u16, s: &mut PsmScratch<'_>) -> Result<(), Error> {
+    use qt::psm as k;
+    let l = rp[0] * rp[1];
+    let d = 2 * c;
+    let r = c.div_ceil(16);
+    let (cl, dl) = (c * l, d * l);
+    let t = &mut s.t[..cl];
+    // x = x + dw3x3(x)
+    polar_dw3x3_q(dw(c, rp, 1), x, q.z(x_id), w.dw1.w, w.dw1.bias, q.rq(&w.dw1, base + k::DW1, false), t);
+    residual(q, x, x_id, t, base + k::DW1, base + k::X1);
+    // LN (f32) per position, quantised.
+    layer_norm_q(x, q.p(base + k::X1), w.ln1.gamma, w.ln1.beta, c, l, t, q.p(base + k::LN1));
+    // in_proj: rows [a; z], each with its own output quantisation.
+    let (a, z) = (&mut s.a[..dl], &mut s.z[..dl]);
+    let ip = &w.ssm.in_proj;
+    let (wa, wz) = ip.w.split_at(d * c);
+    let (ba, bz) = ip.bias.split_at(d);
+    let (ra, rz) = ip.rq.split_at(2 * d);
+    let shape = Pointwise { cin: c, cout: d, n: l };
+    pointwise_q(shape, t, q.z(base + k::LN1), wa, ba, Requant { mult: ra, zero: q.z(base + k::A), relu: false }, a);
+    pointwise_q(shape, t, q.z(base + k::LN1), wz, bz, Requant { mult: rz, zero: q.z(base + k::Z), relu: false }, z);
+    // u = SiLU(dw3x3(a))
+    let u = &mut s.u[..dl];
+    let cv = &w.ssm.conv;
+    polar_dw3x3_q(dw(d, rp, 1), a, q.z(base + k::A), cv.w, cv.bias, q.rq(cv, base + k::CONV, false), u);
+    lut_q_inplace(lut(w.ssm.silu)?, u);
+    // The scan (f32 island): x_proj accumulators dequantised, dt_proj, softplus, recurrence.
+    let qu = q.p(base + k::U);
+    let (h, cc) = (&mut s.h[..dl], &mut s.cc[..l]);
+    {
+        let mut state = [0.0f32; 128];
+        let mut ut = [0i8; 128];
+        let mut acc = [0i32; 8];
+        let mut av = [0.0f32; 128];
+        let (state, ut, acc, av) = (&mut state[..d], &mut ut[..d], &mut acc[..r + 2], &mut av[..d]);
+        for (x, &al) in av.iter_mut().zip(w.ssm.a_log) {
+            *x = -libm::expf(al);
+        }
+        let xp = &w.ssm.x_proj;
+        for tt in 0..l {
+            for ch in 0..d {
+                ut[ch] = u[ch * l + tt];
+            }
+            linear_q(ut, qu.zero, xp.w, xp.bias, acc);
+            let mut dr = [0.0f32; 8];
+            for (j, v) in dr.iter_mut().enumerate().take(r + 2) {
+                *v = acc[j] as f32 * xp.deq[j];
+            }
+            let (bt, ct) = (dr[r], dr[r + 1]);
+            cc[tt] = ct;
+            for ch in 0..d {
+                let mut dt = w.ssm.dt_b[ch];
+                for (j, &drj) in dr[..r].iter().enumerate() {
+                    dt += w.ssm.dt_w[ch * r + j] * drj;
+                }
+                let delta = softplus(dt);
+                let uv = qu.dequantize(ut[ch]);
+                state[ch] = libm::expf(delta * av[ch]) * state[ch] + delta * bt * uv;
+                h[ch * l + tt] = state[ch];
+            }
+        }
+    }
+    // y_t = C_t h'_t + D u_t, LN(y) * SiLU(z), quantised over `a` (dead by now).
+    let qz = q.p(base + k::Z);
+    let qg = q.p(base + k::GATED);
+    {
+        let mut y = [0.0f32; 128];
+        let mut yn = [0.0f32; 128];
+        let (y, yn) = (&mut y[..d], &mut yn[..d]);
+        let (rr, pp) = (rp[0] as isize, rp[1] as isize);
+        for tt in 0..l {
+            let (ri, pi) = ((tt / rp[1]) as isize, (tt % rp[1]) as isize);
+            for ch in 0..d {
+                let hrow = &h[ch * l..(ch + 1) * l];
+                let mut hf = 0.0f32;
+                for (kk, dil) in [(0usize, 1isize), (1, 3), (2, 5)] {
+                    let kw = &w.ssm.fuse[kk][ch * 9..ch * 9 + 9];
+                    let mut acc = 0.0f32;
+                    for dr in -1..=1isize {
+                        let rr_i = (ri + dil * dr).clamp(0, rr - 1) as usize;
+                        for dp in -1..=1isize {
+                            let pc = (pi + dil * dp).rem_euclid(pp) as usize;
+                            acc += kw[((dr + 1) * 3 + dp + 1) as usize] * hrow[rr_i * rp[1] + pc];
+                        }
+                    }
+                    hf += acc;
+                }
+                y[ch] = cc[tt] * hf + w.ssm.d[ch] * qu.dequantize(u[ch * l + tt]);
+            }
+            layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
+            for ch in 0..d {
+                a[ch * l + tt] = qg.quantize(yn[ch] * silu(qz.dequantize(z[ch * l + tt])));
+            }
+        }
+    }
+    let op = &w.ssm.out_proj;
+    pointwise_q(Pointwise { cin: d, cout: c, n: l }, a, qg.zero, op.w, op.bias, q.rq(op, base + k::OUT, false), t);
+    residual(q, x, base + k::X1, t, base + k::OUT, base + k::X2);
+    // x = x + dw3x3(x)
+    polar_dw3x3_q(dw(c, rp, 1), x, q.z(base + k::X2), w.dw2.w, w.dw2.bias, q.rq(&w.dw2, base + k::DW2, false), t);
+    residual(q, x, base + k::X2, t, base + k::DW2, base + k::X3);
+    // x = x + MLP(LN(x)), per position.
+    let (qx3, qln, qx4) = (q.p(base + k::X3), q.p(base + k::LN2), q.p(base + k::X4));
+    let gelu = lut(w.gelu)?;
+    let mut xv = [0.0f32; 32];
+    let mut xn = [0.0f32; 32];
+    let mut xnq = [0i8; 32];
+    let mut hid = [0i8; 128];
+    let mut out = [0i8; 32];
+    let mut xq = [0i8; 32];
+    let mut res = [0i8; 32];
+    let (xv, xn, xnq, hid, out, xq, res) =
+        (&mut xv[..c], &mut xn[..c], &mut xnq[..c], &mut hid[..4 * c], &mut out[..c], &mut xq[..c], &mut res[..c]);
+    for tt in 0..l {
+        for ch in 0..c {
+            xq[ch] = x[ch * l + tt];
+            xv[ch] = qx3.dequantize(xq[ch]);
+        }
+        layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
+        qln.quantize_slice(xn, xnq);
+        linear_requant_q(xnq, qln.zero, w.fc1.w, w.fc1.bias, q.rq(&w.fc1, base + k::FC1, false), hid);
+        lut_q_inplace(gelu, hid);
+        linear_requant_q(hid, q.z(base + k::GELU), w.fc2.w, w.fc2.bias, q.rq(&w.fc2, base + k::FC2, false), out);
+        let ins = [q.add_in(xq, base + k::X3, base + k::X4), q.add_in(out, base + k::FC2, base + k::X4)];
+        add_q(&ins, qx4.zero, false, res);
+        for ch in 0..c {
+            x[ch * l + tt] = res[ch];
+        }
+    }
+    Ok(())
+}
+
+/// LayerNorm over channels at every position: dequantise, normalise in f32, quantise.
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_q(x: &[i8], qx: QParams, gamma: &[f32], beta: &[f32], c: usize, l: usize, out: &mut [i8], qy: QParams) {
+    let mut v = [0.0f32; 64];
+    let mut n = [0.0f32; 64];
+    let (v, n) = (&mut v[..c], &mut n[..c]);
+    for t in 0..l {
+        for ch in 0..c {
+            v[ch] = qx.dequantize(x[ch * l + t]);
+        }
+        layer_norm_vec(v, gamma, beta, n);
+        for ch in 0..c {
+            out[ch * l + t] = qy.quantize(n[ch]);
+        }
+    }
+}
+
+/// Block 7 in int8: the 1x1 at the polar cells the table reads.
+#[allow(clippy::too_many_arguments)]
+fn voxelise(w: &QConv<'_>, q: &Q<'_>, cin: usize, f_l: usize, z_l: usize, x: &[i8], x_id: u16, out_id: u16, cell: &[i16], slot: &[u8], out: &mut [i8]) {
+    let l = x.len() / cin;
+    let n = cell.len();
+    let zx = q.z(x_id);
+    let rq = q.rq(w, out_id, false);
+    for (i, (&ce, &sl)) in cell.iter().zip(slot).enumerate() {
+        for c in 0..f_l {
+            out[c * n + i] = if ce < 0 {
+                rq.zero as i8
+            } else {
+                let o = c * z_l + usize::from(sl);
+                let pidx = ce as usize;
+                let mut acc: i32 = 0;
+                for k in 0..cin {
+                    acc += (i32::from(x[k * l + pidx]) - zx) * i32::from(w.w[o * cin + k]);
+                }
+                rq.output(o, acc.saturating_add(w.bias[o]))
+            };
+        }
+    }
+}
+
+const fn vox(s: [usize; 3]) -> usize {
+    s[0] * s[1] * s[2]
+}
+
+fn relu_copy(x: &[i8], z: i32, out: &mut [i8]) {
+    let z = z.clamp(-128, 127) as i8;
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = v.max(z);
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn axis_conv(k: &QConv<'_>, q: &Q<'_>, c: usize, size: [usize; 3], axis: usize, d: usize, stride: usize, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) -> [usize; 3] {
+    let mut kernel = [1; 3];
+    let mut st = [1; 3];
+    let mut dil = [1; 3];
+    kernel[axis] = 3;
+    st[axis] = stride;
+    dil[axis] = d;
+    let shape = Conv3d { cin: c, cout: c, groups: 1, size, kernel, stride: st, dilation: dil };
+    let o = shape.out_size();
+    conv3d_q(shape, &x[..c * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, false), &mut out[..c * vox(o)]);
+    o
+}
+
+#[allow(clippy::too_many_arguments)]
+fn pw(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, n: usize, relu: bool, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) {
+    pointwise_q(Pointwise { cin, cout, n }, &x[..cin * n], q.z(x_id), k.w, k.bias, q.rq(k, out_id, relu), &mut out[..cout * n]);
+}
+
+/// Bottleneck3D in int8 (ids as [`crate::qtensor::BOTTLENECK`]).
+#[allow(clippy::too_many_arguments)]
+fn bottleneck(w: &Bottleneck<'_>, q: &Q<'_>, c: usize, size: [usize; 3], d: usize, x: &[i8], x_id: u16, out: &mut [i8], bn: &mut [&mut [i8]; 8], q0: u16) {
+    let qq = c / 4;
+    let n = vox(size);
+    let m = qq * n;
+    let [o1, o2, o3, o4, t, ..] = bn;
+    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1);
+    axis_conv(&w.conv_z, q, qq, size, 2, d, 1, o1, q0, q0 + 1, o2);
+    relu_copy(&o2[..m], q.z(q0 + 1), &mut t[..m]);
+    axis_conv(&w.conv_y, q, qq, size, 1, d, 1, t, q0 + 1, q0 + 2, o4);
+    let ins = [q.add_in(&o4[..m], q0 + 2, q0 + 3), q.add_in(&o2[..m], q0 + 1, q0 + 3)];
+    add_q(&ins, q.z(q0 + 3), false, &mut o3[..m]);
+    relu_copy(&o3[..m], q.z(q0 + 3), &mut o1[..m]);
+    axis_conv(&w.conv_x, q, qq, size, 0, d, 1, o1, q0 + 3, q0 + 4, o4);
+    // o4 = conv_x + o2 + o3; only R(o4) is read, so the ReLU is fused into the sum.
+    let ins = [q.add_in(&o4[..m], q0 + 4, q0 + 5), q.add_in(&o2[..m], q0 + 1, q0 + 5), q.add_in(&o3[..m], q0 + 3, q0 + 5)];
+    add_q(&ins, q.z(q0 + 5), true, &mut t[..m]);
+    pw(&w.conv5, q, qq, c, n, false, t, q0 + 5, q0 + 6, out);
+    // out = R(conv5 + x), written over conv5's output.
+    let cn = c * n;
+    let ratio_o = add_ratio(q.p(q0 + 6).scale, q.p(q0 + 7).scale);
+    let others = [q.add_in(&x[..cn], x_id, q0 + 7)];
+    crate::qops::elementwise::add_q_inplace(&mut out[..cn], q.z(q0 + 6), ratio_o, &others, q.z(q0 + 7), true);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn process(w: &[Bottleneck<'_>; 3], q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, ping: &mut [i8], pong: &mut [i8], bn: &mut [&mut [i8]; 8], q0: u16) {
+    let k = qt::BOTTLENECK_COUNT;
+    bottleneck(&w[0], q, c, size, 1, x, x_id, ping, bn, q0);
+    bottleneck(&w[1], q, c, size, 2, ping, q0 + 7, pong, bn, q0 + k);
+    bottleneck(&w[2], q, c, size, 3, pong, q0 + k + 7, ping, bn, q0 + 2 * k);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn pool(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, size: [usize; 3], axes: PoolAxes, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) -> [usize; 3] {
+    let shape = PoolPointwise { cin, cout, size, axes };
+    let o = shape.out_size();
+    pool_pointwise_q(shape, &x[..cin * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, false), &mut out[..cout * vox(o)]);
+    o
+}
+
+/// Down in int8; the result (quantised as `q0 + 11`) lands in `bn[7]`'s first `2c x size/8`.
+#[allow(clippy::too_many_arguments)]
+fn down(w: &Down<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, bn: &mut [&mut [i8]; 8], q0: u16) -> Result<(), Error> {
+    let qq = c / 4;
+    let n = vox(size);
+    let [o1, o2, s2, t, o3, s3, s4, o4] = bn;
+    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1);
+    let sz2 = axis_conv(&w.conv_z, q, qq, size, 2, 1, 2, o1, q0, q0 + 1, o2);
+    let m2 = qq * vox(sz2);
+    let sz3 = pool(&w.sc2, q, qq, qq, sz2, PoolAxes::Y, o2, q0 + 1, q0 + 2, s2);
+    let m3 = qq * vox(sz3);
+    relu_copy(&o2[..m2], q.z(q0 + 1), &mut t[..m2]);
+    axis_conv(&w.conv_y, q, qq, sz2, 1, 1, 2, t, q0 + 1, q0 + 3, o3);
+    {
+        let ins = [q.add_in(&o3[..m3], q0 + 3, q0 + 4), q.add_in(&s2[..m3], q0 + 2, q0 + 4)];
+        add_q(&ins, q.z(q0 + 4), false, &mut t[..m3]);
+        o3[..m3].copy_from_slice(&t[..m3]);
+    }
+    let sz4 = pool(&w.sc3, q, qq, qq, sz3, PoolAxes::X, s2, q0 + 2, q0 + 5, s3);
+    let m4 = qq * vox(sz4);
+    pool(&w.sc4, q, qq, qq, sz3, PoolAxes::X, o3, q0 + 4, q0 + 6, s4);
+    relu_copy(&o3[..m3], q.z(q0 + 4), &mut t[..m3]);
+    axis_conv(&w.conv_x, q, qq, sz3, 0, 1, 2, t, q0 + 4, q0 + 7, o2);
+    {
+        let ins = [q.add_in(&o2[..m4], q0 + 7, q0 + 8), q.add_in(&s3[..m4], q0 + 5, q0 + 8), q.add_in(&s4[..m4], q0 + 6, q0 + 8)];
+        add_q(&ins, q.z(q0 + 8), true, &mut t[..m4]);
+    }
+    let n4 = vox(sz4);
+    // conv5 into s2, the residual into o1, their sum into o4 (bn[7]).
+    pw(&w.conv5, q, qq, 2 * c, n4, false, t, q0 + 8, q0 + 9, s2);
+    pool(&w.sc_res, q, c, 2 * c, size, PoolAxes::Xyz, x, x_id, q0 + 10, o1);
+    let k = 2 * c * n4;
+    if o4.len() < k || s2.len() < k || o1.len() < k {
+        return Err(Error::Internal);
+    }
+    let ins = [q.add_in(&s2[..k], q0 + 9, q0 + 11), q.add_in(&o1[..k], q0 + 10, q0 + 11)];
+    add_q(&ins, q.z(q0 + 11), true, &mut o4[..k]);
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn up(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, size: [usize; 3], x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) {
+    let shape = ConvTranspose3dX2 { cin, cout, size };
+    let o = vox(shape.out_size());
+    conv_transpose3d_x2_q(shape, &x[..cin * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, true), &mut out[..cout * o]);
+}
+
+/// ASPP-dw in int8: `out = R(x + sum of the three branches)` with one rounding (ids as
+/// `q0 + 4 d + k`, the sum at `q0 + 12`). Branch results go to `out`, `t3` and `t2`; `t1` and
+/// `t2` are each branch's scratch.
+#[allow(clippy::too_many_arguments)]
+fn aspp(w: &Aspp<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, out: &mut [i8], t1: &mut [i8], t2: &mut [i8], t3: &mut [i8], q0: u16) {
+    let n = vox(size);
+    let m = c * n;
+    for (bi, br) in w.branch.iter().enumerate() {
+        let d = bi + 1;
+        let qb = q0 + 4 * bi as u16;
+        let dwc = Conv3d { cin: c, cout: c, groups: c, size, kernel: [3; 3], stride: [1; 3], dilation: [d; 3] };
+        conv3d_q(dwc, &x[..m], q.z(x_id), br[0].w, br[0].bias, q.rq(&br[0], qb, false), &mut t1[..m]);
+        pw(&br[1], q, c, c, n, true, t1, qb, qb + 1, t2);
+        conv3d_q(dwc, &t2[..m], q.z(qb + 1), br[2].w, br[2].bias, q.rq(&br[2], qb + 2, false), &mut t1[..m]);
+        let dst: &mut [i8] = match bi {
+            0 => out,
+            1 => t3,
+            _ => t2,
+        };
+        pw(&br[3], q, c, c, n, false, t1, qb + 2, qb + 3, dst);
+    }
+    let ratio_b0 = add_ratio(q.p(q0 + 3).scale, q.p(q0 + 12).scale);
+    let others = [q.add_in(&x[..m], x_id, q0 + 12), q.add_in(&t3[..m], q0 + 7, q0 + 12), q.add_in(&t2[..m], q0 + 11, q0 + 12)];
+    crate::qops::elementwise::add_q_inplace(&mut out[..m], q.z(q0 + 3), ratio_b0, &others, q.z(q0 + 12), true);
+}
+
+/// The folded cosine cost (f32 island) from the int8 hidden, quantised.
+fn cost(v: &Vocab<'_>, q: &Q<'_>, hid: usize, h: &[i8], out: &mut [i8]) {
+    let n = h.len() / hid;
+    let nc = v.len();
+    let qh = q.p(qt::DIST + 2);
+    let qc = q.p(qt::COST);
+    let mut hv = [0.0f32; 64];
+    let hv = &mut hv[..hid];
+    for i in 0..n {
+        for (k, x) in hv.iter_mut().enumerate() {
+            *x = qh.dequantize(h[k * n + i]);
+        }
+        let mut s = v.b_sq;
+        for (r, &hr) in hv.iter().enumerate() {
+            let mut gh = 0.0;
+            for (c, &hc) in hv.iter().enumerate() {
+                gh += v.gram[r * hid + c] * hc;
+            }
+            s += hr * gh + 2.0 * v.g[r] * hr;
+        }
+        let nv = libm::sqrtf(s.max(0.0)).max(1e-8);
+        for l in 0..nc {
+            let mut dot = v.t_b[l];
+            for (k, &x) in hv.iter().enumerate() {
+                dot += v.m[l * hid + k] * x;
+            }
+            out[l * n + i] = qc.quantize(dot / (nv * v.t_norm[l].max(1e-8)));
+        }
+    }
+}
+
+const MAX_D: usize = 8;
+const MAX_NC: usize = 16;
+
+/// OCA in int8; the attention and the softmax are f32 islands.
+#[allow(clippy::too_many_arguments)]
+fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, size: [usize; 3], cost: &[i8], eg: &mut [i8], f: &mut [i8], t: [&mut [i8]; 3], x: &mut [i8], p: &mut [i8]) -> Result<(), Error> {
+    let [ta, tb, tc] = t;
+    use qt::oca as k;
+    let o = |id: u16| qt::OCA + id;
+    let n = vox(size);
+    let nc = v.len();
+    let dn = d * n;
+    if nc > MAX_NC || d > MAX_D {
+        return Err(Error::Internal);
+    }
+    for l in 0..nc {
+        let e = &mut eg[..dn];
+        let emb = &w.embed;
+        conv3d_q(Conv3d::dense(1, d, size, [3, 3, 3]), &cost[l * n..(l + 1) * n], q.z(qt::COST), emb.w, emb.bias, q.rq(emb, o(k::EMBED), true), e);
+        pw(&w.fuse, q, d + 8, d, n, true, eg, o(k::EMBED), o(k::FUSE), f);
+        let xl = &mut x[l * dn..(l + 1) * dn];
+        aspp(&w.aspp, q, d, size, &f[..dn], o(k::FUSE), xl, ta, tb, tc, o(k::ASPP));
+    }
+    // Class aggregation per voxel.
+    let (qx, qln1, qx1, qln2, qx2) = (q.p(o(k::ASPP + 12)), q.p(o(k::LN1)), q.p(o(k::X1)), q.p(o(k::LN2)), q.p(o(k::X2)));
+    let mut tok = [[0.0f32; MAX_D]; MAX_NC];
+    let mut qv = [[0.0f32; MAX_D]; MAX_NC];
+    let mut kv = [[0.0f32; MAX_D]; MAX_NC];
+    let mut vv = [[0.0f32; MAX_D]; MAX_NC];
+    let mut xn = [0.0f32; MAX_D];
+    let mut xnq = [0i8; MAX_D];
+    let mut acc = [0i32; MAX_D];
+    let mut hid = [0i8; 2 * MAX_D];
+    let mut f2 = [0i8; MAX_D];
+    let mut x1q = [0i8; MAX_D];
+    let mut x2q = [0i8; MAX_D];
+    let cin_qk = d + 8;
+    for i in 0..n {
+        for l in 0..nc {
+            for c in 0..d {
+                tok[l][c] = qx.dequantize(x[l * dn + c * n + i]);
+            }
+            layer_norm_vec(&tok[l][..d], w.ln1.gamma, w.ln1.beta, &mut xn[..d]);
+            qln1.quantize_slice(&xn[..d], &mut xnq[..d]);
+            for (lin, bias, out) in [(&w.q, &v.q_bias, &mut qv[l]), (&w.k, &v.k_bias, &mut kv[l])] {
+                for oc in 0..d {
+                    let mut a = bias.get(l * d + oc).copied().unwrap_or(0);
+                    for c in 0..d {
+                        a += (i32::from(xnq[c]) - qln1.zero) * i32::from(lin.w[oc * cin_qk + c]);
+                    }
+                    out[oc] = elu_plus_one(a as f32 * lin.deq[oc]);
+                }
+            }
+            linear_q(&xnq[..d], qln1.zero, w.v.w, w.v.bias, &mut acc[..d]);
+            for oc in 0..d {
+                vv[l][oc] = acc[oc] as f32 * w.v.deq[oc];
+            }
+        }
+        let mut sm = [[0.0f32; MAX_D]; MAX_D];
+        let mut z = [0.0f32; MAX_D];
+        for mm in 0..nc {
+            for aa in 0..d {
+                z[aa] += kv[mm][aa];
+                for bb in 0..d {
+                    sm[aa][bb] += kv[mm][aa] * vv[mm][bb];
+                }
+            }
+        }
+        for l in 0..nc {
+            let mut den = 0.0;
+            for aa in 0..d {
+                den += qv[l][aa] * z[aa];
+            }
+            den += 1e-6;
+            for bb in 0..d {
+                let mut num = 0.0;
+                for aa in 0..d {
+                    num += qv[l][aa] * sm[aa][bb];
+                }
+                tok[l][bb] += num / den;
+            }
+            qx1.quantize_slice(&tok[l][..d], &mut x1q[..d]);
+            for c in 0..d {
+                tok[l][c] = qx1.dequantize(x1q[c]);
+            }
+            layer_norm_vec(&tok[l][..d], w.ln2.gamma, w.ln2.beta, &mut xn[..d]);
+            qln2.quantize_slice(&xn[..d], &mut xnq[..d]);
+            linear_requant_q(&xnq[..d], qln2.zero, w.fc1.w, w.fc1.bias, q.rq(&w.fc1, o(k::FC1), true), &mut hid[..2 * d]);
+            linear_requant_q(&hid[..2 * d], q.z(o(k::FC1)), w.fc2.w, w.fc2.bias, q.rq(&w.fc2, o(k::FC2), false), &mut f2[..d]);
+            let ins = [q.add_in(&x1q[..d], o(k::X1), o(k::X2)), q.add_in(&f2[..d], o(k::FC2), o(k::X2))];
+            add_q(&ins, qx2.zero, false, &mut x2q[..d]);
+            for c in 0..d {
+                x[l * dn + c * n + i] = x2q[c];
+            }
+        }
+    }
+    // Head per class, then softmax over classes of head + cost (f32 island).
+    for l in 0..nc {
+        let hd = &w.head;
+        conv3d_q(Conv3d::dense(d, 1, size, [3, 3, 3]), &x[l * dn..(l + 1) * dn], qx2.zero, hd.w, hd.bias, q.rq(hd, o(k::HEAD), false), &mut p[l * n..(l + 1) * n]);
+    }
+    let (qh, qc, qp) = (q.p(o(k::HEAD)), q.p(qt::COST), q.p(o(k::P)));
+    let mut s = [0.0f32; MAX_NC];
+    for i in 0..n {
+        let mut mx = f32::NEG_INFINITY;
+        for l in 0..nc {
+            s[l] = qh.dequantize(p[l * n + i]) + qc.dequantize(cost[l * n + i]);
+            mx = mx.max(s[l]);
+        }
+        let mut sum = 0.0;
+        for v in s.iter_mut().take(nc) {
+            *v = libm::expf(*v - mx);
+            sum += *v;
+        }
+        for l in 0..nc {
+            p[l * n + i] = qp.quantize(s[l] / sum);
+        }
+    }
+    Ok(())
+}
+
+/// The merge on int8 outputs: novel entries compared by `cost + p` dequantised.
+fn merge(v: &Vocab<'_>, q: &Q<'_>, grid: [usize; 3], y: &[u8], cost: &[i8], p: &[i8], labels: &mut [u8]) {
+    let [gx, gy, gz] = grid;
+    let (hy, hz) = (gy / 2, gz / 2);
+    let half = (gx / 2) * hy * hz;
+    let (qc, qp) = (q.p(qt::COST), q.p(qt::OCA + qt::oca::P));
+    let mut base = [UNNAMED; 4];
+    for (k, b) in base.iter_mut().enumerate().skip(1) {
+        if let Some(e) = v.base_entry(k as u8) {
+            *b = e as u8;
+        }
+    }
+    for ix in 0..gx {
+        for iy in 0..gy {
+            for iz in 0..gz {
+                let i = (ix * gy + iy) * gz + iz;
+                labels[i] = match y[i] {
+                    0 => EMPTY,
+                    k @ 1..=3 => base[usize::from(k)],
+                    _ => {
+                        let j = ((ix / 2) * hy + iy / 2) * hz + iz / 2;
+                        let mut best = UNNAMED;
+                        let mut bv = f32::NEG_INFINITY;
+                        for l in 0..v.len() {
+                            if v.role(l) == Role::Novel {
+                                let s = qc.dequantize(cost[l * half + j]) + qp.dequantize(p[l * half + j]);
+                                if best == UNNAMED || s > bv {
+                                    best = l as u8;
+                                    bv = s;
+                                }
+                            }
+                        }
+                        best
+                    }
+                };
+            }
+        }
+    }
+}
