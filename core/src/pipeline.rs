@@ -33,7 +33,13 @@ pub trait Observer {
 
     /// An int8 block output of the int8 pass with its quantisation (`real = scale (q - zero)`);
     /// the same names and shapes as [`Observer::block`].
-    fn qblock(&mut self, _name: &'static str, _shape: &[usize], _data: &[i8], _q: crate::qops::QParams) -> ControlFlow<()> {
+    fn qblock(
+        &mut self,
+        _name: &'static str,
+        _shape: &[usize],
+        _data: &[i8],
+        _q: crate::qops::QParams,
+    ) -> ControlFlow<()> {
         ControlFlow::Continue(())
     }
 }

@@ -72,7 +72,7 @@ impl Arena<'_> {
     }
 
     fn i8s<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [i8]; N], Error> {
-        Ok(self.bytes(ids)?.map(|b| bytemuck::cast_slice_mut(b)))
+        Ok(self.bytes(ids)?.map(bytemuck::cast_slice_mut))
     }
 }
 
@@ -106,7 +106,13 @@ impl Q<'_> {
     }
 }
 
-fn see<O: Observer>(obs: &mut O, name: &'static str, shape: &[usize], data: &[i8], q: QParams) -> Result<(), Error> {
+fn see<O: Observer>(
+    obs: &mut O,
+    name: &'static str,
+    shape: &[usize],
+    data: &[i8],
+    q: QParams,
+) -> Result<(), Error> {
     match obs.qblock(name, shape, data, q) {
         ControlFlow::Continue(()) => Ok(()),
         ControlFlow::Break(()) => Err(Error::Stopped),
@@ -206,7 +212,12 @@ fn run<O: Observer>(
     }
 
     // Block 1: the encoder.
-    let stages = [(id::X0, id::E2A, id::E2), (id::E2, id::E4A, id::E4), (id::E4, id::E8A, id::E8), (id::E8, id::E16A, id::E16)];
+    let stages = [
+        (id::X0, id::E2A, id::E2),
+        (id::E2, id::E4A, id::E4),
+        (id::E4, id::E8A, id::E8),
+        (id::E8, id::E16A, id::E16),
+    ];
     let names = ["01_encoder_1_2", "01_encoder_1_4", "01_encoder_1_8", "01_encoder_1_16"];
     let mut cin = 3;
     let mut size = [h, w];
@@ -216,10 +227,26 @@ fn run<O: Observer>(
         let (q0, q1) = (qt::ENC + 2 * i as u16, qt::ENC + 2 * i as u16 + 1);
         let [x, y] = a.i8s([src, mid])?;
         let c0 = &m.enc[i][0];
-        conv2d_erp_q(Conv2dErp { cin, cout: e[i], h: size[0], w: size[1], stride: 2 }, x, q.z(xin), c0.w, c0.bias, q.rq(c0, q0, true), y);
+        conv2d_erp_q(
+            Conv2dErp { cin, cout: e[i], h: size[0], w: size[1], stride: 2 },
+            x,
+            q.z(xin),
+            c0.w,
+            c0.bias,
+            q.rq(c0, q0, true),
+            y,
+        );
         let [y, z] = a.i8s([mid, dst])?;
         let c1 = &m.enc[i][1];
-        conv2d_erp_q(Conv2dErp { cin: e[i], cout: e[i], h: half[0], w: half[1], stride: 1 }, y, q.z(q0), c1.w, c1.bias, q.rq(c1, q1, true), z);
+        conv2d_erp_q(
+            Conv2dErp { cin: e[i], cout: e[i], h: half[0], w: half[1], stride: 1 },
+            y,
+            q.z(q0),
+            c1.w,
+            c1.bias,
+            q.rq(c1, q1, true),
+            z,
+        );
         see(obs, names[i], &[e[i], half[0], half[1]], z, q.p(q1))?;
         cin = e[i];
         size = half;
@@ -240,17 +267,48 @@ fn run<O: Observer>(
         let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hw(s)[0], w: hw(s)[1] };
         let l0 = &m.dec[k][0];
         let rows = rows.get_mut(..shape.scratch_len_q()).ok_or(Error::Internal)?;
-        conv2d_erp_up_concat_q(shape, dp, q.z(deep_q), sk, q.z(skips[k]), l0.w, l0.bias, q.rq(l0, q0, true), rows, md);
+        conv2d_erp_up_concat_q(
+            shape,
+            dp,
+            q.z(deep_q),
+            sk,
+            q.z(skips[k]),
+            l0.w,
+            l0.bias,
+            q.rq(l0, q0, true),
+            rows,
+            md,
+        );
         let [md, ds] = a.i8s([mid, dst])?;
         let l1 = &m.dec[k][1];
-        conv2d_erp_q(Conv2dErp { cin: c, cout: c, h: hw(s)[0], w: hw(s)[1], stride: 1 }, md, q.z(q0), l1.w, l1.bias, q.rq(l1, q1, true), ds);
+        conv2d_erp_q(
+            Conv2dErp { cin: c, cout: c, h: hw(s)[0], w: hw(s)[1], stride: 1 },
+            md,
+            q.z(q0),
+            l1.w,
+            l1.bias,
+            q.rq(l1, q1, true),
+            ds,
+        );
         let [ds, ho] = a.i8s([dst, head_out])?;
         let hd = &m.heads[hi];
         let n = hw(s)[0] * hw(s)[1];
-        pointwise_q(Pointwise { cin: c, cout: p.f2d, n }, ds, q.z(q1), hd.w, hd.bias, q.rq(hd, qt::HEAD + hi as u16, false), ho);
+        pointwise_q(
+            Pointwise { cin: c, cout: p.f2d, n },
+            ds,
+            q.z(q1),
+            hd.w,
+            hd.bias,
+            q.rq(hd, qt::HEAD + hi as u16, false),
+            ho,
+        );
         deep_q = q1;
     }
-    for (name, buf, s, hi) in [("02_decoder_1_2", id::F2, 2, 0u16), ("02_decoder_1_4", id::F4, 4, 1), ("02_decoder_1_8", id::F8, 8, 2)] {
+    for (name, buf, s, hi) in [
+        ("02_decoder_1_2", id::F2, 2, 0u16),
+        ("02_decoder_1_4", id::F4, 4, 1),
+        ("02_decoder_1_8", id::F8, 8, 2),
+    ] {
         let [f] = a.i8s([buf])?;
         see(obs, name, &[p.f2d, h / s, w / s], f, q.p(qt::HEAD + hi))?;
     }
@@ -269,7 +327,8 @@ fn run<O: Observer>(
             for (k, &(map, mhw, s)) in maps.iter().enumerate() {
                 let id = qt::HEAD + k as u16;
                 let qv = map.get((c * mhw[0] + v / s) * mhw[1] + u / s).copied().unwrap_or(0);
-                sum += i64::from(i32::from(qv) - q.z(id)) * i64::from(add_ratio(q.p(id).scale, q.p(out).scale));
+                sum += i64::from(i32::from(qv) - q.z(id))
+                    * i64::from(add_ratio(q.p(id).scale, q.p(out).scale));
             }
             (i64::from(q.z(out)) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
         };
@@ -294,7 +353,8 @@ fn run<O: Observer>(
                 let t = cell * z + iz;
                 let (u, v) = (usize::from(cal.cyl_u[t]), usize::from(cal.cyl_v[t]));
                 for c in 0..p.f2d {
-                    g[c * z + iz] = if cal.cyl_mask[t] == 1 { gather(qt::CYL_GATHER, c, u, v) } else { zg };
+                    g[c * z + iz] =
+                        if cal.cyl_mask[t] == 1 { gather(qt::CYL_GATHER, c, u, v) } else { zg };
                 }
             }
             linear_requant_q(g, q.z(qt::CYL_GATHER), col.w, col.bias, q.rq(col, qt::CYL, false), o);
@@ -308,15 +368,18 @@ fn run<O: Observer>(
     // Blocks 5 and 6: P-SMamba.
     {
         let [xp, t, pa, pz, pu, ph, pc, pd1, pd2, xq] = a.bytes([
-            id::XP, id::PS_T, id::PS_A, id::PS_Z, id::PS_U, id::PS_H, id::PS_C, id::PD1, id::PD2, id::XQ,
+            id::XP,
+            id::PS_T,
+            id::PS_A,
+            id::PS_Z,
+            id::PS_U,
+            id::PS_H,
+            id::PS_C,
+            id::PD1,
+            id::PD2,
+            id::XQ,
         ])?;
-        let (xp, t, pa, pz, pu): (&mut [i8], &mut [i8], &mut [i8], &mut [i8], &mut [i8]) = (
-            bytemuck::cast_slice_mut(xp),
-            bytemuck::cast_slice_mut(t),
-            bytemuck::cast_slice_mut(pa),
-            bytemuck::cast_slice_mut(pz),
-            bytemuck::cast_slice_mut(pu),
-        );
+        let [xp, t, pa, pz, pu] = [xp, t, pa, pz, pu].map(bytemuck::cast_slice_mut::<u8, i8>);
         let (ph, pc) = (f32s(ph)?, f32s(pc)?);
         let mut s = PsmScratch { t, a: pa, z: pz, u: pu, h: ph, cc: pc };
         let mut x_id = qt::CYL;
@@ -327,16 +390,35 @@ fn run<O: Observer>(
             base += qt::psm::COUNT;
         }
         see(obs, "05_psm_stage1", &[c1, r1, p1], xp, q.p(x_id))?;
-        let (pd1, pd2, xq): (&mut [i8], &mut [i8], &mut [i8]) =
-            (bytemuck::cast_slice_mut(pd1), bytemuck::cast_slice_mut(pd2), bytemuck::cast_slice_mut(xq));
+        let (pd1, pd2, xq): (&mut [i8], &mut [i8], &mut [i8]) = (
+            bytemuck::cast_slice_mut(pd1),
+            bytemuck::cast_slice_mut(pd2),
+            bytemuck::cast_slice_mut(xq),
+        );
         let l1 = r1 * p1;
         let w0 = &m.pdown[0];
-        pointwise_q(Pointwise { cin: c1, cout: c1, n: l1 }, xp, q.z(x_id), w0.w, w0.bias, q.rq(w0, qt::PDOWN, true), pd1);
+        pointwise_q(
+            Pointwise { cin: c1, cout: c1, n: l1 },
+            xp,
+            q.z(x_id),
+            w0.w,
+            w0.bias,
+            q.rq(w0, qt::PDOWN, true),
+            pd1,
+        );
         let w1 = &m.pdown[1];
         let dws = PolarDw3x3 { c: c1, r: r1, p: p1, dilation: 1, stride: 2 };
         polar_dw3x3_q(dws, pd1, q.z(qt::PDOWN), w1.w, w1.bias, q.rq(w1, qt::PDOWN + 1, true), pd2);
         let w2 = &m.pdown[2];
-        pointwise_q(Pointwise { cin: c1, cout: c2, n: r2 * p2 }, pd2, q.z(qt::PDOWN + 1), w2.w, w2.bias, q.rq(w2, qt::PDOWN + 2, false), xq);
+        pointwise_q(
+            Pointwise { cin: c1, cout: c2, n: r2 * p2 },
+            pd2,
+            q.z(qt::PDOWN + 1),
+            w2.w,
+            w2.bias,
+            q.rq(w2, qt::PDOWN + 2, false),
+            xq,
+        );
         let mut x_id = qt::PDOWN + 2;
         for blk in &m.psm2 {
             psm_block(blk, &q, c2, [r2, p2], xq, x_id, base, &mut s)?;
@@ -352,9 +434,33 @@ fn run<O: Observer>(
     let (l2c, l3c) = (p.cube(4), p.cube(8));
     {
         let [xp, xq, phi2, phi3] = a.i8s([id::XP, id::XQ, id::PHI2, id::PHI3])?;
-        voxelise(&m.vox[0], &q, c1, 2 * p.f3d, 2, xp, stage1, qt::VOX, cal.p2c_l2_cell, cal.p2c_l2_slot, phi2);
+        voxelise(
+            &m.vox[0],
+            &q,
+            c1,
+            2 * p.f3d,
+            2,
+            xp,
+            stage1,
+            qt::VOX,
+            cal.p2c_l2_cell,
+            cal.p2c_l2_slot,
+            phi2,
+        );
         see(obs, "07_voxelise_l2", &[2 * p.f3d, l2c[0], l2c[1], l2c[2]], phi2, q.p(qt::VOX))?;
-        voxelise(&m.vox[1], &q, c2, 4 * p.f3d, 1, xq, stage2, qt::VOX + 1, cal.p2c_l3_cell, cal.p2c_l3_slot, phi3);
+        voxelise(
+            &m.vox[1],
+            &q,
+            c2,
+            4 * p.f3d,
+            1,
+            xq,
+            stage2,
+            qt::VOX + 1,
+            cal.p2c_l3_cell,
+            cal.p2c_l3_slot,
+            phi3,
+        );
         see(obs, "07_voxelise_l3", &[4 * p.f3d, l3c[0], l3c[1], l3c[2]], phi3, q.p(qt::VOX + 1))?;
     }
 
@@ -363,19 +469,46 @@ fn run<O: Observer>(
     let bc = qt::BOTTLENECK_COUNT;
     let b = id::BN;
     {
-        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] =
-            a.i8s([id::VC1, id::UA, id::UB, id::L2, id::PHI2, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])?;
+        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] = a.i8s([
+            id::VC1,
+            id::UA,
+            id::UB,
+            id::L2,
+            id::PHI2,
+            b[0],
+            b[1],
+            b[2],
+            b[3],
+            b[4],
+            b[5],
+            b[6],
+            b[7],
+        ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
         process(&m.p1, &q, f3, cube, vc1, qt::VC1, ua, ub, &mut bn, qt::BOTTLENECK);
         let x = qt::BOTTLENECK + 2 * bc + 7;
         down(&m.d1, &q, f3, cube, ua, x, &mut bn, qt::DOWN)?;
         let n2 = 2 * f3 * (v1 / 8);
-        let ins = [q.add_in(&bn[7][..n2], qt::DOWN + 11, qt::SKIP), q.add_in(phi2, qt::VOX, qt::SKIP)];
+        let ins =
+            [q.add_in(&bn[7][..n2], qt::DOWN + 11, qt::SKIP), q.add_in(phi2, qt::VOX, qt::SKIP)];
         add_q(&ins, q.z(qt::SKIP), false, &mut l2[..n2]);
     }
     {
-        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] =
-            a.i8s([id::L2, id::VA, id::VB, id::L3, id::PHI3, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])?;
+        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.i8s([
+            id::L2,
+            id::VA,
+            id::VB,
+            id::L3,
+            id::PHI3,
+            b[0],
+            b[1],
+            b[2],
+            b[3],
+            b[4],
+            b[5],
+            b[6],
+            b[7],
+        ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
         let q0 = qt::BOTTLENECK + 3 * bc;
         process(&m.p2, &q, 2 * f3, l2c, l2, qt::SKIP, va, vb, &mut bn, q0);
@@ -383,7 +516,8 @@ fn run<O: Observer>(
         down(&m.d2, &q, 2 * f3, l2c, va, x, &mut bn, qt::DOWN + qt::DOWN_COUNT)?;
         let n3 = 4 * f3 * (v1 / 64);
         let d2 = qt::DOWN + qt::DOWN_COUNT + 11;
-        let ins = [q.add_in(&bn[7][..n3], d2, qt::SKIP + 1), q.add_in(phi3, qt::VOX + 1, qt::SKIP + 1)];
+        let ins =
+            [q.add_in(&bn[7][..n3], d2, qt::SKIP + 1), q.add_in(phi3, qt::VOX + 1, qt::SKIP + 1)];
         add_q(&ins, q.z(qt::SKIP + 1), false, &mut l3[..n3]);
     }
     {
@@ -401,15 +535,46 @@ fn run<O: Observer>(
     let g = p.grid;
     let gv = p.grid_voxels();
     {
-        let [v3d, hc, hacc, hta, htb, htc, hu, logits, yarg] =
-            a.i8s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HTC, id::HU, id::LOGITS, id::YARG])?;
+        let [v3d, hc, hacc, hta, htb, htc, hu, logits, yarg] = a.i8s([
+            id::V3D,
+            id::HC,
+            id::HACC,
+            id::HTA,
+            id::HTB,
+            id::HTC,
+            id::HU,
+            id::LOGITS,
+            id::YARG,
+        ])?;
         let hcv = &m.head_conv;
-        conv3d_q(Conv3d::dense(f3, f3, cube, [3, 3, 3]), v3d, q.z(v3d_q), hcv.w, hcv.bias, q.rq(hcv, qt::HEAD_CONV, true), hc);
+        conv3d_q(
+            Conv3d::dense(f3, f3, cube, [3, 3, 3]),
+            v3d,
+            q.z(v3d_q),
+            hcv.w,
+            hcv.bias,
+            q.rq(hcv, qt::HEAD_CONV, true),
+            hc,
+        );
         aspp(&m.head_aspp, &q, f3, cube, hc, qt::HEAD_CONV, hacc, hta, htb, htc, qt::HEAD_ASPP);
         up(&m.head_up, &q, f3, f3 / 2, cube, hacc, qt::HEAD_ASPP + 12, qt::HEAD_UP, hu);
         let cls = &m.head_cls;
-        pointwise_q(Pointwise { cin: f3 / 2, cout: p.occ_classes, n: gv }, hu, q.z(qt::HEAD_UP), cls.w, cls.bias, q.rq(cls, qt::HEAD_UP + 1, false), logits);
-        see(obs, "09_occupancy_logits", &[p.occ_classes, g[0], g[1], g[2]], logits, q.p(qt::HEAD_UP + 1))?;
+        pointwise_q(
+            Pointwise { cin: f3 / 2, cout: p.occ_classes, n: gv },
+            hu,
+            q.z(qt::HEAD_UP),
+            cls.w,
+            cls.bias,
+            q.rq(cls, qt::HEAD_UP + 1, false),
+            logits,
+        );
+        see(
+            obs,
+            "09_occupancy_logits",
+            &[p.occ_classes, g[0], g[1], g[2]],
+            logits,
+            q.p(qt::HEAD_UP + 1),
+        )?;
         argmax_classes_q(logits, p.occ_classes, bytemuck::cast_slice_mut(yarg));
     }
 
@@ -420,13 +585,45 @@ fn run<O: Observer>(
     {
         let [v3d, dh1, dh2, hid, eg] = a.i8s([id::V3D, id::DH1, id::DH2, id::HID, id::EG])?;
         let ws = &m.dist;
-        pointwise_q(Pointwise { cin: f3, cout: hd, n: v1 }, v3d, q.z(v3d_q), ws[0].w, ws[0].bias, q.rq(&ws[0], qt::DIST, true), dh1);
-        pointwise_q(Pointwise { cin: hd, cout: hd, n: v1 }, dh1, q.z(qt::DIST), ws[1].w, ws[1].bias, q.rq(&ws[1], qt::DIST + 1, true), dh2);
-        pointwise_q(Pointwise { cin: hd, cout: hd, n: v1 }, dh2, q.z(qt::DIST + 1), ws[2].w, ws[2].bias, q.rq(&ws[2], qt::DIST + 2, true), hid);
+        pointwise_q(
+            Pointwise { cin: f3, cout: hd, n: v1 },
+            v3d,
+            q.z(v3d_q),
+            ws[0].w,
+            ws[0].bias,
+            q.rq(&ws[0], qt::DIST, true),
+            dh1,
+        );
+        pointwise_q(
+            Pointwise { cin: hd, cout: hd, n: v1 },
+            dh1,
+            q.z(qt::DIST),
+            ws[1].w,
+            ws[1].bias,
+            q.rq(&ws[1], qt::DIST + 1, true),
+            dh2,
+        );
+        pointwise_q(
+            Pointwise { cin: hd, cout: hd, n: v1 },
+            dh2,
+            q.z(qt::DIST + 1),
+            ws[2].w,
+            ws[2].bias,
+            q.rq(&ws[2], qt::DIST + 2, true),
+            hid,
+        );
         see(obs, "10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], hid, q.p(qt::DIST + 2))?;
         let gs = &m.oca.gs;
         let o_gs = qt::OCA + qt::oca::GS;
-        pointwise_q(Pointwise { cin: f3, cout: 8, n: v1 }, v3d, q.z(v3d_q), gs.w, gs.bias, q.rq(gs, o_gs, true), &mut eg[d * v1..]);
+        pointwise_q(
+            Pointwise { cin: f3, cout: 8, n: v1 },
+            v3d,
+            q.z(v3d_q),
+            gs.w,
+            gs.bias,
+            q.rq(gs, o_gs, true),
+            &mut eg[d * v1..],
+        );
     }
     {
         let [hid, cst] = a.i8s([id::HID, id::COST])?;
@@ -471,7 +668,16 @@ fn residual(q: &Q<'_>, x: &mut [i8], x_id: u16, t: &[i8], t_id: u16, out: u16) {
 /// One P-SMamba block in int8 on `x` (`C x R x P`, quantised as `x_id`), in place; on return
 /// `x` is quantised as `base + X4`.
 #[allow(clippy::too_many_arguments)]
-fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8], x_id: u16, base: u16, s: &mut PsmScratch<'_>) -> Result<(), Error> {
+fn psm_block(
+    w: &PsmBlock<'_>,
+    q: &Q<'_>,
+    c: usize,
+    rp: [usize; 2],
+    x: &mut [i8],
+    x_id: u16,
+    base: u16,
+    s: &mut PsmScratch<'_>,
+) -> Result<(), Error> {
     use qt::psm as k;
     let l = rp[0] * rp[1];
     let d = 2 * c;
@@ -479,7 +685,15 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
     let (cl, dl) = (c * l, d * l);
     let t = &mut s.t[..cl];
     // x = x + dw3x3(x)
-    polar_dw3x3_q(dw(c, rp, 1), x, q.z(x_id), w.dw1.w, w.dw1.bias, q.rq(&w.dw1, base + k::DW1, false), t);
+    polar_dw3x3_q(
+        dw(c, rp, 1),
+        x,
+        q.z(x_id),
+        w.dw1.w,
+        w.dw1.bias,
+        q.rq(&w.dw1, base + k::DW1, false),
+        t,
+    );
     residual(q, x, x_id, t, base + k::DW1, base + k::X1);
     // LN (f32) per position, quantised.
     layer_norm_q(x, q.p(base + k::X1), w.ln1.gamma, w.ln1.beta, c, l, t, q.p(base + k::LN1));
@@ -490,12 +704,36 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
     let (ba, bz) = ip.bias.split_at(d);
     let (ra, rz) = ip.rq.split_at(2 * d);
     let shape = Pointwise { cin: c, cout: d, n: l };
-    pointwise_q(shape, t, q.z(base + k::LN1), wa, ba, Requant { mult: ra, zero: q.z(base + k::A), relu: false }, a);
-    pointwise_q(shape, t, q.z(base + k::LN1), wz, bz, Requant { mult: rz, zero: q.z(base + k::Z), relu: false }, z);
+    pointwise_q(
+        shape,
+        t,
+        q.z(base + k::LN1),
+        wa,
+        ba,
+        Requant { mult: ra, zero: q.z(base + k::A), relu: false },
+        a,
+    );
+    pointwise_q(
+        shape,
+        t,
+        q.z(base + k::LN1),
+        wz,
+        bz,
+        Requant { mult: rz, zero: q.z(base + k::Z), relu: false },
+        z,
+    );
     // u = SiLU(dw3x3(a))
     let u = &mut s.u[..dl];
     let cv = &w.ssm.conv;
-    polar_dw3x3_q(dw(d, rp, 1), a, q.z(base + k::A), cv.w, cv.bias, q.rq(cv, base + k::CONV, false), u);
+    polar_dw3x3_q(
+        dw(d, rp, 1),
+        a,
+        q.z(base + k::A),
+        cv.w,
+        cv.bias,
+        q.rq(cv, base + k::CONV, false),
+        u,
+    );
     lut_q_inplace(lut(w.ssm.silu)?, u);
     // The scan (f32 island): x_proj accumulators dequantised, dt_proj, softplus, recurrence.
     let qu = q.p(base + k::U);
@@ -567,10 +805,26 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
         }
     }
     let op = &w.ssm.out_proj;
-    pointwise_q(Pointwise { cin: d, cout: c, n: l }, a, qg.zero, op.w, op.bias, q.rq(op, base + k::OUT, false), t);
+    pointwise_q(
+        Pointwise { cin: d, cout: c, n: l },
+        a,
+        qg.zero,
+        op.w,
+        op.bias,
+        q.rq(op, base + k::OUT, false),
+        t,
+    );
     residual(q, x, base + k::X1, t, base + k::OUT, base + k::X2);
     // x = x + dw3x3(x)
-    polar_dw3x3_q(dw(c, rp, 1), x, q.z(base + k::X2), w.dw2.w, w.dw2.bias, q.rq(&w.dw2, base + k::DW2, false), t);
+    polar_dw3x3_q(
+        dw(c, rp, 1),
+        x,
+        q.z(base + k::X2),
+        w.dw2.w,
+        w.dw2.bias,
+        q.rq(&w.dw2, base + k::DW2, false),
+        t,
+    );
     residual(q, x, base + k::X2, t, base + k::DW2, base + k::X3);
     // x = x + MLP(LN(x)), per position.
     let (qx3, qln, qx4) = (q.p(base + k::X3), q.p(base + k::LN2), q.p(base + k::X4));
@@ -582,8 +836,15 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
     let mut out = [0i8; 32];
     let mut xq = [0i8; 32];
     let mut res = [0i8; 32];
-    let (xv, xn, xnq, hid, out, xq, res) =
-        (&mut xv[..c], &mut xn[..c], &mut xnq[..c], &mut hid[..4 * c], &mut out[..c], &mut xq[..c], &mut res[..c]);
+    let (xv, xn, xnq, hid, out, xq, res) = (
+        &mut xv[..c],
+        &mut xn[..c],
+        &mut xnq[..c],
+        &mut hid[..4 * c],
+        &mut out[..c],
+        &mut xq[..c],
+        &mut res[..c],
+    );
     for tt in 0..l {
         for ch in 0..c {
             xq[ch] = x[ch * l + tt];
@@ -591,10 +852,25 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
         }
         layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
         qln.quantize_slice(xn, xnq);
-        linear_requant_q(xnq, qln.zero, w.fc1.w, w.fc1.bias, q.rq(&w.fc1, base + k::FC1, false), hid);
+        linear_requant_q(
+            xnq,
+            qln.zero,
+            w.fc1.w,
+            w.fc1.bias,
+            q.rq(&w.fc1, base + k::FC1, false),
+            hid,
+        );
         lut_q_inplace(gelu, hid);
-        linear_requant_q(hid, q.z(base + k::GELU), w.fc2.w, w.fc2.bias, q.rq(&w.fc2, base + k::FC2, false), out);
-        let ins = [q.add_in(xq, base + k::X3, base + k::X4), q.add_in(out, base + k::FC2, base + k::X4)];
+        linear_requant_q(
+            hid,
+            q.z(base + k::GELU),
+            w.fc2.w,
+            w.fc2.bias,
+            q.rq(&w.fc2, base + k::FC2, false),
+            out,
+        );
+        let ins =
+            [q.add_in(xq, base + k::X3, base + k::X4), q.add_in(out, base + k::FC2, base + k::X4)];
         add_q(&ins, qx4.zero, false, res);
         for ch in 0..c {
             x[ch * l + tt] = res[ch];
@@ -605,7 +881,16 @@ fn psm_block(w: &PsmBlock<'_>, q: &Q<'_>, c: usize, rp: [usize; 2], x: &mut [i8]
 
 /// LayerNorm over channels at every position: dequantise, normalise in f32, quantise.
 #[allow(clippy::too_many_arguments)]
-fn layer_norm_q(x: &[i8], qx: QParams, gamma: &[f32], beta: &[f32], c: usize, l: usize, out: &mut [i8], qy: QParams) {
+fn layer_norm_q(
+    x: &[i8],
+    qx: QParams,
+    gamma: &[f32],
+    beta: &[f32],
+    c: usize,
+    l: usize,
+    out: &mut [i8],
+    qy: QParams,
+) {
     let mut v = [0.0f32; 64];
     let mut n = [0.0f32; 64];
     let (v, n) = (&mut v[..c], &mut n[..c]);
@@ -622,7 +907,19 @@ fn layer_norm_q(x: &[i8], qx: QParams, gamma: &[f32], beta: &[f32], c: usize, l:
 
 /// Block 7 in int8: the 1x1 at the polar cells the table reads.
 #[allow(clippy::too_many_arguments)]
-fn voxelise(w: &QConv<'_>, q: &Q<'_>, cin: usize, f_l: usize, z_l: usize, x: &[i8], x_id: u16, out_id: u16, cell: &[i16], slot: &[u8], out: &mut [i8]) {
+fn voxelise(
+    w: &QConv<'_>,
+    q: &Q<'_>,
+    cin: usize,
+    f_l: usize,
+    z_l: usize,
+    x: &[i8],
+    x_id: u16,
+    out_id: u16,
+    cell: &[i16],
+    slot: &[u8],
+    out: &mut [i8],
+) {
     let l = x.len() / cin;
     let n = cell.len();
     let zx = q.z(x_id);
@@ -656,7 +953,19 @@ fn relu_copy(x: &[i8], z: i32, out: &mut [i8]) {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn axis_conv(k: &QConv<'_>, q: &Q<'_>, c: usize, size: [usize; 3], axis: usize, d: usize, stride: usize, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) -> [usize; 3] {
+fn axis_conv(
+    k: &QConv<'_>,
+    q: &Q<'_>,
+    c: usize,
+    size: [usize; 3],
+    axis: usize,
+    d: usize,
+    stride: usize,
+    x: &[i8],
+    x_id: u16,
+    out_id: u16,
+    out: &mut [i8],
+) -> [usize; 3] {
     let mut kernel = [1; 3];
     let mut st = [1; 3];
     let mut dil = [1; 3];
@@ -665,18 +974,56 @@ fn axis_conv(k: &QConv<'_>, q: &Q<'_>, c: usize, size: [usize; 3], axis: usize, 
     dil[axis] = d;
     let shape = Conv3d { cin: c, cout: c, groups: 1, size, kernel, stride: st, dilation: dil };
     let o = shape.out_size();
-    conv3d_q(shape, &x[..c * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, false), &mut out[..c * vox(o)]);
+    conv3d_q(
+        shape,
+        &x[..c * vox(size)],
+        q.z(x_id),
+        k.w,
+        k.bias,
+        q.rq(k, out_id, false),
+        &mut out[..c * vox(o)],
+    );
     o
 }
 
 #[allow(clippy::too_many_arguments)]
-fn pw(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, n: usize, relu: bool, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) {
-    pointwise_q(Pointwise { cin, cout, n }, &x[..cin * n], q.z(x_id), k.w, k.bias, q.rq(k, out_id, relu), &mut out[..cout * n]);
+fn pw(
+    k: &QConv<'_>,
+    q: &Q<'_>,
+    cin: usize,
+    cout: usize,
+    n: usize,
+    relu: bool,
+    x: &[i8],
+    x_id: u16,
+    out_id: u16,
+    out: &mut [i8],
+) {
+    pointwise_q(
+        Pointwise { cin, cout, n },
+        &x[..cin * n],
+        q.z(x_id),
+        k.w,
+        k.bias,
+        q.rq(k, out_id, relu),
+        &mut out[..cout * n],
+    );
 }
 
 /// Bottleneck3D in int8 (ids as [`crate::qtensor::BOTTLENECK`]).
 #[allow(clippy::too_many_arguments)]
-fn bottleneck(w: &Bottleneck<'_>, q: &Q<'_>, c: usize, size: [usize; 3], d: usize, x: &[i8], x_id: u16, out: &mut [i8], bn: &mut [&mut [i8]; 8], q0: u16) {
+fn bottleneck(
+    w: &Bottleneck<'_>,
+    q: &Q<'_>,
+    c: usize,
+    size: [usize; 3],
+    d: usize,
+    x: &[i8],
+    x_id: u16,
+    out: &mut [i8],
+    bn: &mut [&mut [i8]; 8],
+    q0: u16,
+) {
     let qq = c / 4;
     let n = vox(size);
     let m = qq * n;
@@ -690,18 +1037,40 @@ fn bottleneck(w: &Bottleneck<'_>, q: &Q<'_>, c: usize, size: [usize; 3], d: usiz
     relu_copy(&o3[..m], q.z(q0 + 3), &mut o1[..m]);
     axis_conv(&w.conv_x, q, qq, size, 0, d, 1, o1, q0 + 3, q0 + 4, o4);
     // o4 = conv_x + o2 + o3; only R(o4) is read, so the ReLU is fused into the sum.
-    let ins = [q.add_in(&o4[..m], q0 + 4, q0 + 5), q.add_in(&o2[..m], q0 + 1, q0 + 5), q.add_in(&o3[..m], q0 + 3, q0 + 5)];
+    let ins = [
+        q.add_in(&o4[..m], q0 + 4, q0 + 5),
+        q.add_in(&o2[..m], q0 + 1, q0 + 5),
+        q.add_in(&o3[..m], q0 + 3, q0 + 5),
+    ];
     add_q(&ins, q.z(q0 + 5), true, &mut t[..m]);
     pw(&w.conv5, q, qq, c, n, false, t, q0 + 5, q0 + 6, out);
     // out = R(conv5 + x), written over conv5's output.
     let cn = c * n;
     let ratio_o = add_ratio(q.p(q0 + 6).scale, q.p(q0 + 7).scale);
     let others = [q.add_in(&x[..cn], x_id, q0 + 7)];
-    crate::qops::elementwise::add_q_inplace(&mut out[..cn], q.z(q0 + 6), ratio_o, &others, q.z(q0 + 7), true);
+    crate::qops::elementwise::add_q_inplace(
+        &mut out[..cn],
+        q.z(q0 + 6),
+        ratio_o,
+        &others,
+        q.z(q0 + 7),
+        true,
+    );
 }
 
 #[allow(clippy::too_many_arguments)]
-fn process(w: &[Bottleneck<'_>; 3], q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, ping: &mut [i8], pong: &mut [i8], bn: &mut [&mut [i8]; 8], q0: u16) {
+fn process(
+    w: &[Bottleneck<'_>; 3],
+    q: &Q<'_>,
+    c: usize,
+    size: [usize; 3],
+    x: &[i8],
+    x_id: u16,
+    ping: &mut [i8],
+    pong: &mut [i8],
+    bn: &mut [&mut [i8]; 8],
+    q0: u16,
+) {
     let k = qt::BOTTLENECK_COUNT;
     bottleneck(&w[0], q, c, size, 1, x, x_id, ping, bn, q0);
     bottleneck(&w[1], q, c, size, 2, ping, q0 + 7, pong, bn, q0 + k);
@@ -709,16 +1078,44 @@ fn process(w: &[Bottleneck<'_>; 3], q: &Q<'_>, c: usize, size: [usize; 3], x: &[
 }
 
 #[allow(clippy::too_many_arguments)]
-fn pool(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, size: [usize; 3], axes: PoolAxes, x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) -> [usize; 3] {
+fn pool(
+    k: &QConv<'_>,
+    q: &Q<'_>,
+    cin: usize,
+    cout: usize,
+    size: [usize; 3],
+    axes: PoolAxes,
+    x: &[i8],
+    x_id: u16,
+    out_id: u16,
+    out: &mut [i8],
+) -> [usize; 3] {
     let shape = PoolPointwise { cin, cout, size, axes };
     let o = shape.out_size();
-    pool_pointwise_q(shape, &x[..cin * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, false), &mut out[..cout * vox(o)]);
+    pool_pointwise_q(
+        shape,
+        &x[..cin * vox(size)],
+        q.z(x_id),
+        k.w,
+        k.bias,
+        q.rq(k, out_id, false),
+        &mut out[..cout * vox(o)],
+    );
     o
 }
 
 /// Down in int8; the result (quantised as `q0 + 11`) lands in `bn[7]`'s first `2c x size/8`.
 #[allow(clippy::too_many_arguments)]
-fn down(w: &Down<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, bn: &mut [&mut [i8]; 8], q0: u16) -> Result<(), Error> {
+fn down(
+    w: &Down<'_>,
+    q: &Q<'_>,
+    c: usize,
+    size: [usize; 3],
+    x: &[i8],
+    x_id: u16,
+    bn: &mut [&mut [i8]; 8],
+    q0: u16,
+) -> Result<(), Error> {
     let qq = c / 4;
     let n = vox(size);
     let [o1, o2, s2, t, o3, s3, s4, o4] = bn;
@@ -740,7 +1137,11 @@ fn down(w: &Down<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16
     relu_copy(&o3[..m3], q.z(q0 + 4), &mut t[..m3]);
     axis_conv(&w.conv_x, q, qq, sz3, 0, 1, 2, t, q0 + 4, q0 + 7, o2);
     {
-        let ins = [q.add_in(&o2[..m4], q0 + 7, q0 + 8), q.add_in(&s3[..m4], q0 + 5, q0 + 8), q.add_in(&s4[..m4], q0 + 6, q0 + 8)];
+        let ins = [
+            q.add_in(&o2[..m4], q0 + 7, q0 + 8),
+            q.add_in(&s3[..m4], q0 + 5, q0 + 8),
+            q.add_in(&s4[..m4], q0 + 6, q0 + 8),
+        ];
         add_q(&ins, q.z(q0 + 8), true, &mut t[..m4]);
     }
     let n4 = vox(sz4);
@@ -757,26 +1158,80 @@ fn down(w: &Down<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16
 }
 
 #[allow(clippy::too_many_arguments)]
-fn up(k: &QConv<'_>, q: &Q<'_>, cin: usize, cout: usize, size: [usize; 3], x: &[i8], x_id: u16, out_id: u16, out: &mut [i8]) {
+fn up(
+    k: &QConv<'_>,
+    q: &Q<'_>,
+    cin: usize,
+    cout: usize,
+    size: [usize; 3],
+    x: &[i8],
+    x_id: u16,
+    out_id: u16,
+    out: &mut [i8],
+) {
     let shape = ConvTranspose3dX2 { cin, cout, size };
     let o = vox(shape.out_size());
-    conv_transpose3d_x2_q(shape, &x[..cin * vox(size)], q.z(x_id), k.w, k.bias, q.rq(k, out_id, true), &mut out[..cout * o]);
+    conv_transpose3d_x2_q(
+        shape,
+        &x[..cin * vox(size)],
+        q.z(x_id),
+        k.w,
+        k.bias,
+        q.rq(k, out_id, true),
+        &mut out[..cout * o],
+    );
 }
 
 /// ASPP-dw in int8: `out = R(x + sum of the three branches)` with one rounding (ids as
 /// `q0 + 4 d + k`, the sum at `q0 + 12`). Branch results go to `out`, `t3` and `t2`; `t1` and
 /// `t2` are each branch's scratch.
 #[allow(clippy::too_many_arguments)]
-fn aspp(w: &Aspp<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16, out: &mut [i8], t1: &mut [i8], t2: &mut [i8], t3: &mut [i8], q0: u16) {
+fn aspp(
+    w: &Aspp<'_>,
+    q: &Q<'_>,
+    c: usize,
+    size: [usize; 3],
+    x: &[i8],
+    x_id: u16,
+    out: &mut [i8],
+    t1: &mut [i8],
+    t2: &mut [i8],
+    t3: &mut [i8],
+    q0: u16,
+) {
     let n = vox(size);
     let m = c * n;
     for (bi, br) in w.branch.iter().enumerate() {
         let d = bi + 1;
         let qb = q0 + 4 * bi as u16;
-        let dwc = Conv3d { cin: c, cout: c, groups: c, size, kernel: [3; 3], stride: [1; 3], dilation: [d; 3] };
-        conv3d_q(dwc, &x[..m], q.z(x_id), br[0].w, br[0].bias, q.rq(&br[0], qb, false), &mut t1[..m]);
+        let dwc = Conv3d {
+            cin: c,
+            cout: c,
+            groups: c,
+            size,
+            kernel: [3; 3],
+            stride: [1; 3],
+            dilation: [d; 3],
+        };
+        conv3d_q(
+            dwc,
+            &x[..m],
+            q.z(x_id),
+            br[0].w,
+            br[0].bias,
+            q.rq(&br[0], qb, false),
+            &mut t1[..m],
+        );
         pw(&br[1], q, c, c, n, true, t1, qb, qb + 1, t2);
-        conv3d_q(dwc, &t2[..m], q.z(qb + 1), br[2].w, br[2].bias, q.rq(&br[2], qb + 2, false), &mut t1[..m]);
+        conv3d_q(
+            dwc,
+            &t2[..m],
+            q.z(qb + 1),
+            br[2].w,
+            br[2].bias,
+            q.rq(&br[2], qb + 2, false),
+            &mut t1[..m],
+        );
         let dst: &mut [i8] = match bi {
             0 => out,
             1 => t3,
@@ -785,8 +1240,19 @@ fn aspp(w: &Aspp<'_>, q: &Q<'_>, c: usize, size: [usize; 3], x: &[i8], x_id: u16
         pw(&br[3], q, c, c, n, false, t1, qb + 2, qb + 3, dst);
     }
     let ratio_b0 = add_ratio(q.p(q0 + 3).scale, q.p(q0 + 12).scale);
-    let others = [q.add_in(&x[..m], x_id, q0 + 12), q.add_in(&t3[..m], q0 + 7, q0 + 12), q.add_in(&t2[..m], q0 + 11, q0 + 12)];
-    crate::qops::elementwise::add_q_inplace(&mut out[..m], q.z(q0 + 3), ratio_b0, &others, q.z(q0 + 12), true);
+    let others = [
+        q.add_in(&x[..m], x_id, q0 + 12),
+        q.add_in(&t3[..m], q0 + 7, q0 + 12),
+        q.add_in(&t2[..m], q0 + 11, q0 + 12),
+    ];
+    crate::qops::elementwise::add_q_inplace(
+        &mut out[..m],
+        q.z(q0 + 3),
+        ratio_b0,
+        &others,
+        q.z(q0 + 12),
+        true,
+    );
 }
 
 /// The folded cosine cost (f32 island) from the int8 hidden, quantised.
@@ -825,7 +1291,19 @@ const MAX_NC: usize = 16;
 
 /// OCA in int8; the attention and the softmax are f32 islands.
 #[allow(clippy::too_many_arguments)]
-fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, size: [usize; 3], cost: &[i8], eg: &mut [i8], f: &mut [i8], t: [&mut [i8]; 3], x: &mut [i8], p: &mut [i8]) -> Result<(), Error> {
+fn oca(
+    w: &crate::weights::OcaT<'_, Int8>,
+    v: &Vocab<'_>,
+    q: &Q<'_>,
+    d: usize,
+    size: [usize; 3],
+    cost: &[i8],
+    eg: &mut [i8],
+    f: &mut [i8],
+    t: [&mut [i8]; 3],
+    x: &mut [i8],
+    p: &mut [i8],
+) -> Result<(), Error> {
     let [ta, tb, tc] = t;
     use qt::oca as k;
     let o = |id: u16| qt::OCA + id;
@@ -838,13 +1316,22 @@ fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, s
     for l in 0..nc {
         let e = &mut eg[..dn];
         let emb = &w.embed;
-        conv3d_q(Conv3d::dense(1, d, size, [3, 3, 3]), &cost[l * n..(l + 1) * n], q.z(qt::COST), emb.w, emb.bias, q.rq(emb, o(k::EMBED), true), e);
+        conv3d_q(
+            Conv3d::dense(1, d, size, [3, 3, 3]),
+            &cost[l * n..(l + 1) * n],
+            q.z(qt::COST),
+            emb.w,
+            emb.bias,
+            q.rq(emb, o(k::EMBED), true),
+            e,
+        );
         pw(&w.fuse, q, d + 8, d, n, true, eg, o(k::EMBED), o(k::FUSE), f);
         let xl = &mut x[l * dn..(l + 1) * dn];
         aspp(&w.aspp, q, d, size, &f[..dn], o(k::FUSE), xl, ta, tb, tc, o(k::ASPP));
     }
     // Class aggregation per voxel.
-    let (qx, qln1, qx1, qln2, qx2) = (q.p(o(k::ASPP + 12)), q.p(o(k::LN1)), q.p(o(k::X1)), q.p(o(k::LN2)), q.p(o(k::X2)));
+    let (qx, qln1, qx1, qln2, qx2) =
+        (q.p(o(k::ASPP + 12)), q.p(o(k::LN1)), q.p(o(k::X1)), q.p(o(k::LN2)), q.p(o(k::X2)));
     let mut tok = [[0.0f32; MAX_D]; MAX_NC];
     let mut qv = [[0.0f32; MAX_D]; MAX_NC];
     let mut kv = [[0.0f32; MAX_D]; MAX_NC];
@@ -865,12 +1352,12 @@ fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, s
             layer_norm_vec(&tok[l][..d], w.ln1.gamma, w.ln1.beta, &mut xn[..d]);
             qln1.quantize_slice(&xn[..d], &mut xnq[..d]);
             for (lin, bias, out) in [(&w.q, &v.q_bias, &mut qv[l]), (&w.k, &v.k_bias, &mut kv[l])] {
-                for oc in 0..d {
+                for (oc, y) in out.iter_mut().enumerate().take(d) {
                     let mut a = bias.get(l * d + oc).copied().unwrap_or(0);
-                    for c in 0..d {
-                        a += (i32::from(xnq[c]) - qln1.zero) * i32::from(lin.w[oc * cin_qk + c]);
+                    for (&xq, &wq) in xnq[..d].iter().zip(&lin.w[oc * cin_qk..]) {
+                        a += (i32::from(xq) - qln1.zero) * i32::from(wq);
                     }
-                    out[oc] = elu_plus_one(a as f32 * lin.deq[oc]);
+                    *y = elu_plus_one(a as f32 * lin.deq[oc]);
                 }
             }
             linear_q(&xnq[..d], qln1.zero, w.v.w, w.v.bias, &mut acc[..d]);
@@ -907,9 +1394,24 @@ fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, s
             }
             layer_norm_vec(&tok[l][..d], w.ln2.gamma, w.ln2.beta, &mut xn[..d]);
             qln2.quantize_slice(&xn[..d], &mut xnq[..d]);
-            linear_requant_q(&xnq[..d], qln2.zero, w.fc1.w, w.fc1.bias, q.rq(&w.fc1, o(k::FC1), true), &mut hid[..2 * d]);
-            linear_requant_q(&hid[..2 * d], q.z(o(k::FC1)), w.fc2.w, w.fc2.bias, q.rq(&w.fc2, o(k::FC2), false), &mut f2[..d]);
-            let ins = [q.add_in(&x1q[..d], o(k::X1), o(k::X2)), q.add_in(&f2[..d], o(k::FC2), o(k::X2))];
+            linear_requant_q(
+                &xnq[..d],
+                qln2.zero,
+                w.fc1.w,
+                w.fc1.bias,
+                q.rq(&w.fc1, o(k::FC1), true),
+                &mut hid[..2 * d],
+            );
+            linear_requant_q(
+                &hid[..2 * d],
+                q.z(o(k::FC1)),
+                w.fc2.w,
+                w.fc2.bias,
+                q.rq(&w.fc2, o(k::FC2), false),
+                &mut f2[..d],
+            );
+            let ins =
+                [q.add_in(&x1q[..d], o(k::X1), o(k::X2)), q.add_in(&f2[..d], o(k::FC2), o(k::X2))];
             add_q(&ins, qx2.zero, false, &mut x2q[..d]);
             for c in 0..d {
                 x[l * dn + c * n + i] = x2q[c];
@@ -919,7 +1421,15 @@ fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, s
     // Head per class, then softmax over classes of head + cost (f32 island).
     for l in 0..nc {
         let hd = &w.head;
-        conv3d_q(Conv3d::dense(d, 1, size, [3, 3, 3]), &x[l * dn..(l + 1) * dn], qx2.zero, hd.w, hd.bias, q.rq(hd, o(k::HEAD), false), &mut p[l * n..(l + 1) * n]);
+        conv3d_q(
+            Conv3d::dense(d, 1, size, [3, 3, 3]),
+            &x[l * dn..(l + 1) * dn],
+            qx2.zero,
+            hd.w,
+            hd.bias,
+            q.rq(hd, o(k::HEAD), false),
+            &mut p[l * n..(l + 1) * n],
+        );
     }
     let (qh, qc, qp) = (q.p(o(k::HEAD)), q.p(qt::COST), q.p(o(k::P)));
     let mut s = [0.0f32; MAX_NC];
@@ -942,7 +1452,15 @@ fn oca(w: &crate::weights::OcaT<'_, Int8>, v: &Vocab<'_>, q: &Q<'_>, d: usize, s
 }
 
 /// The merge on int8 outputs: novel entries compared by `cost + p` dequantised.
-fn merge(v: &Vocab<'_>, q: &Q<'_>, grid: [usize; 3], y: &[u8], cost: &[i8], p: &[i8], labels: &mut [u8]) {
+fn merge(
+    v: &Vocab<'_>,
+    q: &Q<'_>,
+    grid: [usize; 3],
+    y: &[u8],
+    cost: &[i8],
+    p: &[i8],
+    labels: &mut [u8],
+) {
     let [gx, gy, gz] = grid;
     let (hy, hz) = (gy / 2, gz / 2);
     let half = (gx / 2) * hy * hz;
@@ -966,7 +1484,8 @@ fn merge(v: &Vocab<'_>, q: &Q<'_>, grid: [usize; 3], y: &[u8], cost: &[i8], p: &
                         let mut bv = f32::NEG_INFINITY;
                         for l in 0..v.len() {
                             if v.role(l) == Role::Novel {
-                                let s = qc.dequantize(cost[l * half + j]) + qp.dequantize(p[l * half + j]);
+                                let s = qc.dequantize(cost[l * half + j])
+                                    + qp.dequantize(p[l * half + j]);
                                 if best == UNNAMED || s > bv {
                                     best = l as u8;
                                     bv = s;

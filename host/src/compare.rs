@@ -20,7 +20,13 @@ impl Observer for Blocks {
         self.0.insert(name, data.to_vec());
         ControlFlow::Continue(())
     }
-    fn qblock(&mut self, name: &'static str, _shape: &[usize], data: &[i8], q: QParams) -> ControlFlow<()> {
+    fn qblock(
+        &mut self,
+        name: &'static str,
+        _shape: &[usize],
+        data: &[i8],
+        q: QParams,
+    ) -> ControlFlow<()> {
         self.0.insert(name, data.iter().map(|&v| q.dequantize(v)).collect());
         ControlFlow::Continue(())
     }
@@ -90,21 +96,40 @@ pub struct Pair<'a> {
 /// A blob the core refuses, or a failing pass.
 pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>]) -> Result<Report> {
     let wf = Weights::parse(pair.f32_model.bytes()).map_err(|e| anyhow!("f32 model: {e}"))?;
-    let vf = Vocab::parse(pair.f32_vocab.bytes(), &TINY).map_err(|e| anyhow!("f32 vocabulary: {e}"))?;
+    let vf =
+        Vocab::parse(pair.f32_vocab.bytes(), &TINY).map_err(|e| anyhow!("f32 vocabulary: {e}"))?;
     let wq = QWeights::parse(pair.int8_model.bytes()).map_err(|e| anyhow!("int8 model: {e}"))?;
-    let vq = Vocab::parse(pair.int8_vocab.bytes(), &TINY).map_err(|e| anyhow!("int8 vocabulary: {e}"))?;
-    let cal = Calibration::parse(pair.calib.bytes(), &TINY).map_err(|e| anyhow!("calibration: {e}"))?;
+    let vq = Vocab::parse(pair.int8_vocab.bytes(), &TINY)
+        .map_err(|e| anyhow!("int8 vocabulary: {e}"))?;
+    let cal =
+        Calibration::parse(pair.calib.bytes(), &TINY).map_err(|e| anyhow!("calibration: {e}"))?;
     let mut arena = vec![0u128; o3n_core::plan::ARENA_BYTES.div_ceil(16)];
     let mut lf = vec![0u8; TINY.grid_voxels()];
     let mut lq = vec![0u8; TINY.grid_voxels()];
     let mut report = Report::default();
     for img in images {
         let mut bf = Blocks::default();
-        o3n_core::infer_observed(&wf, img, &cal, &vf, bytemuck::cast_slice_mut(&mut arena), &mut lf, &mut bf)
-            .map_err(|e| anyhow!("f32 pass: {e}"))?;
+        o3n_core::infer_observed(
+            &wf,
+            img,
+            &cal,
+            &vf,
+            bytemuck::cast_slice_mut(&mut arena),
+            &mut lf,
+            &mut bf,
+        )
+        .map_err(|e| anyhow!("f32 pass: {e}"))?;
         let mut bq = Blocks::default();
-        o3n_core::qpipeline::infer_int8_observed(&wq, img, &cal, &vq, bytemuck::cast_slice_mut(&mut arena), &mut lq, &mut bq)
-            .map_err(|e| anyhow!("int8 pass: {e}"))?;
+        o3n_core::qpipeline::infer_int8_observed(
+            &wq,
+            img,
+            &cal,
+            &vq,
+            bytemuck::cast_slice_mut(&mut arena),
+            &mut lq,
+            &mut bq,
+        )
+        .map_err(|e| anyhow!("int8 pass: {e}"))?;
         for (name, f) in &bf.0 {
             if let Some(q) = bq.0.get(name) {
                 report.blocks.entry(name).or_default().add(f, q);

@@ -5,8 +5,8 @@
 
 pub mod blob;
 pub mod calib;
-pub mod compare;
 pub mod cmd;
+pub mod compare;
 pub mod convert;
 pub mod image_io;
 pub mod nma;

@@ -41,7 +41,8 @@ pub fn run(a: Args) -> Result<()> {
     let int8_model = Aligned::read(&a.int8_model)?;
     let (names, rows) = crate::cmd::vocab::read_texts(&a.vocab, a.names.as_deref())?;
     let compile = |m: &Aligned, what: &str| -> Result<Aligned> {
-        let c = crate::vocab::compile(m.bytes(), &names, &rows).map_err(|e| anyhow!("{what}: {e}"))?;
+        let c =
+            crate::vocab::compile(m.bytes(), &names, &rows).map_err(|e| anyhow!("{what}: {e}"))?;
         Ok(Aligned::from_bytes(&c.bytes))
     };
     let f32_vocab = compile(&f32_model, &a.f32_model.display().to_string())?;
@@ -54,7 +55,13 @@ pub fn run(a: Args) -> Result<()> {
     for p in crate::cmd::run::images_in(&a.images)? {
         images.push(crate::image_io::read_rgb_exact(&p, o3n_core::TINY.image)?);
     }
-    let pair = Pair { f32_model: &f32_model, f32_vocab: &f32_vocab, int8_model: &int8_model, int8_vocab: &int8_vocab, calib: &calib };
+    let pair = Pair {
+        f32_model: &f32_model,
+        f32_vocab: &f32_vocab,
+        int8_model: &int8_model,
+        int8_vocab: &int8_vocab,
+        calib: &calib,
+    };
     let report = compare(&pair, &images)?;
     println!("int8 against f32 on {} images ({})\n", images.len(), a.images.display());
     print!("{}", report.table());
