@@ -92,8 +92,70 @@ pub fn read_images(dir: &Path) -> Result<Vec<Vec<u8>>> {
     paths.iter().map(|p| crate::image_io::read_rgb_exact(p, TINY.image)).collect()
 }
 
+/// Histogram bins per activation for the range search.
+const BINS: usize = 2048;
+
+/// Value histograms of every activation over fixed ranges (the second calibration pass).
+struct Histograms {
+    lo: Vec<f32>,
+    hi: Vec<f32>,
+    counts: Vec<u64>,
+}
+
+impl Observer for Histograms {
+    fn tensor(&mut self, id: u16, data: &[f32]) {
+        let i = usize::from(id);
+        let (lo, hi) = (self.lo[i], self.hi[i]);
+        let width = (hi - lo).max(f32::MIN_POSITIVE);
+        let bins = &mut self.counts[i * BINS..(i + 1) * BINS];
+        for &x in data {
+            let b = (((x - lo) / width) * BINS as f32) as usize;
+            bins[b.min(BINS - 1)] += 1;
+        }
+    }
+}
+
+impl Histograms {
+    /// The range `alpha [lo, hi]` (alpha in (0, 1]) minimising the expected squared error of
+    /// quantising the histogram: clipping error outside the range, `step^2 / 12` inside.
+    fn best_range(&self, i: usize) -> (f32, f32) {
+        let (lo, hi) = (f64::from(self.lo[i].min(0.0)), f64::from(self.hi[i].max(0.0)));
+        let (lo_obs, hi_obs) = (f64::from(self.lo[i]), f64::from(self.hi[i]));
+        let width = (hi_obs - lo_obs).max(f64::MIN_POSITIVE);
+        let counts = &self.counts[i * BINS..(i + 1) * BINS];
+        let mut best = (f64::INFINITY, lo, hi);
+        for k in 0..100 {
+            let alpha = 1.0 - 0.0095 * f64::from(k);
+            let (a, b) = (alpha * lo, alpha * hi);
+            let step = (b - a) / 255.0;
+            let inside = step * step / 12.0;
+            let mut err = 0.0;
+            for (j, &n) in counts.iter().enumerate() {
+                if n == 0 {
+                    continue;
+                }
+                let x = lo_obs + (j as f64 + 0.5) * width / BINS as f64;
+                let e = if x < a {
+                    (a - x) * (a - x)
+                } else if x > b {
+                    (x - b) * (x - b)
+                } else {
+                    inside
+                };
+                err += n as f64 * e;
+            }
+            if err < best.0 {
+                best = (err, a, b);
+            }
+        }
+        (best.1 as f32, best.2 as f32)
+    }
+}
+
 /// Calibrate: run the f32 model on every image (default calibration; the vocabulary is the
-/// six QuadOcc names with the model's own prototypes as their texts) and record the ranges.
+/// six QuadOcc names with the model's own prototypes as their texts), record each
+/// activation's range, then in a second pass its histogram, and keep the clipping range that
+/// minimises the squared quantisation error.
 ///
 /// # Errors
 /// A model that does not parse or a failing pass.
@@ -114,16 +176,23 @@ pub fn calibrate(f32_blob: &[u8], images: &[Vec<u8>]) -> Result<Ranges> {
     let mut labels = vec![0u8; TINY.grid_voxels()];
     let mut ranges = Ranges::default();
     for img in images {
-        o3n_core::infer_observed(
-            &weights,
-            img,
-            &cal,
-            &vocab,
-            bytemuck::cast_slice_mut(&mut arena),
-            &mut labels,
-            &mut ranges,
-        )
-        .map_err(|e| anyhow!("calibration pass: {e}"))?;
+        let arena = bytemuck::cast_slice_mut(&mut arena);
+        o3n_core::infer_observed(&weights, img, &cal, &vocab, arena, &mut labels, &mut ranges)
+            .map_err(|e| anyhow!("calibration pass: {e}"))?;
+    }
+    // Second pass: histograms over the observed ranges, then the squared-error-optimal clip.
+    let n = usize::from(qt::COUNT);
+    let counts = vec![0; n * BINS];
+    let mut hist = Histograms { lo: ranges.lo.clone(), hi: ranges.hi.clone(), counts };
+    for img in images {
+        let arena = bytemuck::cast_slice_mut(&mut arena);
+        o3n_core::infer_observed(&weights, img, &cal, &vocab, arena, &mut labels, &mut hist)
+            .map_err(|e| anyhow!("calibration pass: {e}"))?;
+    }
+    for i in 0..n {
+        let (lo, hi) = hist.best_range(i);
+        ranges.lo[i] = lo;
+        ranges.hi[i] = hi;
     }
     Ok(ranges)
 }
