@@ -18,6 +18,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 step "unit, property and golden tests"
 cargo test --workspace --locked
 
+step "int8 bit-exactness in the release profile (the same committed hashes)"
+cargo test --release --locked -p o3n-tests --test golden_int8
+
 step "o3n-core for Cortex-M7 (thumbv7em-none-eabihf, no alloc)"
 cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf
 

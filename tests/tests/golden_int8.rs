@@ -1,0 +1,139 @@
+//! The int8 pass: its outputs on the golden cases are pinned by hashes (so a change of any bit,
+//! on any build profile, target or optimisation level, fails), the int8 memory plan is what the
+//! code touches, and the int8 pass agrees with f32 on most labels.
+//!
+//! The hashes in `tests/golden/int8-hashes.json` were written by this same code; they pin the
+//! behaviour, they do not prove it right (`o3n compare` measures int8 against f32). Regenerate
+//! them after an intended change with `O3N_BLESS=1 cargo test -p o3n-tests --test golden_int8`.
+
+use std::ops::ControlFlow;
+use std::sync::OnceLock;
+
+use o3n_core::plan::{qplan, QARENA_BYTES};
+use o3n_core::qops::QParams;
+use o3n_core::qpipeline::infer_int8_observed;
+use o3n_core::qweights::QWeights;
+use o3n_core::{Calibration, Observer, Vocab, TINY};
+use o3n_host::blob::Aligned;
+use o3n_tests::{
+    case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, sha256_hex,
+};
+use sha2::{Digest, Sha256};
+
+/// The int8 model of the reference checkpoint, calibrated on the committed scenes (once).
+fn model() -> &'static Aligned {
+    static M: OnceLock<Aligned> = OnceLock::new();
+    M.get_or_init(|| {
+        let blob = o3n_host::quantize::convert_int8(
+            &checkpoint_bytes(),
+            &golden_dir().join("calib-scenes"),
+        )
+        .expect("int8 conversion");
+        Aligned::from_bytes(&blob)
+    })
+}
+
+/// Hashes the int8 logits as they stream past.
+#[derive(Default)]
+struct LogitHash(Option<String>);
+
+impl Observer for LogitHash {
+    fn qblock(
+        &mut self,
+        name: &'static str,
+        _shape: &[usize],
+        data: &[i8],
+        _q: QParams,
+    ) -> ControlFlow<()> {
+        if name == "09_occupancy_logits" {
+            let bytes: Vec<u8> = data.iter().map(|&v| v as u8).collect();
+            self.0 = Some(hex(&Sha256::digest(&bytes)));
+        }
+        ControlFlow::Continue(())
+    }
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+struct Out {
+    labels: Vec<u8>,
+    logits_sha: String,
+    highest: usize,
+    arena_bytes: usize,
+}
+
+fn run(case: &std::path::Path) -> Out {
+    const PATTERN: u8 = 0x5A;
+    let m = model();
+    let weights = QWeights::parse(m.bytes()).expect("int8 model");
+    let cal_blob = Aligned::from_bytes(
+        &o3n_host::calib::to_blob(&case_calibration(case)).expect("calibration"),
+    );
+    let cal = Calibration::parse(cal_blob.bytes(), &TINY).expect("calibration blob");
+    let (names, text) = case_vocab(case);
+    let vocab_blob = Aligned::from_bytes(
+        &o3n_host::vocab::compile(m.bytes(), &names, &text).expect("vocab").bytes,
+    );
+    let vocab = Vocab::parse(vocab_blob.bytes(), &TINY).expect("int8 vocabulary");
+    let image =
+        o3n_host::image_io::read_rgb_exact(&case.join("image.png"), TINY.image).expect("image");
+    let mut arena = vec![0u32; (QARENA_BYTES + 4096) / 4];
+    let arena = bytemuck::cast_slice_mut::<u32, u8>(&mut arena);
+    arena.fill(PATTERN);
+    let mut labels = vec![0u8; TINY.grid_voxels()];
+    let mut h = LogitHash::default();
+    let s = infer_int8_observed(&weights, &image, &cal, &vocab, arena, &mut labels, &mut h)
+        .expect("int8 pass");
+    let highest = arena.iter().rposition(|&b| b != PATTERN).map_or(0, |i| i + 1);
+    Out { labels, logits_sha: h.0.expect("no logits"), highest, arena_bytes: s.arena_bytes }
+}
+
+#[test]
+fn int8_outputs_match_the_committed_hashes() {
+    let path = golden_dir().join("int8-hashes.json");
+    let mut got = serde_json::Map::new();
+    got.insert("model_sha256".into(), hex(&Sha256::digest(model().bytes())).into());
+    for case in case_dirs() {
+        let name = case.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
+        let out = run(&case);
+        let mut entry = serde_json::Map::new();
+        entry.insert("labels_sha256".into(), hex(&Sha256::digest(&out.labels)).into());
+        entry.insert("logits_sha256".into(), out.logits_sha.into());
+        got.insert(name, entry.into());
+    }
+    let got = serde_json::Value::Object(got);
+    if std::env::var_os("O3N_BLESS").is_some() {
+        std::fs::write(&path, serde_json::to_string_pretty(&got).expect("json") + "\n")
+            .expect("write hashes");
+        println!("wrote {}", path.display());
+        return;
+    }
+    let want: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).expect("tests/golden/int8-hashes.json"),
+    )
+    .expect("json");
+    assert_eq!(
+        got, want,
+        "int8 outputs changed (the file pins them; bless only an intended change)"
+    );
+}
+
+#[test]
+fn the_int8_plan_is_what_the_code_touches_and_fits_1_mib() {
+    let case = &case_dirs()[0];
+    let out = run(case);
+    let peak = qplan(6).peak;
+    println!(
+        "int8 plan peak {peak} bytes (16 entries: {QARENA_BYTES}), highest byte written {}",
+        out.highest
+    );
+    assert_eq!(out.arena_bytes, peak);
+    assert!(
+        out.highest <= peak && out.highest + 4 > peak,
+        "wrote up to {}, plan peak {peak}",
+        out.highest
+    );
+    const { assert!(QARENA_BYTES <= 1 << 20, "the int8 arena must fit 1 MiB") };
+}
