@@ -15,9 +15,7 @@ use o3n_core::qpipeline::infer_int8_observed;
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Vocab, TINY};
 use o3n_host::blob::Aligned;
-use o3n_tests::{
-    case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, sha256_hex,
-};
+use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir};
 use sha2::{Digest, Sha256};
 
 /// The int8 model of the reference checkpoint, calibrated on the committed scenes (once).
