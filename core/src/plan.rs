@@ -122,7 +122,8 @@ pub mod id {
     pub const P: usize = 65;
     pub const HTC: usize = 66;
     pub const OTC: usize = 67;
-    pub const COUNT: usize = 68;
+    pub const CAT: usize = 68;
+    pub const COUNT: usize = 69;
 }
 
 /// Alignment of every buffer in the arena.
@@ -243,6 +244,8 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         // The int8 ASPPs keep their three branch outputs for one sum: a third temporary.
         f!(if int8 { f3 * v1 } else { 0 }, HEAD, HEAD),
         f!(if int8 { d * v1 } else { 0 }, OCA, OCA),
+        // The int8 decoder requantises one map of each concat into the other's quantisation.
+        f!(if int8 { map2(e[0], 2, h, w) } else { 0 }, DEC8A, DEC2A),
     ]
 }
 

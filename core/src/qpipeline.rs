@@ -263,22 +263,45 @@ fn run<O: Observer>(
     let mut deep_q = qt::ENC + 7;
     for (k, &(deep, skip, mid, dst, head_out, s, c_deep, c, hi)) in steps.iter().enumerate() {
         let (q0, q1) = (qt::DEC + 2 * k as u16, qt::DEC + 2 * k as u16 + 1);
-        let [dp, sk, md, rows] = a.i8s([deep, skip, mid, id::UPROWS])?;
+        let [dp, sk, md, rows, cat] = a.i8s([deep, skip, mid, id::UPROWS, id::CAT])?;
         let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hw(s)[0], w: hw(s)[1] };
         let l0 = &m.dec[k][0];
         let rows = rows.get_mut(..shape.scratch_len_q()).ok_or(Error::Internal)?;
-        conv2d_erp_up_concat_q(
-            shape,
-            dp,
-            q.z(deep_q),
-            sk,
-            q.z(skips[k]),
-            l0.w,
-            l0.bias,
-            q.rq(l0, q0, true),
-            rows,
-            md,
-        );
+        // One conv reads both maps, so they need one scale: the map of the narrower range is
+        // requantised into the other's quantisation (in `cat`); the converter computed the
+        // conv's multipliers for the wider one.
+        let (qd, qs) = (q.p(deep_q), q.p(skips[k]));
+        if qd.scale >= qs.scale {
+            let cat = &mut cat[..sk.len()];
+            add_q(&[q.add_in(sk, skips[k], deep_q)], qd.zero, false, cat);
+            conv2d_erp_up_concat_q(
+                shape,
+                dp,
+                qd.zero,
+                cat,
+                qd.zero,
+                l0.w,
+                l0.bias,
+                q.rq(l0, q0, true),
+                rows,
+                md,
+            );
+        } else {
+            let cat = &mut cat[..dp.len()];
+            add_q(&[q.add_in(dp, deep_q, skips[k])], qs.zero, false, cat);
+            conv2d_erp_up_concat_q(
+                shape,
+                cat,
+                qs.zero,
+                sk,
+                qs.zero,
+                l0.w,
+                l0.bias,
+                q.rq(l0, q0, true),
+                rows,
+                md,
+            );
+        }
         let [md, ds] = a.i8s([mid, dst])?;
         let l1 = &m.dec[k][1];
         conv2d_erp_q(

@@ -109,6 +109,15 @@ pub struct Layer {
     pub taps: u16,
     /// Whether the layer has a bias in the checkpoint.
     pub bias: bool,
+    /// A second input read through the same weights (the decoder's skip map), or
+    /// [`Layer::NONE`]: the layer's input scale is then the larger of the two, and the int8
+    /// pass requantises the other map into it.
+    pub also: u16,
+}
+
+impl Layer {
+    /// No second input.
+    pub const NONE: u16 = u16::MAX;
 }
 
 /// The nonlinearity a lookup table encodes.
@@ -365,15 +374,19 @@ fn name_with<'n>(prefix: &[Part<'n>], leaf: &'n str, buf: &mut [Part<'n>; MAX_PA
 }
 
 const fn layer(input: u16, output: u16) -> Layer {
-    Layer { input, output, taps: 1, bias: true }
+    Layer { input, output, taps: 1, bias: true, also: Layer::NONE }
 }
 
 const fn nobias(input: u16, output: u16) -> Layer {
-    Layer { input, output, taps: 1, bias: false }
+    Layer { input, output, taps: 1, bias: false, also: Layer::NONE }
 }
 
 const fn pooled(input: u16, output: u16, taps: u16) -> Layer {
-    Layer { input, output, taps, bias: true }
+    Layer { input, output, taps, bias: true, also: Layer::NONE }
+}
+
+const fn concat(input: u16, also: u16, output: u16) -> Layer {
+    Layer { input, output, taps: 1, bias: true, also }
 }
 
 impl<'a, F: Family<'a>, S: Source<'a, F>> B<'_, S, F> {
@@ -580,8 +593,10 @@ impl<'a, F: Family<'a>> ModelT<'a, F> {
         for (i, step) in m.dec.iter_mut().enumerate() {
             let c = p.enc[2 - i];
             let q = qt::DEC + 2 * i as u16;
-            // The concat's deep and skip maps share one quantisation (tied at calibration).
-            step[0] = b.conv(&[T("dec"), I(i), I(0)], &[c, deep + c, 3, 3], c, layer(x, q))?;
+            // The concat reads the deep map and the skip map (encoder stage 2 - i).
+            let skip = qt::ENC + 2 * (2 - i as u16) + 1;
+            step[0] =
+                b.conv(&[T("dec"), I(i), I(0)], &[c, deep + c, 3, 3], c, concat(x, skip, q))?;
             step[1] = b.conv(&[T("dec"), I(i), I(1)], &[c, c, 3, 3], c, layer(q, q + 1))?;
             deep = c;
             x = q + 1;

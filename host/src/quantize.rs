@@ -20,14 +20,10 @@ type LayerQ = (Vec<i8>, Vec<i32>, Vec<f64>);
 /// Fewest calibration panoramas accepted.
 pub const MIN_IMAGES: usize = 32;
 
-/// Tensors whose quantisation is shared (their union range): the decoder's concats read an
-/// upsampled deep map and a skip map through one conv, OCA's fuse reads `[x; gs]`.
-pub const TIES: [(u16, u16); 4] = [
-    (qt::ENC + 7, qt::ENC + 5),
-    (qt::DEC + 1, qt::ENC + 3),
-    (qt::DEC + 3, qt::ENC + 1),
-    (qt::OCA + qt::oca::EMBED, qt::OCA + qt::oca::GS),
-];
+/// Tensors whose quantisation is shared (their union range): OCA's fuse reads `[x; gs]` as one
+/// tensor. (The decoder's concats instead requantise the narrower of their two maps into the
+/// other's quantisation at run time, so the skip maps keep their own precision.)
+pub const TIES: [(u16, u16); 1] = [(qt::OCA + qt::oca::EMBED, qt::OCA + qt::oca::GS)];
 
 /// Min and max of every quantised activation over the calibration images.
 #[derive(Clone, Debug)]
@@ -262,7 +258,11 @@ impl Writer {
         // A transposed conv (Cin x Cout x k) has its output channels on axis 1.
         let axis = usize::from(wshape[0] != cout);
         let (q, sw) = quantise_weights(&w, wshape, axis);
-        let sx = f64::from(self.q[usize::from(l.input)].scale);
+        let mut sx = f64::from(self.q[usize::from(l.input)].scale);
+        if l.also != Layer::NONE {
+            // Two maps through one conv: the int8 pass carries both at the larger scale.
+            sx = sx.max(f64::from(self.q[usize::from(l.also)].scale));
+        }
         let acc_scale: Vec<f64> = sw.iter().map(|&s| sx * f64::from(s)).collect();
         // An AvgPool shortcut's multiplier carries 1 / taps, so its bias unit is s_x s_w / taps.
         let taps = f64::from(l.taps);
