@@ -45,7 +45,7 @@ impl<'a> QWeights<'a> {
     /// Validate an int8 weights blob of the `tiny` preset (`docs/FORMAT.md`), once.
     ///
     /// # Errors
-    /// As [`Weights::parse`], with [`Error::WrongPrecision`] for an f32 blob and
+    /// As [`crate::Weights::parse`], with [`Error::WrongPrecision`] for an f32 blob and
     /// [`Error::BadQuantParam`] for a scale that is not finite and positive, a zero point
     /// outside int8 or a multiplier out of range.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
