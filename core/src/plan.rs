@@ -173,6 +173,9 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
     let g = p.grid_voxels();
     let bn = (f3 / 4) * v1; // the largest bottleneck temporary (level 1, c/4 channels)
     let d = p.d_o;
+    // OCA runs at 1 / oca_scale of the output grid (the cube for tiny, the full grid for paper).
+    let oc = p.cube(p.oca_scale);
+    let vo = oc[0] * oc[1] * oc[2];
     [
         f!(3 * h * w, NORM, ENC[0]),
         f!(map2(e[0], 2, h, w), ENC[0], ENC[1]),
@@ -234,16 +237,16 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(p.dist_hidden * v1, DISTILL, DISTILL),
         f!(p.dist_hidden * v1, DISTILL, DISTILL),
         f!(p.dist_hidden * v1, DISTILL, COST),
-        f!(nc * v1, COST, MERGE),
-        f!((d + 8) * v1, if int8 { DISTILL } else { OCA }, OCA),
-        f!(d * v1, OCA, OCA),
-        f!(d * v1, OCA, OCA),
-        f!(d * v1, OCA, OCA),
-        f!(nc * d * v1, OCA, OCA),
-        f!(nc * v1, OCA, MERGE),
+        f!(nc * vo, COST, MERGE),
+        f!((d + 8) * vo, if int8 { DISTILL } else { OCA }, OCA),
+        f!(d * vo, OCA, OCA),
+        f!(d * vo, OCA, OCA),
+        f!(d * vo, OCA, OCA),
+        f!(nc * d * vo, OCA, OCA),
+        f!(nc * vo, OCA, MERGE),
         // The int8 ASPPs keep their three branch outputs for one sum: a third temporary.
         f!(if int8 { f3 * v1 } else { 0 }, HEAD, HEAD),
-        f!(if int8 { d * v1 } else { 0 }, OCA, OCA),
+        f!(if int8 { d * vo } else { 0 }, OCA, OCA),
         // The int8 decoder requantises one map of each concat into the other's quantisation.
         f!(if int8 { map2(e[0], 2, h, w) } else { 0 }, DEC8A, DEC2A),
     ]
@@ -371,6 +374,16 @@ const fn fits(
         j += 1;
     }
     true
+}
+
+/// The plan of `p`'s f32 (`int8 = false`) or int8 pass for `nc` vocabulary entries.
+pub const fn plan_for(p: &Preset, nc: usize, int8: bool) -> Plan {
+    pack(&buffers_of(p, nc, int8))
+}
+
+/// The buffers of `p`'s f32 or int8 pass (footprint reports).
+pub const fn buffers_for(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
+    buffers_of(p, nc, int8)
 }
 
 /// The plan of the `tiny` f32 pass for `nc` vocabulary entries.

@@ -8,6 +8,7 @@ pub mod calib;
 pub mod cmd;
 pub mod compare;
 pub mod convert;
+pub mod footprint;
 pub mod image_io;
 pub mod nma;
 pub mod npy;

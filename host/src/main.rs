@@ -40,6 +40,8 @@ enum Command {
     Trace(cmd::trace::Args),
     /// Compare an int8 model with its f32 one: SQNR and cosine per block, label agreement.
     Compare(cmd::compare::Args),
+    /// Memory and compute footprint of a preset: MACs, weights, activations, arena (f32, int8).
+    Footprint(cmd::footprint::Args),
     /// Run the bundled model and vocabulary on the sample panoramas; pictures in ./o3n-demo/.
     #[command(after_long_help = cmd::demo::AFTER_HELP)]
     Demo(cmd::demo::Args),
@@ -112,6 +114,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Trace(a) => cmd::trace::run(a),
         Command::Compare(a) => cmd::compare::run(a),
+        Command::Footprint(a) => cmd::footprint::run(a),
         Command::Demo(a) => cmd::demo::run(a),
     };
     match result {

@@ -63,6 +63,11 @@ struct Out {
 }
 
 fn run(case: &std::path::Path) -> Out {
+    run_with(case, 0)
+}
+
+/// As [`run`], with `extra` novel entries appended to the case's vocabulary.
+fn run_with(case: &std::path::Path, extra: usize) -> Out {
     const PATTERN: u8 = 0x5A;
     let m = model();
     let weights = QWeights::parse(m.bytes()).expect("int8 model");
@@ -70,7 +75,11 @@ fn run(case: &std::path::Path) -> Out {
         &o3n_host::calib::to_blob(&case_calibration(case)).expect("calibration"),
     );
     let cal = Calibration::parse(cal_blob.bytes(), &TINY).expect("calibration blob");
-    let (names, text) = case_vocab(case);
+    let (mut names, mut text) = case_vocab(case);
+    for i in 0..extra {
+        names.push(format!("novel{i}"));
+        text.push((0..512).map(|k| ((k * 7 + i * 13) % 17) as f32 - 8.0).collect());
+    }
     let vocab_blob = Aligned::from_bytes(
         &o3n_host::vocab::compile(m.bytes(), &names, &text).expect("vocab").bytes,
     );
@@ -134,4 +143,17 @@ fn the_int8_plan_is_what_the_code_touches_and_fits_1_mib() {
         out.highest
     );
     const { assert!(QARENA_BYTES <= 1 << 20, "the int8 arena must fit 1 MiB") };
+    // With a full vocabulary the pass touches exactly QARENA_BYTES, the figure `o3n footprint`
+    // reports.
+    let full = run_with(case, 10);
+    assert_eq!(full.arena_bytes, QARENA_BYTES);
+    assert!(
+        full.highest <= QARENA_BYTES && full.highest + 4 > QARENA_BYTES,
+        "16 entries: wrote up to {}",
+        full.highest
+    );
+    let report = o3n_host::footprint::report(&TINY, 16);
+    assert_eq!(report["int8"]["arena_bytes"].as_u64(), Some(QARENA_BYTES as u64));
+    assert_eq!(report["f32"]["arena_bytes"].as_u64(), Some(o3n_core::plan::ARENA_BYTES as u64));
+    assert!(report["int8"]["weight_bytes"].as_u64().unwrap_or(u64::MAX) <= 512 * 1024);
 }

@@ -5,6 +5,7 @@ pub mod compare;
 pub mod convert;
 pub mod demo;
 pub mod eval;
+pub mod footprint;
 pub mod run;
 pub mod trace;
 pub mod vocab;
