@@ -31,6 +31,11 @@ pub trait Observer {
     /// tensor computed per class (OCA) or per position, it is called once per slice.
     fn tensor(&mut self, _id: u16, _data: &[f32]) {}
 
+    /// An int8 activation of the int8 pass ([`crate::qtensor`] id) with its quantisation, at
+    /// the point where the f32 pass reports the same id to [`Observer::tensor`] (diagnostics:
+    /// `o3n compare --tensors`).
+    fn qtensor(&mut self, _id: u16, _data: &[i8], _q: crate::qops::QParams) {}
+
     /// An int8 block output of the int8 pass with its quantisation (`real = scale (q - zero)`);
     /// the same names and shapes as [`Observer::block`].
     fn qblock(

@@ -408,7 +408,7 @@ fn run<O: Observer>(
         let mut x_id = qt::CYL;
         let mut base = qt::PSM;
         for blk in &m.psm1 {
-            psm_block(blk, &q, c1, [r1, p1], xp, x_id, base, &mut s)?;
+            psm_block(blk, &q, c1, [r1, p1], xp, x_id, base, &mut s, obs)?;
             x_id = base + qt::psm::X4;
             base += qt::psm::COUNT;
         }
@@ -444,7 +444,7 @@ fn run<O: Observer>(
         );
         let mut x_id = qt::PDOWN + 2;
         for blk in &m.psm2 {
-            psm_block(blk, &q, c2, [r2, p2], xq, x_id, base, &mut s)?;
+            psm_block(blk, &q, c2, [r2, p2], xq, x_id, base, &mut s, obs)?;
             x_id = base + qt::psm::X4;
             base += qt::psm::COUNT;
         }
@@ -691,7 +691,7 @@ fn residual(q: &Q<'_>, x: &mut [i8], x_id: u16, t: &[i8], t_id: u16, out: u16) {
 /// One P-SMamba block in int8 on `x` (`C x R x P`, quantised as `x_id`), in place; on return
 /// `x` is quantised as `base + X4`.
 #[allow(clippy::too_many_arguments)]
-fn psm_block(
+fn psm_block<O: Observer>(
     w: &PsmBlock<'_>,
     q: &Q<'_>,
     c: usize,
@@ -700,7 +700,9 @@ fn psm_block(
     x_id: u16,
     base: u16,
     s: &mut PsmScratch<'_>,
+    obs: &mut O,
 ) -> Result<(), Error> {
+    let mut tell = |id: u16, data: &[i8]| obs.qtensor(id, data, q.p(id));
     use qt::psm as k;
     let l = rp[0] * rp[1];
     let d = 2 * c;
@@ -717,9 +719,12 @@ fn psm_block(
         q.rq(&w.dw1, base + k::DW1, false),
         t,
     );
+    tell(base + k::DW1, t);
     residual(q, x, x_id, t, base + k::DW1, base + k::X1);
+    tell(base + k::X1, x);
     // LN (f32) per position, quantised.
     layer_norm_q(x, q.p(base + k::X1), w.ln1.gamma, w.ln1.beta, c, l, t, q.p(base + k::LN1));
+    tell(base + k::LN1, t);
     // in_proj: rows [a; z], each with its own output quantisation.
     let (a, z) = (&mut s.a[..dl], &mut s.z[..dl]);
     let ip = &w.ssm.in_proj;
@@ -757,7 +762,11 @@ fn psm_block(
         q.rq(cv, base + k::CONV, false),
         u,
     );
+    tell(base + k::A, a);
+    tell(base + k::Z, z);
+    tell(base + k::CONV, u);
     lut_q_inplace(lut(w.ssm.silu)?, u);
+    tell(base + k::U, u);
     // The scan (f32 island): x_proj accumulators dequantised, dt_proj, softplus, recurrence.
     let qu = q.p(base + k::U);
     let (h, cc) = (&mut s.h[..dl], &mut s.cc[..l]);
@@ -837,7 +846,10 @@ fn psm_block(
         q.rq(op, base + k::OUT, false),
         t,
     );
+    tell(base + k::GATED, a);
+    tell(base + k::OUT, t);
     residual(q, x, base + k::X1, t, base + k::OUT, base + k::X2);
+    tell(base + k::X2, x);
     // x = x + dw3x3(x)
     polar_dw3x3_q(
         dw(c, rp, 1),
@@ -848,7 +860,9 @@ fn psm_block(
         q.rq(&w.dw2, base + k::DW2, false),
         t,
     );
+    tell(base + k::DW2, t);
     residual(q, x, base + k::X2, t, base + k::DW2, base + k::X3);
+    tell(base + k::X3, x);
     // x = x + MLP(LN(x)), per position.
     let (qx3, qln, qx4) = (q.p(base + k::X3), q.p(base + k::LN2), q.p(base + k::X4));
     let gelu = lut(w.gelu)?;
@@ -883,7 +897,9 @@ fn psm_block(
             q.rq(&w.fc1, base + k::FC1, false),
             hid,
         );
+        tell(base + k::FC1, hid);
         lut_q_inplace(gelu, hid);
+        tell(base + k::GELU, hid);
         linear_requant_q(
             hid,
             q.z(base + k::GELU),
@@ -894,11 +910,14 @@ fn psm_block(
         );
         let ins =
             [q.add_in(xq, base + k::X3, base + k::X4), q.add_in(out, base + k::FC2, base + k::X4)];
+        tell(base + k::LN2, xnq);
+        tell(base + k::FC2, out);
         add_q(&ins, qx4.zero, false, res);
         for ch in 0..c {
             x[ch * l + tt] = res[ch];
         }
     }
+    tell(base + k::X4, x);
     Ok(())
 }
 

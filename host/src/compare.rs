@@ -11,11 +11,22 @@ use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::Aligned;
 
-/// Keeps every block output of one pass (int8 outputs dequantised).
+/// Keeps every block output of one pass (int8 outputs dequantised) and, when asked, every
+/// quantised activation (by [`o3n_core::qtensor`] id).
 #[derive(Default)]
-pub struct Blocks(pub BTreeMap<&'static str, Vec<f32>>);
+pub struct Blocks(pub BTreeMap<&'static str, Vec<f32>>, pub Option<BTreeMap<u16, Vec<f32>>>);
 
 impl Observer for Blocks {
+    fn tensor(&mut self, id: u16, data: &[f32]) {
+        if let Some(t) = &mut self.1 {
+            t.entry(id).or_default().extend_from_slice(data);
+        }
+    }
+    fn qtensor(&mut self, id: u16, data: &[i8], q: QParams) {
+        if let Some(t) = &mut self.1 {
+            t.entry(id).or_default().extend(data.iter().map(|&v| q.dequantize(v)));
+        }
+    }
     fn block(&mut self, name: &'static str, _shape: &[usize], data: &[f32]) -> ControlFlow<()> {
         self.0.insert(name, data.to_vec());
         ControlFlow::Continue(())
@@ -74,6 +85,8 @@ pub struct Report {
     pub agree: usize,
     /// Voxels compared.
     pub voxels: usize,
+    /// Per quantised activation reported by both passes (`--tensors`).
+    pub tensors: BTreeMap<u16, Stat>,
 }
 
 /// The blobs of a comparison: both models with their vocabularies, one calibration.
@@ -94,7 +107,7 @@ pub struct Pair<'a> {
 ///
 /// # Errors
 /// A blob the core refuses, or a failing pass.
-pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>]) -> Result<Report> {
+pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>], tensors: bool) -> Result<Report> {
     let wf = Weights::parse(pair.f32_model.bytes()).map_err(|e| anyhow!("f32 model: {e}"))?;
     let vf =
         Vocab::parse(pair.f32_vocab.bytes(), &TINY).map_err(|e| anyhow!("f32 vocabulary: {e}"))?;
@@ -108,7 +121,7 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>]) -> Result<Report> {
     let mut lq = vec![0u8; TINY.grid_voxels()];
     let mut report = Report::default();
     for img in images {
-        let mut bf = Blocks::default();
+        let mut bf = Blocks(BTreeMap::new(), tensors.then(BTreeMap::new));
         o3n_core::infer_observed(
             &wf,
             img,
@@ -119,7 +132,7 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>]) -> Result<Report> {
             &mut bf,
         )
         .map_err(|e| anyhow!("f32 pass: {e}"))?;
-        let mut bq = Blocks::default();
+        let mut bq = Blocks(BTreeMap::new(), tensors.then(BTreeMap::new));
         o3n_core::qpipeline::infer_int8_observed(
             &wq,
             img,
@@ -135,6 +148,15 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>]) -> Result<Report> {
                 report.blocks.entry(name).or_default().add(f, q);
             }
         }
+        if let (Some(tf), Some(tq)) = (&bf.1, &bq.1) {
+            for (id, f) in tf {
+                if let Some(q) = tq.get(id) {
+                    if q.len() == f.len() {
+                        report.tensors.entry(*id).or_default().add(f, q);
+                    }
+                }
+            }
+        }
         report.agree += lf.iter().zip(&lq).filter(|(a, b)| a == b).count();
         report.voxels += lf.len();
     }
@@ -147,6 +169,12 @@ impl Report {
         let mut s = String::from("| block | SQNR (dB) | cosine |\n|---|---:|---:|\n");
         for (name, st) in &self.blocks {
             s += &format!("| {name} | {:.1} | {:.5} |\n", st.sqnr_db(), st.cosine());
+        }
+        if !self.tensors.is_empty() {
+            s += "\n| quantised tensor id | SQNR (dB) | cosine |\n|---|---:|---:|\n";
+            for (id, st) in &self.tensors {
+                s += &format!("| {id} | {:.1} | {:.5} |\n", st.sqnr_db(), st.cosine());
+            }
         }
         s += &format!(
             "\nlabel agreement: {:.2}% of {} voxels\n",

@@ -30,6 +30,10 @@ pub struct Args {
     /// A calibration blob (`o3n calib`); the default calibration when absent.
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    /// Also compare every quantised activation the int8 pass reports (by o3n_core::qtensor
+    /// id): where the error enters.
+    #[arg(long)]
+    pub tensors: bool,
 }
 
 /// Run `o3n compare`.
@@ -62,7 +66,7 @@ pub fn run(a: Args) -> Result<()> {
         int8_vocab: &int8_vocab,
         calib: &calib,
     };
-    let report = compare(&pair, &images)?;
+    let report = compare(&pair, &images, a.tensors)?;
     println!("int8 against f32 on {} images ({})\n", images.len(), a.images.display());
     print!("{}", report.table());
     Ok(())
