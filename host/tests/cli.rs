@@ -119,7 +119,8 @@ fn check_outputs(dir: &Path) -> Vec<u8> {
 #[test]
 fn every_subcommand_has_help() {
     let dir = scratch("help");
-    for sub in ["convert", "vocab", "calib", "run", "eval", "trace", "demo"] {
+    for sub in ["convert", "vocab", "calib", "run", "eval", "trace", "compare", "footprint", "demo"]
+    {
         let o = ok(o3n(&dir, &[sub, "--help"]));
         assert!(stdout(&o).contains(&format!("Usage: o3n {sub}")), "{sub}: {}", stdout(&o));
     }
@@ -393,4 +394,22 @@ fn eval_scores_the_reference_labels_near_100_and_restricts_the_view() {
         "--fov 0",
     );
     std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn footprint_reports_the_int8_targets_as_json() {
+    let dir = scratch("footprint");
+    let o = ok(o3n(&dir, &["footprint", "--preset", "tiny", "--json"]));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    for mode in ["f32", "int8"] {
+        for key in ["arena_bytes", "weight_bytes", "macs"] {
+            assert!(v[mode][key].as_u64().is_some(), "{mode}.{key} missing");
+        }
+    }
+    assert!(v["int8"]["arena_bytes"].as_u64().unwrap_or(u64::MAX) <= 1 << 20);
+    assert!(v["int8"]["weight_bytes"].as_u64().unwrap_or(u64::MAX) <= 512 * 1024);
+    let table = stdout(&ok(o3n(&dir, &["footprint", "--preset", "paper"])));
+    assert!(table.contains("12_oca") && table.contains("without buffer reuse"));
+    let bad = o3n(&dir, &["footprint", "--preset", "huge"]);
+    assert!(!bad.status.success());
 }
