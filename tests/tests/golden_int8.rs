@@ -2,7 +2,7 @@
 //! on any build profile, target or optimisation level, fails), the int8 memory plan is what the
 //! code touches, and the int8 pass agrees with f32 on most labels.
 //!
-//! The hashes in `tests/golden/int8-hashes.json` were written by this same code; they pin the
+//! The hashes in `tests/int8-hashes.json` (beside, not inside, the reference's fixtures) were written by this same code; they pin the
 //! behaviour, they do not prove it right (`o3n compare` measures int8 against f32). Regenerate
 //! them after an intended change with `O3N_BLESS=1 cargo test -p o3n-tests --test golden_int8`.
 
@@ -99,7 +99,7 @@ fn run_with(case: &std::path::Path, extra: usize) -> Out {
 
 #[test]
 fn int8_outputs_match_the_committed_hashes() {
-    let path = golden_dir().join("int8-hashes.json");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("int8-hashes.json");
     let mut got = serde_json::Map::new();
     got.insert("model_sha256".into(), hex(&Sha256::digest(model().bytes())).into());
     for case in case_dirs() {
@@ -117,10 +117,9 @@ fn int8_outputs_match_the_committed_hashes() {
         println!("wrote {}", path.display());
         return;
     }
-    let want: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&path).expect("tests/golden/int8-hashes.json"),
-    )
-    .expect("json");
+    let want: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("tests/int8-hashes.json"))
+            .expect("json");
     assert_eq!(
         got, want,
         "int8 outputs changed (the file pins them; bless only an intended change)"
