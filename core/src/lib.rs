@@ -15,6 +15,7 @@ compile_error!(
     "o3n-core reads its blobs as little-endian in place: big-endian targets are not supported"
 );
 
+mod arena;
 pub mod blob;
 pub mod blocks;
 pub mod calib;

@@ -6,13 +6,14 @@
 
 use core::ops::ControlFlow;
 
+use crate::arena::Arena;
 use crate::blocks::flosp::Feats;
 use crate::blocks::{cost, decoder, encoder, flosp, head, merge, oca, psm, unet, voxelise};
 use crate::calib::Calibration;
 use crate::error::Error;
 use crate::ops::activation::add_inplace;
 use crate::ops::Act;
-use crate::plan::{id, plan, Plan};
+use crate::plan::{id, plan};
 use crate::preset::{Preset, TINY};
 use crate::qtensor as qt;
 use crate::vocab::Vocab;
@@ -57,49 +58,6 @@ impl Observer for () {}
 pub struct Summary {
     /// Arena bytes the plan used for this vocabulary.
     pub arena_bytes: usize,
-}
-
-/// The arena carved by the plan.
-struct Arena<'a> {
-    bytes: &'a mut [u8],
-    plan: Plan,
-}
-
-impl Arena<'_> {
-    /// Disjoint mutable views of the buffers `ids`, in the order asked.
-    fn bytes<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [u8]; N], Error> {
-        let mut order = [0usize; N];
-        for (i, o) in order.iter_mut().enumerate() {
-            *o = i;
-        }
-        let off = |i: usize| self.plan.offset.get(ids[i]).copied().unwrap_or(usize::MAX);
-        order.sort_unstable_by_key(|&i| off(i));
-        let mut slots: [Option<&mut [u8]>; N] = [const { None }; N];
-        let mut rest: &mut [u8] = self.bytes;
-        let mut pos = 0;
-        for &i in &order {
-            let o = off(i);
-            let len = self.plan.bytes.get(ids[i]).copied().ok_or(Error::Internal)?;
-            if o < pos {
-                return Err(Error::Internal);
-            }
-            let (_, tail) = rest.split_at_mut_checked(o - pos).ok_or(Error::Internal)?;
-            let (mine, tail) = tail.split_at_mut_checked(len).ok_or(Error::Internal)?;
-            slots[i] = Some(mine);
-            rest = tail;
-            pos = o + len;
-        }
-        Ok(slots.map(|s| s.unwrap_or_default()))
-    }
-
-    /// As [`Arena::bytes`], viewed as f32.
-    fn f32s<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [f32]; N], Error> {
-        let views = self.bytes(ids)?.map(|s| bytemuck::try_cast_slice_mut::<u8, f32>(s).ok());
-        if views.iter().any(Option::is_none) {
-            return Err(Error::Internal);
-        }
-        Ok(views.map(Option::unwrap_or_default))
-    }
 }
 
 fn see<O: Observer>(
@@ -155,29 +113,16 @@ pub fn infer_observed<O: Observer>(
     labels: &mut [u8],
     obs: &mut O,
 ) -> Result<Summary, Error> {
-    let p: &Preset = &TINY;
-    if image.len() != p.image_bytes() {
-        return Err(Error::WrongImageSize);
-    }
-    if labels.len() != p.grid_voxels() {
-        return Err(Error::WrongOutputSize);
-    }
-    if vocab.model_checksum != weights.checksum {
-        return Err(Error::VocabModelMismatch);
-    }
-    if vocab.precision != crate::blob::Precision::F32 {
-        return Err(Error::WrongPrecision);
-    }
     let pl = plan(vocab.len());
-    if arena.len() < pl.peak {
-        return Err(Error::ArenaTooSmall);
-    }
-    if bytemuck::try_cast_slice_mut::<u8, f32>(&mut arena[..4]).is_err() {
-        return Err(Error::ArenaMisaligned);
-    }
-    let mut a = Arena { bytes: &mut arena[..pl.peak], plan: pl };
+    let mut a = Arena::checked(
+        arena,
+        pl,
+        image,
+        labels,
+        (vocab, weights.checksum, crate::blob::Precision::F32),
+    )?;
     run(weights, image, cal, vocab, &mut a, labels, obs)?;
-    Ok(Summary { arena_bytes: pl.peak })
+    Ok(Summary { arena_bytes: a.used() })
 }
 
 fn run<O: Observer>(

@@ -6,8 +6,8 @@
 
 use core::ops::ControlFlow;
 
+use crate::arena::Arena;
 use crate::blob::Precision;
-use crate::blocks::merge::{EMPTY, UNNAMED};
 use crate::calib::Calibration;
 use crate::error::Error;
 use crate::ops::activation::{elu_plus_one, silu, softplus};
@@ -19,7 +19,7 @@ use crate::ops::pointwise::Pointwise;
 use crate::ops::polar::PolarDw3x3;
 use crate::ops::pool_pointwise::{PoolAxes, PoolPointwise};
 use crate::pipeline::{Observer, Summary};
-use crate::plan::{id, qplan, Plan};
+use crate::plan::{id, qplan};
 use crate::preset::{Preset, TINY};
 use crate::qops::conv2d::{conv2d_erp_q, conv2d_erp_up_concat_q};
 use crate::qops::conv3d::conv3d_q;
@@ -31,50 +31,13 @@ use crate::qops::pool_pointwise::pool_pointwise_q;
 use crate::qops::{add_ratio, rdbpot_i64, QParams, Requant};
 use crate::qtensor as qt;
 use crate::qweights::{QTable, QWeights};
-use crate::vocab::{Role, Vocab};
+use crate::vocab::Vocab;
 use crate::weights::{AsppT, BottleneckT, DownT, Int8, PsmBlockT, QConv};
 
 type Aspp<'a> = AsppT<'a, Int8>;
 type Bottleneck<'a> = BottleneckT<'a, Int8>;
 type Down<'a> = DownT<'a, Int8>;
 type PsmBlock<'a> = PsmBlockT<'a, Int8>;
-
-/// The arena carved by the int8 plan (bytes; f32 islands cast their buffers).
-struct Arena<'a> {
-    bytes: &'a mut [u8],
-    plan: Plan,
-}
-
-impl Arena<'_> {
-    fn bytes<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [u8]; N], Error> {
-        let mut order = [0usize; N];
-        for (i, o) in order.iter_mut().enumerate() {
-            *o = i;
-        }
-        let off = |i: usize| self.plan.offset.get(ids[i]).copied().unwrap_or(usize::MAX);
-        order.sort_unstable_by_key(|&i| off(i));
-        let mut slots: [Option<&mut [u8]>; N] = [const { None }; N];
-        let mut rest: &mut [u8] = self.bytes;
-        let mut pos = 0;
-        for &i in &order {
-            let o = off(i);
-            let len = self.plan.bytes.get(ids[i]).copied().ok_or(Error::Internal)?;
-            if o < pos {
-                return Err(Error::Internal);
-            }
-            let (_, tail) = rest.split_at_mut_checked(o - pos).ok_or(Error::Internal)?;
-            let (mine, tail) = tail.split_at_mut_checked(len).ok_or(Error::Internal)?;
-            slots[i] = Some(mine);
-            rest = tail;
-            pos = o + len;
-        }
-        Ok(slots.map(|s| s.unwrap_or_default()))
-    }
-
-    fn i8s<const N: usize>(&mut self, ids: [usize; N]) -> Result<[&mut [i8]; N], Error> {
-        Ok(self.bytes(ids)?.map(bytemuck::cast_slice_mut))
-    }
-}
 
 fn f32s(b: &mut [u8]) -> Result<&mut [f32], Error> {
     bytemuck::try_cast_slice_mut(b).map_err(|_| Error::Internal)
@@ -156,29 +119,11 @@ pub fn infer_int8_observed<O: Observer>(
     labels: &mut [u8],
     obs: &mut O,
 ) -> Result<Summary, Error> {
-    let p: &Preset = &TINY;
-    if image.len() != p.image_bytes() {
-        return Err(Error::WrongImageSize);
-    }
-    if labels.len() != p.grid_voxels() {
-        return Err(Error::WrongOutputSize);
-    }
-    if vocab.model_checksum != weights.checksum {
-        return Err(Error::VocabModelMismatch);
-    }
-    if vocab.precision != Precision::Int8 {
-        return Err(Error::WrongPrecision);
-    }
     let pl = qplan(vocab.len());
-    if arena.len() < pl.peak {
-        return Err(Error::ArenaTooSmall);
-    }
-    if bytemuck::try_cast_slice_mut::<u8, f32>(&mut arena[..4]).is_err() {
-        return Err(Error::ArenaMisaligned);
-    }
-    let mut a = Arena { bytes: &mut arena[..pl.peak], plan: pl };
+    let mut a =
+        Arena::checked(arena, pl, image, labels, (vocab, weights.checksum, Precision::Int8))?;
     run(weights, image, cal, vocab, &mut a, labels, obs)?;
-    Ok(Summary { arena_bytes: pl.peak })
+    Ok(Summary { arena_bytes: a.used() })
 }
 
 #[allow(clippy::too_many_lines)]
@@ -1503,41 +1448,9 @@ fn merge(
     p: &[i8],
     labels: &mut [u8],
 ) {
-    let [gx, gy, gz] = grid;
-    let (hy, hz) = (gy / 2, gz / 2);
-    let half = (gx / 2) * hy * hz;
+    let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
     let (qc, qp) = (q.p(qt::COST), q.p(qt::OCA + qt::oca::P));
-    let mut base = [UNNAMED; 4];
-    for (k, b) in base.iter_mut().enumerate().skip(1) {
-        if let Some(e) = v.base_entry(k as u8) {
-            *b = e as u8;
-        }
-    }
-    for ix in 0..gx {
-        for iy in 0..gy {
-            for iz in 0..gz {
-                let i = (ix * gy + iy) * gz + iz;
-                labels[i] = match y[i] {
-                    0 => EMPTY,
-                    k @ 1..=3 => base[usize::from(k)],
-                    _ => {
-                        let j = ((ix / 2) * hy + iy / 2) * hz + iz / 2;
-                        let mut best = UNNAMED;
-                        let mut bv = f32::NEG_INFINITY;
-                        for l in 0..v.len() {
-                            if v.role(l) == Role::Novel {
-                                let s = qc.dequantize(cost[l * half + j])
-                                    + qp.dequantize(p[l * half + j]);
-                                if best == UNNAMED || s > bv {
-                                    best = l as u8;
-                                    bv = s;
-                                }
-                            }
-                        }
-                        best
-                    }
-                };
-            }
-        }
-    }
+    let score =
+        |l: usize, j: usize| qc.dequantize(cost[l * half + j]) + qp.dequantize(p[l * half + j]);
+    crate::blocks::merge::merge_by(v, grid, y, score, labels);
 }

@@ -20,10 +20,21 @@ pub fn merge(
     p: &[f32],
     labels: &mut [u8],
 ) {
+    let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
+    merge_by(v, grid, y, |l, j| cost[l * half + j] + p[l * half + j], labels);
+}
+
+/// [`merge`] with the novel score of entry `l` at half-resolution cell `j` given by `score`
+/// (the int8 pass dequantises its cost and p).
+pub fn merge_by(
+    v: &Vocab<'_>,
+    grid: [usize; 3],
+    y: &[u8],
+    score: impl Fn(usize, usize) -> f32,
+    labels: &mut [u8],
+) {
     let [gx, gy, gz] = grid;
     let (hy, hz) = (gy / 2, gz / 2);
-    let half = (gx / 2) * hy * hz;
-    let nc = v.len();
     let mut base = [UNNAMED; 4];
     for (k, b) in base.iter_mut().enumerate().skip(1) {
         if let Some(e) = v.base_entry(k as u8) {
@@ -41,9 +52,9 @@ pub fn merge(
                         let j = ((ix / 2) * hy + iy / 2) * hz + iz / 2;
                         let mut best = UNNAMED;
                         let mut bv = f32::NEG_INFINITY;
-                        for l in 0..nc {
+                        for l in 0..v.len() {
                             if v.role(l) == crate::vocab::Role::Novel {
-                                let s = cost[l * half + j] + p[l * half + j];
+                                let s = score(l, j);
                                 if best == UNNAMED || s > bv {
                                     best = l as u8;
                                     bv = s;
