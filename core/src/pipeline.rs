@@ -83,7 +83,8 @@ fn see<O: Observer>(
 ///
 /// # Errors
 /// [`Error::WrongImageSize`], [`Error::WrongOutputSize`], [`Error::ArenaTooSmall`],
-/// [`Error::ArenaMisaligned`], [`Error::VocabModelMismatch`]. Nothing else can fail: weights,
+/// [`Error::ArenaMisaligned`], [`Error::VocabModelMismatch`], [`Error::WrongPrecision`] (an
+/// int8 vocabulary). Nothing else can fail: weights,
 /// calibration and vocabulary were validated by their `parse`.
 pub fn infer(
     weights: &Weights<'_>,

@@ -395,8 +395,9 @@ fn run<O: Observer>(
         }
         see(obs, "06_psm_stage2", &[c2, r2, p2], xq, q.p(x_id))?;
     }
-    let stage1 = qt::PSM + 2 * qt::psm::COUNT - qt::psm::COUNT + qt::psm::X4;
-    let stage2 = qt::PSM + 6 * qt::psm::COUNT - qt::psm::COUNT + qt::psm::X4;
+    // The output of the last block of each stage (blocks 0..2 stage 1, 2..6 stage 2).
+    let stage1 = qt::PSM + qt::psm::COUNT + qt::psm::X4;
+    let stage2 = qt::PSM + 5 * qt::psm::COUNT + qt::psm::X4;
 
     // Block 7: voxelise.
     let (l2c, l3c) = (p.cube(4), p.cube(8));
@@ -953,13 +954,7 @@ fn axis_conv(
     out_id: u16,
     out: &mut [i8],
 ) -> [usize; 3] {
-    let mut kernel = [1; 3];
-    let mut st = [1; 3];
-    let mut dil = [1; 3];
-    kernel[axis] = 3;
-    st[axis] = stride;
-    dil[axis] = d;
-    let shape = Conv3d { cin: c, cout: c, groups: 1, size, kernel, stride: st, dilation: dil };
+    let shape = Conv3d::along(c, size, axis, d, stride);
     let o = shape.out_size();
     conv3d_q(
         shape,

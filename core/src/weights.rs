@@ -731,11 +731,17 @@ impl<'a, F: Family<'a>> ModelT<'a, F> {
 /// Reads an f32 blob's tensors.
 struct F32Cursor<'c, 'a>(&'c mut Cursor<'a>);
 
-fn finite(data: &[f32]) -> Result<(), Error> {
+/// The next entry as a finite f32 tensor of `shape` (both precisions' f32 tensors).
+fn take_finite<'a>(
+    c: &mut Cursor<'a>,
+    name: Name<'_>,
+    shape: &[usize],
+) -> Result<&'a [f32], Error> {
+    let data = c.take(name, Dtype::F32, shape)?.f32s()?;
     if data.iter().any(|x| !x.is_finite()) {
         return Err(Error::NonFiniteWeight);
     }
-    Ok(())
+    Ok(data)
 }
 
 fn with_leaf<R>(name: Name<'_>, leaf: &str, f: impl FnOnce(Name<'_>) -> R) -> R {
@@ -746,9 +752,7 @@ fn with_leaf<R>(name: Name<'_>, leaf: &str, f: impl FnOnce(Name<'_>) -> R) -> R 
 
 impl<'a> F32Cursor<'_, 'a> {
     fn take_f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
-        let data = self.0.take(name, Dtype::F32, shape)?.f32s()?;
-        finite(data)?;
-        Ok(data)
+        take_finite(self.0, name, shape)
     }
 
     fn layer(
@@ -844,9 +848,7 @@ impl<'a> Source<'a, Int8> for Int8Cursor<'_, 'a> {
         self.0.take(name, Dtype::I8, shape)?.i8s()
     }
     fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], Error> {
-        let data = self.0.take(name, Dtype::F32, shape)?.f32s()?;
-        finite(data)?;
-        Ok(data)
+        take_finite(self.0, name, shape)
     }
 }
 

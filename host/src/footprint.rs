@@ -87,6 +87,10 @@ impl Bytes {
             None => self.host_only += bytes,
         }
     }
+    fn add_f32(&mut self, name: Name<'_>, shape: &[usize]) {
+        let n = name_of(name);
+        self.add(&n, 4 * shape.iter().product::<usize>());
+    }
     fn layer(&mut self, name: Name<'_>, wshape: &[usize], cout: usize, l: Layer, extra: usize) {
         let n = name_of(name);
         let w: usize = wshape.iter().product();
@@ -124,8 +128,7 @@ impl<'a> Source<'a, F32> for Bytes {
         Ok(())
     }
     fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], o3n_core::Error> {
-        let n = name_of(name);
-        self.add(&n, 4 * shape.iter().product::<usize>());
+        self.add_f32(name, shape);
         Ok(&[])
     }
 }
@@ -163,8 +166,7 @@ impl<'a> Source<'a, Int8> for Bytes {
         Ok(&[])
     }
     fn f32(&mut self, name: Name<'_>, shape: &[usize]) -> Result<&'a [f32], o3n_core::Error> {
-        let n = name_of(name);
-        self.add(&n, 4 * shape.iter().product::<usize>());
+        self.add_f32(name, shape);
         Ok(&[])
     }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use o3n_core::blob::{Kind, Name, Precision};
 use o3n_core::ops::activation::{gelu_tanh, silu};
+use o3n_core::qops::elementwise::lut_from_fn;
 use o3n_core::qops::{Multiplier, QParams};
 use o3n_core::qtensor as qt;
 use o3n_core::weights::{Int8, Layer, LutFn, ModelT, QConv, QLin, Source};
@@ -14,8 +15,6 @@ use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::{Aligned, BlobWriter};
 use crate::convert::{convert_f32, read_checkpoint, Tensors};
-
-type LayerQ = (Vec<i8>, Vec<i32>, Vec<f64>);
 
 /// Fewest calibration panoramas accepted.
 pub const MIN_IMAGES: usize = 32;
@@ -250,8 +249,8 @@ impl Writer {
         Ok(data)
     }
 
-    /// Weight, bias and per-channel `s_x s_w[o]` of a layer.
-    fn layer(&mut self, name: &str, wshape: &[usize], cout: usize, l: Layer) -> Result<LayerQ> {
+    /// Write a layer's int8 weight and int32 bias; returns its accumulator scales `s_x s_w[o]`.
+    fn layer(&mut self, name: &str, wshape: &[usize], cout: usize, l: Layer) -> Result<Vec<f64>> {
         let w = self.tensor(&format!("{name}.weight"), wshape)?;
         let b =
             if l.bias { self.tensor(&format!("{name}.bias"), &[cout])? } else { vec![0.0; cout] };
@@ -276,11 +275,11 @@ impl Writer {
             .collect();
         self.w.add_i8(&format!("{name}.weight"), wshape, &q)?;
         self.w.add_i32(&format!("{name}.bias"), &[cout], &bias)?;
-        Ok((q, bias, acc_scale))
+        Ok(acc_scale)
     }
 
     fn conv_impl(&mut self, name: &str, wshape: &[usize], cout: usize, l: Layer) -> Result<()> {
-        let (_, _, acc_scale) = self.layer(name, wshape, cout, l)?;
+        let acc_scale = self.layer(name, wshape, cout, l)?;
         let in_proj = name.ends_with("in_proj");
         let mut rq = Vec::with_capacity(2 * cout);
         for (o, s) in acc_scale.iter().enumerate() {
@@ -332,7 +331,7 @@ impl Source<'static, Int8> for Writer {
         l: Layer,
     ) -> Result<QLin<'static>, o3n_core::Error> {
         let n = name_of(name);
-        let r = self.layer(&n, wshape, cout, l).and_then(|(_, _, s)| {
+        let r = self.layer(&n, wshape, cout, l).and_then(|s| {
             let deq: Vec<f32> = s.iter().map(|&x| x as f32).collect();
             self.w.add_f32(&format!("{n}.deq"), &[cout], &deq)
         });
@@ -356,12 +355,12 @@ impl Source<'static, Int8> for Writer {
                     (0..256u16).map(move |v| qo.quantize((f32::from(v) - mean) / std))
                 })
                 .collect(),
-            LutFn::Silu | LutFn::Gelu => (-128..=127i32)
-                .map(|q| {
-                    let x = qi.dequantize(q as i8);
-                    qo.quantize(if f == LutFn::Silu { silu(x) } else { gelu_tanh(x) })
-                })
-                .collect(),
+            LutFn::Silu | LutFn::Gelu => {
+                let mut t = [0i8; 256];
+                let act = if f == LutFn::Silu { silu } else { gelu_tanh };
+                lut_from_fn(&qi, &qo, act, &mut t);
+                t.to_vec()
+            }
         };
         let shape: &[usize] = if f == LutFn::Input { &[3, 256] } else { &[256] };
         let r = self.w.add_i8(&n, shape, &table);

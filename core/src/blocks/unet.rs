@@ -31,13 +31,7 @@ fn axis_conv(
     x: &[f32],
     out: &mut [f32],
 ) -> [usize; 3] {
-    let mut kernel = [1; 3];
-    let mut st = [1; 3];
-    let mut dil = [1; 3];
-    kernel[axis] = 3;
-    st[axis] = stride;
-    dil[axis] = d;
-    let shape = Conv3d { cin: c, cout: c, groups: 1, size, kernel, stride: st, dilation: dil };
+    let shape = Conv3d::along(c, size, axis, d, stride);
     let o = shape.out_size();
     conv3d(shape, &x[..c * vox(size)], k.w, Some(k.b), Act::Identity, &mut out[..c * vox(o)]);
     o

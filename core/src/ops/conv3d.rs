@@ -33,6 +33,23 @@ impl Conv3d {
     pub const fn dense(cin: usize, cout: usize, size: [usize; 3], kernel: [usize; 3]) -> Self {
         Self { cin, cout, groups: 1, size, kernel, stride: [1; 3], dilation: [1; 3] }
     }
+    /// A `c -> c` conv with kernel 3 along `axis` only (the Bottleneck3D axis convs), with
+    /// that axis's dilation and stride.
+    pub const fn along(
+        c: usize,
+        size: [usize; 3],
+        axis: usize,
+        dilation: usize,
+        stride: usize,
+    ) -> Self {
+        let mut kernel = [1; 3];
+        let mut st = [1; 3];
+        let mut dil = [1; 3];
+        kernel[axis] = 3;
+        st[axis] = stride;
+        dil[axis] = dilation;
+        Self { cin: c, cout: c, groups: 1, size, kernel, stride: st, dilation: dil }
+    }
     /// Padding on each side of axis `a`, `dilation * (kernel - 1) / 2`.
     pub const fn pad(&self, a: usize) -> usize {
         self.dilation[a] * (self.kernel[a] - 1) / 2
