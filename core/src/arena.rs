@@ -21,7 +21,7 @@ impl<'a> Arena<'a> {
         plan: Plan,
         image: &[u8],
         labels: &[u8],
-        (vocab, model_checksum, precision): (&Vocab<'_>, u32, Precision),
+        model: (&Vocab<'_>, u32, Precision),
     ) -> Result<Self, Error> {
         if image.len() != TINY.image_bytes() {
             return Err(Error::WrongImageSize);
@@ -29,6 +29,15 @@ impl<'a> Arena<'a> {
         if labels.len() != TINY.grid_voxels() {
             return Err(Error::WrongOutputSize);
         }
+        Self::cut(arena, plan, model)
+    }
+
+    /// As [`Arena::checked`] for a pass whose frame and labels live in the arena.
+    pub(crate) fn cut(
+        arena: &'a mut [u8],
+        plan: Plan,
+        (vocab, model_checksum, precision): (&Vocab<'_>, u32, Precision),
+    ) -> Result<Self, Error> {
         if vocab.model_checksum != model_checksum {
             return Err(Error::VocabModelMismatch);
         }
@@ -42,6 +51,11 @@ impl<'a> Arena<'a> {
             return Err(Error::ArenaMisaligned);
         }
         Ok(Arena { bytes: &mut arena[..plan.peak], plan })
+    }
+
+    /// The arena back, as the caller's bytes (for views that outlive the pass).
+    pub(crate) fn into_bytes(self) -> &'a mut [u8] {
+        self.bytes
     }
 
     /// The plan's peak (the bytes the pass uses).

@@ -123,7 +123,9 @@ pub mod id {
     pub const HTC: usize = 66;
     pub const OTC: usize = 67;
     pub const CAT: usize = 68;
-    pub const COUNT: usize = 69;
+    pub const FRAME: usize = 69;
+    pub const LABELS: usize = 70;
+    pub const COUNT: usize = 71;
 }
 
 /// Alignment of every buffer in the arena.
@@ -249,6 +251,10 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(if int8 { d * vo } else { 0 }, OCA, OCA),
         // The int8 decoder requantises one map of each concat into the other's quantisation.
         f!(if int8 { map2(e[0], 2, h, w) } else { 0 }, DEC8A, DEC2A),
+        // The int8 pass's frame and labels live in the arena too (firmware writes the camera
+        // frame straight into it and reads the labels out of it): bytes in both modes.
+        Buf { bytes: if int8 { 3 * h * w } else { 0 }, first: NORM, last: NORM },
+        Buf { bytes: if int8 { g } else { 0 }, first: MERGE, last: MERGE },
     ]
 }
 

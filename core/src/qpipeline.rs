@@ -122,18 +122,58 @@ pub fn infer_int8_observed<O: Observer>(
     let pl = qplan(vocab.len());
     let mut a =
         Arena::checked(arena, pl, image, labels, (vocab, weights.checksum, Precision::Int8))?;
-    run(weights, image, cal, vocab, &mut a, labels, obs)?;
+    let [frame] = a.bytes([id::FRAME])?;
+    frame.copy_from_slice(image);
+    run(weights, cal, vocab, &mut a, obs)?;
+    let [out] = a.bytes([id::LABELS])?;
+    labels.copy_from_slice(out);
     Ok(Summary { arena_bytes: a.used() })
+}
+
+/// The arena bytes where [`infer_int8_in_arena`] reads its frame (`96 x 384 x 3` u8 RGB,
+/// row-major): a camera driver fills them, then calls the pass, and no frame buffer besides
+/// the arena is needed. The slot's place depends on the vocabulary's length only.
+///
+/// # Errors
+/// [`Error::ArenaTooSmall`] (fewer than `qplan(vocab.len()).peak` bytes).
+pub fn frame_slot<'r>(vocab: &Vocab<'_>, arena: &'r mut [u8]) -> Result<&'r mut [u8], Error> {
+    let pl = qplan(vocab.len());
+    if arena.len() < pl.peak {
+        return Err(Error::ArenaTooSmall);
+    }
+    let at = pl.offset[id::FRAME];
+    arena.get_mut(at..at + pl.bytes[id::FRAME]).ok_or(Error::Internal)
+}
+
+/// The int8 pass on the frame the caller wrote into [`frame_slot`]; returns the labels as a
+/// view into the arena (`64 x 64 x 8`, as [`crate::infer`]'s). The same bits as
+/// [`infer_int8`] on the same frame.
+///
+/// # Errors
+/// As [`infer_int8`] (without the size errors: the frame and labels are the plan's).
+pub fn infer_int8_in_arena<'r, O: Observer>(
+    weights: &QWeights<'_>,
+    cal: &Calibration<'_>,
+    vocab: &Vocab<'_>,
+    arena: &'r mut [u8],
+    obs: &mut O,
+) -> Result<(Summary, &'r [u8]), Error> {
+    let pl = qplan(vocab.len());
+    let mut a = Arena::cut(arena, pl, (vocab, weights.checksum, Precision::Int8))?;
+    run(weights, cal, vocab, &mut a, obs)?;
+    let used = a.used();
+    let bytes = a.into_bytes();
+    let at = pl.offset[id::LABELS];
+    let labels = bytes.get(at..at + pl.bytes[id::LABELS]).ok_or(Error::Internal)?;
+    Ok((Summary { arena_bytes: used }, labels))
 }
 
 #[allow(clippy::too_many_lines)]
 fn run<O: Observer>(
     weights: &QWeights<'_>,
-    image: &[u8],
     cal: &Calibration<'_>,
     vocab: &Vocab<'_>,
     a: &mut Arena<'_>,
-    labels: &mut [u8],
     obs: &mut O,
 ) -> Result<(), Error> {
     let p: &Preset = &TINY;
@@ -145,10 +185,11 @@ fn run<O: Observer>(
 
     // Block 0: the input tables.
     {
-        let [x0] = a.i8s([id::X0])?;
+        let [frame, x0] = a.bytes([id::FRAME, id::X0])?;
+        let x0: &mut [i8] = bytemuck::cast_slice_mut(x0);
         let table = m.input;
         let n = h * w;
-        for (i, px) in image.chunks_exact(3).take(n).enumerate() {
+        for (i, px) in frame.chunks_exact(3).take(n).enumerate() {
             for c in 0..3 {
                 x0[c * n + i] = table.get(c * 256 + usize::from(px[c])).copied().unwrap_or(0);
             }
@@ -609,8 +650,8 @@ fn run<O: Observer>(
     }
 
     // Block 13: merge.
-    let [y, cst, pp] = a.i8s([id::YARG, id::COST, id::P])?;
-    merge(vocab, &q, g, bytemuck::cast_slice(y), cst, pp, labels);
+    let [y, cst, pp, labels] = a.bytes([id::YARG, id::COST, id::P, id::LABELS])?;
+    merge(vocab, &q, g, y, bytemuck::cast_slice(cst), bytemuck::cast_slice(pp), labels);
     Ok(())
 }
 

@@ -11,7 +11,7 @@ use std::sync::OnceLock;
 
 use o3n_core::plan::{qplan, QARENA_BYTES};
 use o3n_core::qops::QParams;
-use o3n_core::qpipeline::infer_int8_observed;
+use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena, infer_int8_observed};
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Vocab, TINY};
 use o3n_host::blob::Aligned;
@@ -94,6 +94,17 @@ fn run_with(case: &std::path::Path, extra: usize) -> Out {
     let s = infer_int8_observed(&weights, &image, &cal, &vocab, arena, &mut labels, &mut h)
         .expect("int8 pass");
     let highest = arena.iter().rposition(|&b| b != PATTERN).map_or(0, |i| i + 1);
+
+    // The firmware's form: the frame written into the arena, the labels read out of it.
+    let mut again = vec![0u32; QARENA_BYTES / 4];
+    let again = bytemuck::cast_slice_mut::<u32, u8>(&mut again);
+    frame_slot(&vocab, again).expect("frame slot").copy_from_slice(&image);
+    let mut h2 = LogitHash::default();
+    let (s2, in_arena) =
+        infer_int8_in_arena(&weights, &cal, &vocab, again, &mut h2).expect("in-arena pass");
+    assert_eq!(in_arena, &labels[..], "in-arena labels differ");
+    assert_eq!(h2.0, h.0, "in-arena logits differ");
+    assert_eq!(s2.arena_bytes, s.arena_bytes);
     Out { labels, logits_sha: h.0.expect("no logits"), highest, arena_bytes: s.arena_bytes }
 }
 
