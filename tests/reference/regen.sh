@@ -26,7 +26,7 @@ py() {
   local args=()
   while [ $# -gt 0 ]; do
     case "$1" in
-      --image|--out|--expected|--actual|--golden) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
+      --image|--out|--expected|--actual|--golden|--checkpoint) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
       *) args+=("$1"); shift ;;
     esac
   done

@@ -175,6 +175,9 @@ def main():
     s.add_argument("--golden", default=str(Path(__file__).resolve().parents[2] / "golden"))
     nm = sub.add_parser("names", help="the checkpoint's tensor names and shapes (markdown)")
     nm.add_argument("--golden", default=str(Path(__file__).resolve().parents[2] / "golden"))
+    fq = sub.add_parser("fakequant", help="the int8 scheme simulated on the 2D part: SQNR per block")
+    fq.add_argument("--checkpoint", required=True)
+    fq.add_argument("--image", required=True)
     sc = sub.add_parser("scene", help="render a test scene to a PNG")
     sc.add_argument("--seed", type=int, required=True)
     sc.add_argument("--out", required=True)
@@ -186,6 +189,9 @@ def main():
         cmd_case(a)
     elif a.cmd == "regen":
         regen(a.out)
+    elif a.cmd == "fakequant":
+        from . import fakequant
+        fakequant.report(a.checkpoint, golden.read_image(a.image))
     elif a.cmd == "check":
         problems, worst = compare_dirs(a.expected, a.actual)
         print(f"largest float difference: {worst:.3e} of max |x| (tolerance 1e-6)")
