@@ -68,28 +68,36 @@ impl<'a> Arena<'a> {
         &mut self,
         ids: [usize; N],
     ) -> Result<[&mut [u8]; N], Error> {
-        let mut order = [0usize; N];
-        for (i, o) in order.iter_mut().enumerate() {
-            *o = i;
+        // (offset, bytes, position in `ids`), then sorted by offset (insertion sort: N is a
+        // handful, and it has no index the compiler cannot prove in bounds).
+        let mut spans = [(0usize, 0usize, 0usize); N];
+        for (k, (span, &id)) in spans.iter_mut().zip(ids.iter()).enumerate() {
+            let at = self.plan.offset.get(id).copied().ok_or(Error::Internal)?;
+            let len = self.plan.bytes.get(id).copied().ok_or(Error::Internal)?;
+            *span = (at, len, k);
         }
-        let off = |i: usize| self.plan.offset.get(ids[i]).copied().unwrap_or(usize::MAX);
-        order.sort_unstable_by_key(|&i| off(i));
+        for i in 1..N {
+            let mut j = i;
+            while j > 0 && spans[j - 1].0 > spans[j].0 {
+                spans.swap(j - 1, j);
+                j -= 1;
+            }
+        }
         let mut slots: [Option<&mut [u8]>; N] = [const { None }; N];
         let mut rest: &mut [u8] = self.bytes;
         let mut pos = 0;
-        for &i in &order {
-            let o = off(i);
-            let len = self.plan.bytes.get(ids[i]).copied().ok_or(Error::Internal)?;
-            if o < pos {
-                return Err(Error::Internal);
-            }
-            let (_, tail) = rest.split_at_mut_checked(o - pos).ok_or(Error::Internal)?;
+        for &(at, len, k) in &spans {
+            let gap = at.checked_sub(pos).ok_or(Error::Internal)?;
+            let (_, tail) = rest.split_at_mut_checked(gap).ok_or(Error::Internal)?;
             let (mine, tail) = tail.split_at_mut_checked(len).ok_or(Error::Internal)?;
-            slots[i] = Some(mine);
+            *slots.get_mut(k).ok_or(Error::Internal)? = Some(mine);
             rest = tail;
-            pos = o + len;
+            pos = at + len;
         }
-        Ok(slots.map(|s| s.unwrap_or_default()))
+        if slots.iter().any(Option::is_none) {
+            return Err(Error::Internal);
+        }
+        Ok(slots.map(Option::unwrap_or_default))
     }
 
     /// As [`Arena::bytes`], viewed as f32.

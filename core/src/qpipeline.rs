@@ -343,10 +343,13 @@ fn run<O: Observer>(
         };
         let n = cal.cube_mask.len();
         let zc = q.z(qt::VC1) as i8;
-        for i in 0..n {
-            let (u, v) = (usize::from(cal.cube_u[i]), usize::from(cal.cube_v[i]));
-            for c in 0..p.f2d {
-                vc1[c * n + i] = if cal.cube_mask[i] == 1 { gather(qt::VC1, c, u, v) } else { zc };
+        let voxels = cal.cube_u.iter().zip(cal.cube_v).zip(cal.cube_mask);
+        for (i, ((&u, &v), &mask)) in voxels.enumerate() {
+            let (u, v) = (usize::from(u), usize::from(v));
+            for (c, vc) in vc1.chunks_exact_mut(n).take(p.f2d).enumerate() {
+                if let Some(x) = vc.get_mut(i) {
+                    *x = if mask == 1 { gather(qt::VC1, c, u, v) } else { zc };
+                }
             }
         }
         see(obs, "03_flosp_cube", &[p.f3d, cube[0], cube[1], cube[2]], vc1, q.p(qt::VC1))?;
@@ -357,18 +360,22 @@ fn run<O: Observer>(
         let (g, o) = (&mut g[..p.f2d * z], &mut o[..c1]);
         let zg = q.z(qt::CYL_GATHER) as i8;
         let col = &m.collapse;
-        for cell in 0..cells {
-            for iz in 0..z {
-                let t = cell * z + iz;
-                let (u, v) = (usize::from(cal.cyl_u[t]), usize::from(cal.cyl_v[t]));
-                for c in 0..p.f2d {
-                    g[c * z + iz] =
-                        if cal.cyl_mask[t] == 1 { gather(qt::CYL_GATHER, c, u, v) } else { zg };
+        let (us, vs, masks) =
+            (cal.cyl_u.chunks_exact(z), cal.cyl_v.chunks_exact(z), cal.cyl_mask.chunks_exact(z));
+        for (cell, ((cu, cv), cm)) in us.zip(vs).zip(masks).enumerate() {
+            for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
+                let (u, v) = (usize::from(u), usize::from(v));
+                for (c, gc) in g.chunks_exact_mut(z).enumerate() {
+                    if let Some(x) = gc.get_mut(iz) {
+                        *x = if mask == 1 { gather(qt::CYL_GATHER, c, u, v) } else { zg };
+                    }
                 }
             }
             linear_requant_q(g, q.z(qt::CYL_GATHER), col.w, col.bias, q.rq(col, qt::CYL, false), o);
-            for (k, &val) in o.iter().enumerate() {
-                xp[k * cells + cell] = val;
+            for (&val, xc) in o.iter().zip(xp.chunks_exact_mut(cells)) {
+                if let Some(x) = xc.get_mut(cell) {
+                    *x = val;
+                }
             }
         }
         see(obs, "04_flosp_cylinder", &[c1, r1, p1], xp, q.p(qt::CYL))?;
@@ -798,28 +805,31 @@ fn psm_block<O: Observer>(
         let mut yn = [0.0f32; 128];
         let (y, yn) = (&mut y[..d], &mut yn[..d]);
         let (rr, pp) = (rp[0] as isize, rp[1] as isize);
-        for tt in 0..l {
+        let [f1, f3, f5] = w.ssm.fuse;
+        for (tt, &ct) in cc.iter().enumerate() {
             let (ri, pi) = ((tt / rp[1]) as isize, (tt % rp[1]) as isize);
-            for ch in 0..d {
-                let hrow = &h[ch * l..(ch + 1) * l];
+            let kernels = f1.chunks_exact(9).zip(f3.chunks_exact(9)).zip(f5.chunks_exact(9));
+            let per_ch = y.iter_mut().zip(h.chunks_exact(l)).zip(u.chunks_exact(l)).zip(w.ssm.d);
+            for ((((yc, hrow), uc), &dc), ((k1, k3), k5)) in per_ch.zip(kernels) {
                 let mut hf = 0.0f32;
-                for (kk, dil) in [(0usize, 1isize), (1, 3), (2, 5)] {
-                    let kw = &w.ssm.fuse[kk][ch * 9..ch * 9 + 9];
+                for (kw, dil) in [(k1, 1isize), (k3, 3), (k5, 5)] {
                     let mut acc = 0.0f32;
-                    for dr in -1..=1isize {
+                    for (dr, krow) in (-1..=1isize).zip(kw.chunks_exact(3)) {
                         let rr_i = (ri + dil * dr).clamp(0, rr - 1) as usize;
-                        for dp in -1..=1isize {
+                        for (dp, &kv) in (-1..=1isize).zip(krow) {
                             let pc = (pi + dil * dp).rem_euclid(pp) as usize;
-                            acc += kw[((dr + 1) * 3 + dp + 1) as usize] * hrow[rr_i * rp[1] + pc];
+                            acc += kv * hrow.get(rr_i * rp[1] + pc).copied().unwrap_or(0.0);
                         }
                     }
                     hf += acc;
                 }
-                y[ch] = cc[tt] * hf + w.ssm.d[ch] * qu.dequantize(u[ch * l + tt]);
+                *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
             }
             layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
-            for ch in 0..d {
-                a[ch * l + tt] = qg.quantize(yn[ch] * silu(qz.dequantize(z[ch * l + tt])));
+            for ((&v, zc), ac) in yn.iter().zip(z.chunks_exact(l)).zip(a.chunks_exact_mut(l)) {
+                if let (Some(&zv), Some(av)) = (zc.get(tt), ac.get_mut(tt)) {
+                    *av = qg.quantize(v * silu(qz.dequantize(zv)));
+                }
             }
         }
     }

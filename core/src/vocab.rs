@@ -58,12 +58,17 @@ impl<'a> Vocab<'a> {
     /// # Errors
     /// The container errors of [`Blob::parse`]; [`Error::VocabTooLarge`] for 0 or more than 16
     /// entries; [`Error::VocabDimension`] for matrices of another width than the model's;
-    /// [`Error::BadVocabEntry`] for a name that is not UTF-8 or has no NUL, a role above 3, or
-    /// two entries naming the same base class; [`Error::NonFiniteWeight`] for a NaN.
+    /// [`Error::BadVocabEntry`] for a name that is empty, not UTF-8, without a NUL or with bytes
+    /// after it, a role above 3, or two entries naming the same base class;
+    /// [`Error::MissingTensor`] when the table does not start with `names`;
+    /// [`Error::NonFiniteWeight`] for a NaN.
     pub fn parse(bytes: &'a [u8], preset: &Preset) -> Result<Self, Error> {
         let blob = Blob::parse(bytes, Kind::Vocab, preset.id, preset.shape_hash())?;
         let mut c = blob.cursor();
         let first = blob.entry(0)?;
+        if first.name != "names" {
+            return Err(Error::MissingTensor);
+        }
         let nc = first.dims[0];
         if first.rank != 2 || first.dims[1] != NAME_BYTES {
             return Err(Error::BadVocabEntry);
@@ -114,7 +119,8 @@ impl<'a> Vocab<'a> {
             seen[r as usize] = r > 0;
             let field = &names[i * NAME_BYTES..(i + 1) * NAME_BYTES];
             let len = field.iter().position(|&b| b == 0).ok_or(Error::BadVocabEntry)?;
-            if len == 0 || core::str::from_utf8(&field[..len]).is_err() {
+            let padded = field[len..].iter().all(|&b| b == 0);
+            if len == 0 || !padded || core::str::from_utf8(&field[..len]).is_err() {
                 return Err(Error::BadVocabEntry);
             }
         }
@@ -163,5 +169,92 @@ impl<'a> Vocab<'a> {
     /// The entry naming occupancy-head class `k`, if any.
     pub fn base_entry(&self, k: u8) -> Option<usize> {
         self.roles.iter().position(|&r| r == k && k > 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blob::{checksum, ENTRY_BYTES, HEADER_BYTES};
+    use crate::preset::TINY;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// A one-entry vocabulary blob written by hand from `docs/FORMAT.md`, as 4-aligned words;
+    /// `name` is the entry's 32-byte name field, `swap` puts `roles` before `names`.
+    fn blob(name: [u8; 32], swap: bool) -> Vec<u32> {
+        let f = |n: usize| -> Vec<u8> { vec![0u8; 4 * n] };
+        let mut t: Vec<(&str, u8, Vec<u32>, Vec<u8>)> = vec![
+            ("names", 3, vec![1, 32], name.to_vec()),
+            ("roles", 3, vec![1], vec![0]),
+            ("model_checksum", 2, vec![1], f(1)),
+            ("m", 0, vec![1, 32], f(32)),
+            ("t_b", 0, vec![1], f(1)),
+            ("t_norm", 0, vec![1], f(1)),
+            ("gram", 0, vec![32, 32], f(1024)),
+            ("g", 0, vec![32], f(32)),
+            ("b_sq", 0, vec![1], f(1)),
+            ("guidance", 0, vec![1, 8], f(8)),
+        ];
+        if swap {
+            t.swap(0, 1);
+        }
+        let data = (HEADER_BYTES + ENTRY_BYTES * t.len()).div_ceil(16) * 16;
+        let total = data + t.iter().map(|x| x.3.len().div_ceil(16) * 16).sum::<usize>();
+        let mut b = vec![0u8; total];
+        b[..4].copy_from_slice(b"O3NV");
+        b[4] = 1;
+        b[8..12].copy_from_slice(&TINY.id.to_le_bytes());
+        b[12..16].copy_from_slice(&TINY.shape_hash().to_le_bytes());
+        for (at, v) in [(16, t.len()), (20, data), (24, total)] {
+            b[at..at + 4].copy_from_slice(&(v as u32).to_le_bytes());
+        }
+        let mut off = data;
+        for (i, (n, dtype, dims, bytes)) in t.iter().enumerate() {
+            let e = HEADER_BYTES + ENTRY_BYTES * i;
+            b[e..e + n.len()].copy_from_slice(n.as_bytes());
+            b[e + 32] = *dtype;
+            b[e + 33] = dims.len() as u8;
+            for (k, d) in dims.iter().enumerate() {
+                b[e + 36 + 4 * k..e + 40 + 4 * k].copy_from_slice(&d.to_le_bytes());
+            }
+            b[e + 56..e + 60].copy_from_slice(&(off as u32).to_le_bytes());
+            b[e + 60..e + 64].copy_from_slice(&(bytes.len() as u32).to_le_bytes());
+            b[off..off + bytes.len()].copy_from_slice(bytes);
+            off += bytes.len().div_ceil(16) * 16;
+        }
+        let crc = checksum(&b);
+        b[28..32].copy_from_slice(&crc.to_le_bytes());
+        b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect()
+    }
+
+    fn parse(words: &[u32]) -> Result<Vocab<'_>, Error> {
+        Vocab::parse(bytemuck::cast_slice(words), &TINY)
+    }
+
+    fn field(text: &[u8]) -> [u8; 32] {
+        let mut f = [0u8; 32];
+        f[..text.len()].copy_from_slice(text);
+        f
+    }
+
+    #[test]
+    fn a_hand_written_vocabulary_parses() {
+        let words = blob(field(b"box"), false);
+        let v = parse(&words).expect("valid");
+        assert_eq!((v.len(), v.name(0), v.role(0)), (1, "box", Role::Novel));
+    }
+
+    #[test]
+    fn names_are_nul_padded_utf8() {
+        for bad in [field(b"box\0junk"), field(b"\xff\xfe"), field(b""), [b'x'; 32]] {
+            assert_eq!(parse(&blob(bad, false)).err(), Some(Error::BadVocabEntry), "{bad:?}");
+        }
+        assert_eq!(parse(&blob(field(&[b'x'; 31]), false)).map(|v| v.name(0).len()), Ok(31));
+    }
+
+    #[test]
+    fn the_table_starts_with_names() {
+        assert_eq!(parse(&blob(field(b"box"), true)).err(), Some(Error::MissingTensor));
     }
 }

@@ -160,13 +160,14 @@ impl Requant<'_> {
         self.mult.len() / 2
     }
 
-    /// The multiplier of output channel `o`.
-    ///
-    /// # Panics
-    /// If `o >= channels()` (the kernels debug-assert `channels() == cout`).
+    /// The multiplier of output channel `o`; zero (every output at the zero point) for
+    /// `o >= channels()`, which the kernels rule out (they debug-assert `channels() == cout`).
     #[inline]
     pub fn multiplier(&self, o: usize) -> Multiplier {
-        Multiplier { m: self.mult[2 * o], shift: self.mult[2 * o + 1] }
+        match self.mult.get(2 * o..2 * o + 2) {
+            Some(&[m, shift]) => Multiplier { m, shift },
+            _ => Multiplier { m: 0, shift: 0 },
+        }
     }
 
     /// Lower clamp of the output: `max(z_y, -128)` with ReLU (`z_y` clamped into the int8

@@ -76,7 +76,8 @@ impl Stage {
     /// Channel `o`'s stage of a layer.
     #[inline]
     pub fn of(rq: &Requant<'_>, bias: &[i32], o: usize) -> Self {
-        Self { bias: bias[o], m: rq.multiplier(o), zero: rq.zero, lo: rq.floor() }
+        let bias = bias.get(o).copied().unwrap_or(0);
+        Self { bias, m: rq.multiplier(o), zero: rq.zero, lo: rq.floor() }
     }
 }
 
@@ -110,8 +111,10 @@ impl Tile3 {
     pub fn finish(&self, out: &mut [i8], size: [usize; 3], acc: &[i32], st: Stage) {
         let [_, ny, nz] = size;
         for (jj, acc_row) in acc.chunks_exact(self.kn).enumerate() {
-            let row = &mut out[(self.i * ny + self.j0 + jj) * nz + self.k0..][..self.kn];
-            finish(row, acc_row, st);
+            let at = (self.i * ny + self.j0 + jj) * nz + self.k0;
+            if let Some(row) = out.get_mut(at..at + self.kn) {
+                finish(row, acc_row, st);
+            }
         }
     }
 }
