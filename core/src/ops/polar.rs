@@ -30,13 +30,21 @@ pub struct PolarDw3x3 {
 }
 
 impl PolarDw3x3 {
-    /// Output rings, `ceil(r / stride)`.
+    /// Output rings, `ceil(r / stride)` (0 for a zero stride).
     pub const fn out_r(&self) -> usize {
-        self.r.div_ceil(self.stride)
+        if self.stride == 0 {
+            0
+        } else {
+            self.r.div_ceil(self.stride)
+        }
     }
-    /// Output azimuth bins, `ceil(p / stride)`.
+    /// Output azimuth bins, `ceil(p / stride)` (0 for a zero stride).
     pub const fn out_p(&self) -> usize {
-        self.p.div_ceil(self.stride)
+        if self.stride == 0 {
+            0
+        } else {
+            self.p.div_ceil(self.stride)
+        }
     }
     /// Input length, `c * r * p`.
     pub const fn input_len(&self) -> usize {

@@ -41,25 +41,27 @@ pub fn polar_dw3x3_q(
     check_layer(9, shape.c, bias, &rq, zx);
     let (r, p, d, s) = (shape.r, shape.p, shape.dilation, shape.stride);
     let (out_r, out_p) = (shape.out_r(), shape.out_p());
-    if out_r * out_p == 0 {
+    if out_r * out_p == 0 || r * p == 0 {
         return;
     }
     let last = r as isize - 1;
     let mut tile = [0i32; TILE];
-    for (c, out_c) in output.chunks_exact_mut(out_r * out_p).enumerate() {
-        let x = &input[c * r * p..][..r * p];
-        let wk = &weight[c * 9..][..9];
+    let per_channel = output
+        .chunks_exact_mut(out_r * out_p)
+        .zip(input.chunks_exact(r * p))
+        .zip(weight.chunks_exact(9));
+    for (c, ((out_c, x), wk)) in per_channel.enumerate() {
         for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
             for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
-                let acc = &mut tile[..out_tile.len()];
+                let acc = &mut tile[..out_tile.len().min(TILE)];
                 acc.fill(0);
                 let j0 = (s * t * TILE) as isize;
-                for dr in 0..3 {
-                    let q = ((s * i + d * dr) as isize - d as isize).clamp(0, last) as usize;
-                    let row = &x[q * p..][..p];
-                    for dp in 0..3 {
+                for (dr, wrow) in wk.chunks_exact(3).enumerate() {
+                    let q = ((s * i + d * dr) as isize - d as isize).max(0).min(last) as usize;
+                    let row = x.chunks_exact(p).nth(q).unwrap_or_default();
+                    for (dp, &wv) in wrow.iter().enumerate() {
                         let first = j0 + (d * dp) as isize - d as isize;
-                        mac_wrap(acc, row, zx, i32::from(wk[dr * 3 + dp]), s, first);
+                        mac_wrap(acc, row, zx, i32::from(wv), s, first);
                     }
                 }
                 finish(out_tile, acc, Stage::of(&rq, bias, c));

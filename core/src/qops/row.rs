@@ -16,12 +16,16 @@ pub(super) const TILE: usize = 64;
 /// columns outside `src` (zero padding: a padded input is real 0, `q = z`).
 #[inline]
 pub(super) fn mac_zero(acc: &mut [i32], src: &[i8], z: i32, w: i32, stride: usize, first: isize) {
+    if stride == 0 {
+        return;
+    }
     let (lo, hi) = inside_range(acc.len(), src.len(), stride, first);
     if lo >= hi {
         return;
     }
     let start = (first + (stride * lo) as isize) as usize;
-    for (a, &x) in acc[lo..hi].iter_mut().zip(src[start..].iter().step_by(stride)) {
+    let inside = src.get(start..).unwrap_or_default().iter().step_by(stride);
+    for (a, &x) in acc.iter_mut().take(hi).skip(lo).zip(inside) {
         *a += w * (i32::from(x) - z);
     }
 }
@@ -33,23 +37,29 @@ pub(super) fn mac_zero(acc: &mut [i32], src: &[i8], z: i32, w: i32, stride: usiz
 /// side, which every caller satisfies (the offset is a tap offset, at most the dilation).
 #[inline]
 pub(super) fn mac_wrap(acc: &mut [i32], src: &[i8], z: i32, w: i32, stride: usize, first: isize) {
+    if stride == 0 {
+        return;
+    }
     let n = src.len() as isize;
     debug_assert!(first >= -n);
     debug_assert!(acc.is_empty() || first + ((stride * (acc.len() - 1)) as isize) < 2 * n);
     let (lo, hi) = inside_range(acc.len(), src.len(), stride, first);
+    let tap = |at: isize| usize::try_from(at).ok().and_then(|i| src.get(i));
+    let mac = |a: &mut i32, x: Option<&i8>| *a += x.map_or(0, |&x| w * (i32::from(x) - z));
     // Columns left of the row wrap to its right end.
-    for (j, a) in acc[..lo].iter_mut().enumerate() {
-        *a += w * (i32::from(src[(first + (stride * j) as isize + n) as usize]) - z);
+    for (j, a) in acc.iter_mut().take(lo).enumerate() {
+        mac(a, tap(first + (stride * j) as isize + n));
     }
     if lo < hi {
         let start = (first + (stride * lo) as isize) as usize;
-        for (a, &x) in acc[lo..hi].iter_mut().zip(src[start..].iter().step_by(stride)) {
+        let inside = src.get(start..).unwrap_or_default().iter().step_by(stride);
+        for (a, &x) in acc.iter_mut().take(hi).skip(lo).zip(inside) {
             *a += w * (i32::from(x) - z);
         }
     }
     // Columns right of the row wrap to its left end.
-    for (j, a) in acc[hi..].iter_mut().enumerate() {
-        *a += w * (i32::from(src[(first + (stride * (hi + j)) as isize - n) as usize]) - z);
+    for (j, a) in acc.iter_mut().skip(hi).enumerate() {
+        mac(a, tap(first + (stride * (hi + j)) as isize - n));
     }
 }
 
@@ -110,7 +120,7 @@ impl Tile3 {
     #[inline]
     pub fn finish(&self, out: &mut [i8], size: [usize; 3], acc: &[i32], st: Stage) {
         let [_, ny, nz] = size;
-        for (jj, acc_row) in acc.chunks_exact(self.kn).enumerate() {
+        for (jj, acc_row) in acc.chunks_exact(self.kn.max(1)).enumerate() {
             let at = (self.i * ny + self.j0 + jj) * nz + self.k0;
             if let Some(row) = out.get_mut(at..at + self.kn) {
                 finish(row, acc_row, st);
@@ -124,12 +134,17 @@ impl Tile3 {
 /// volume.
 pub(super) fn tiles3(size: [usize; 3]) -> impl Iterator<Item = Tile3> {
     let [nx, ny, nz] = size;
-    let kn_max = nz.clamp(1, TILE);
-    let jn_max = (TILE / kn_max).clamp(1, ny.max(1));
+    let kn_max = nz.max(1).min(TILE);
+    let jn_max = (TILE / kn_max).min(ny).max(1);
     let empty = nx * ny * nz == 0;
+    // `0, step, 2 step, .. < n` (as `step_by`, whose zero-step check the compiler cannot
+    // drop: both steps are at least 1).
+    let starts = |n: usize, step: usize| {
+        core::iter::successors(Some(0usize), move |&k| Some(k + step)).take_while(move |&k| k < n)
+    };
     (0..if empty { 0 } else { nx }).flat_map(move |i| {
-        (0..ny).step_by(jn_max).flat_map(move |j0| {
-            (0..nz).step_by(kn_max).map(move |k0| Tile3 {
+        starts(ny, jn_max).flat_map(move |j0| {
+            starts(nz, kn_max).map(move |k0| Tile3 {
                 i,
                 j0,
                 jn: jn_max.min(ny - j0),
