@@ -25,8 +25,8 @@ use super::{check_layer, check_zero, MAX_TAPS};
 ///
 /// # Panics
 /// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
-/// pipeline guarantees them from the fixed preset. A release build with a too-short slice
-/// panics on an out-of-bounds index.
+/// pipeline guarantees them from the fixed preset. A release build never panics: a
+/// too-short slice leaves outputs unwritten.
 pub fn pointwise_q(
     shape: Pointwise,
     input: &[i8],
@@ -45,14 +45,15 @@ pub fn pointwise_q(
         return;
     }
     let mut tile = [0i32; TILE];
-    for (o, out_row) in output.chunks_exact_mut(n).enumerate() {
-        let w_row = &weight[o * cin..][..cin];
+    for (o, (out_row, w_row)) in
+        output.chunks_exact_mut(n).zip(weight.chunks_exact(cin.max(1))).enumerate()
+    {
         for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
-            let acc = &mut tile[..out_tile.len()];
+            let acc = &mut tile[..out_tile.len().min(TILE)];
             acc.fill(0);
             let j0 = t * TILE;
-            for (c, &wt) in w_row.iter().enumerate() {
-                let x = &input[c * n + j0..][..acc.len()];
+            for (&wt, x_row) in w_row.iter().zip(input.chunks_exact(n)) {
+                let x = x_row.get(j0..).unwrap_or_default();
                 let wt = i32::from(wt);
                 for (a, &v) in acc.iter_mut().zip(x) {
                     *a += wt * (i32::from(v) - zx);
@@ -73,20 +74,20 @@ pub fn pointwise_q(
 ///
 /// # Panics
 /// Debug builds assert the slice lengths, an int8 zero point and `cin <=` [`MAX_TAPS`]; the
-/// pipeline guarantees them from the fixed preset. A release build with a too-short weight or
-/// bias slice panics on an out-of-bounds index.
+/// pipeline guarantees them from the fixed preset. A release build never panics: a
+/// too-short weight or bias slice leaves accumulators unwritten.
 pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i32]) {
     let cin = input.len();
     debug_assert!(cin <= MAX_TAPS);
     debug_assert_eq!(weight.len(), cin * acc.len());
     debug_assert_eq!(bias.len(), acc.len());
     check_zero(zx);
-    for (o, a) in acc.iter_mut().enumerate() {
+    for ((a, w_row), &b) in acc.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias) {
         let mut sum = 0i32;
-        for (&wt, &x) in weight[o * cin..][..cin].iter().zip(input) {
+        for (&wt, &x) in w_row.iter().zip(input) {
             sum += i32::from(wt) * (i32::from(x) - zx);
         }
-        *a = bias[o].saturating_add(sum);
+        *a = b.saturating_add(sum);
     }
 }
 
@@ -99,8 +100,8 @@ pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i
 ///
 /// # Panics
 /// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
-/// pipeline guarantees them from the fixed preset. A release build with a too-short slice
-/// panics on an out-of-bounds index.
+/// pipeline guarantees them from the fixed preset. A release build never panics: a
+/// too-short slice leaves outputs unwritten.
 pub fn linear_requant_q(
     input: &[i8],
     zx: i32,
@@ -112,12 +113,13 @@ pub fn linear_requant_q(
     let cin = input.len();
     check_layer(cin, output.len(), bias, &rq, zx);
     debug_assert_eq!(weight.len(), cin * output.len());
-    for (o, y) in output.iter_mut().enumerate() {
+    let rows = output.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias);
+    for (o, ((y, w_row), &b)) in rows.enumerate() {
         let mut sum = 0i32;
-        for (&wt, &x) in weight[o * cin..][..cin].iter().zip(input) {
+        for (&wt, &x) in w_row.iter().zip(input) {
             sum += i32::from(wt) * (i32::from(x) - zx);
         }
-        *y = rq.output(o, bias[o].saturating_add(sum));
+        *y = rq.output(o, b.saturating_add(sum));
     }
 }
 
