@@ -222,6 +222,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn scalar_fns_match_f64_definitions_on_random_inputs() {
         let mut rng = Rng::new(11);
         for _ in 0..5000 {
@@ -285,6 +286,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn softmax_strided_matches_oracle_and_leaves_the_rest() {
         let mut rng = Rng::new(13);
         for case in 0..300 {

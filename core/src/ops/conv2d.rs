@@ -402,6 +402,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn conv2d_erp_matches_padded_oracle_on_random_shapes() {
         let mut rng = Rng::new(21);
         for case in 0..300 {
@@ -482,6 +483,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn upsample_matches_oracle_on_random_shapes() {
         let mut rng = Rng::new(23);
         for case in 0..300 {
@@ -503,6 +505,7 @@ mod tests {
 
     /// The fused kernel against its definition: materialise up2(deep), concat, plain conv.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn up_concat_equals_upsample_concat_conv() {
         let mut rng = Rng::new(24);
         for case in 0..200 {

@@ -58,7 +58,10 @@ impl Conv3d {
     /// (PyTorch's formula; `ceil(n / stride)` for odd kernels).
     pub const fn out_dim(&self, a: usize) -> usize {
         let span = self.dilation[a] * (self.kernel[a] - 1);
-        (self.size[a] + 2 * self.pad(a) - span - 1) / self.stride[a] + 1
+        match self.stride[a] {
+            0 => 0,
+            s => (self.size[a] + 2 * self.pad(a) - span - 1) / s + 1,
+        }
     }
     /// Output size `[x, y, z]`.
     pub const fn out_size(&self) -> [usize; 3] {
@@ -247,6 +250,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_padded_oracle_on_random_shapes() {
         let mut rng = Rng::new(51);
         for case in 0..400 {
@@ -264,6 +268,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn preset_shapes() {
         // Axis convs of Bottleneck3D on l1 (strided in Down), a depthwise dilation-3 ASPP conv
         // on l1 (only the centre tap along z survives), the dense head conv.

@@ -162,6 +162,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_scatter_oracle_on_random_shapes() {
         let mut rng = Rng::new(61);
         for case in 0..300 {

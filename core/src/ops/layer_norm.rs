@@ -56,7 +56,7 @@ fn moments(c: usize, at: impl Fn(usize) -> f32) -> (f32, f32) {
 ///
 /// # Panics
 /// Debug builds assert the slice lengths and `c >= 1`; the pipeline guarantees them from the
-/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+/// fixed preset. A release build never panics: a too-short slice leaves outputs unwritten.
 pub fn layer_norm(
     shape: LayerNorm,
     input: &[f32],
@@ -68,10 +68,13 @@ pub fn layer_norm(
     debug_assert_eq!(input.len(), shape.len());
     debug_assert_eq!(output.len(), shape.len());
     let (c, n) = (shape.c, shape.n);
+    let at = |k: usize, j: usize| input.get(k * n + j).copied().unwrap_or(0.0);
     for j in 0..n {
-        let (mean, rstd) = moments(c, |k| input[k * n + j]);
-        for k in 0..c {
-            output[k * n + j] = (input[k * n + j] - mean) * rstd * gamma[k] + beta[k];
+        let (mean, rstd) = moments(c, |k| at(k, j));
+        for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
+            if let Some(y) = output.get_mut(k * n + j) {
+                *y = (at(k, j) - mean) * rstd * g + b;
+            }
         }
     }
 }
@@ -84,16 +87,17 @@ pub fn layer_norm(
 ///
 /// # Panics
 /// Debug builds assert the slice lengths and `c >= 1`; the pipeline guarantees them from the
-/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+/// fixed preset. A release build never panics: a too-short slice leaves outputs unwritten.
 pub fn layer_norm_inplace(shape: LayerNorm, data: &mut [f32], gamma: &[f32], beta: &[f32]) {
     check(shape, gamma, beta);
     debug_assert_eq!(data.len(), shape.len());
     let (c, n) = (shape.c, shape.n);
     for j in 0..n {
-        let (mean, rstd) = moments(c, |k| data[k * n + j]);
-        for k in 0..c {
-            let v = &mut data[k * n + j];
-            *v = (*v - mean) * rstd * gamma[k] + beta[k];
+        let (mean, rstd) = moments(c, |k| data.get(k * n + j).copied().unwrap_or(0.0));
+        for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
+            if let Some(v) = data.get_mut(k * n + j) {
+                *v = (*v - mean) * rstd * g + b;
+            }
         }
     }
 }
@@ -107,7 +111,7 @@ pub fn layer_norm_inplace(shape: LayerNorm, data: &mut [f32], gamma: &[f32], bet
 ///
 /// # Panics
 /// Debug builds assert the slice lengths and `c >= 1`; the pipeline guarantees them from the
-/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+/// fixed preset. A release build never panics: a too-short slice leaves outputs unwritten.
 pub fn layer_norm_vec(input: &[f32], gamma: &[f32], beta: &[f32], output: &mut [f32]) {
     let shape = LayerNorm { c: input.len(), n: 1 };
     layer_norm(shape, input, gamma, beta, output);
@@ -157,6 +161,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_f64_oracle_on_random_shapes() {
         let mut rng = Rng::new(81);
         for case in 0..300 {

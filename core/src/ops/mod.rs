@@ -8,7 +8,9 @@
 //! Slice lengths are preconditions, checked with `debug_assert!`: the pipeline derives every
 //! buffer from the fixed preset, so a mismatch is a bug in the caller, not bad input. In a release
 //! build a too-short slice panics on an out-of-bounds index instead (never undefined behaviour,
-//! this crate has no `unsafe`).
+//! this crate has no `unsafe`), except in the kernels of the int8 firmware path whose `# Panics`
+//! says they never panic: those skip what does not fit (`tests/panic-sites.sh` counts what is
+//! left).
 //!
 //! Accumulation order is fixed and documented per kernel (bias first, then input channels, then
 //! taps), so results are deterministic across targets. Each module's tests compare the kernel

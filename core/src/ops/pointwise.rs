@@ -119,6 +119,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn pointwise_and_linear_match_oracle_on_random_shapes() {
         let mut rng = Rng::new(31);
         for case in 0..300 {

@@ -236,6 +236,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_oracle_on_random_shapes() {
         let mut rng = Rng::new(41);
         for case in 0..500 {
@@ -253,6 +254,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn preset_shapes() {
         // Stage-1 and stage-2 grids with the dilations of the state fusion, and the strided down.
         let mut rng = Rng::new(42);
@@ -293,6 +295,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn window_band_equals_full_conv_rings() {
         let mut rng = Rng::new(43);
         for case in 0..300 {

@@ -178,6 +178,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_avgpool_then_1x1_on_random_shapes() {
         let mut rng = Rng::new(71);
         let all = [PoolAxes::X, PoolAxes::Y, PoolAxes::Z, PoolAxes::Xyz];

@@ -74,6 +74,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn rows_match_oracle_on_random_cases() {
         let mut rng = Rng::new(7);
         for case in 0..2000 {

@@ -194,6 +194,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_oracle_on_random_shapes() {
         let mut rng = Rng::new(91);
         for case in 0..200 {
@@ -207,6 +208,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn ranges_resume_the_state_exactly() {
         let mut rng = Rng::new(92);
         for case in 0..200 {
@@ -244,6 +246,7 @@ mod tests {
     /// the state fusion `h' = sum_{k in 1, 3, 5} dw3x3_k(h)` five rings behind; every ring of h'
     /// equals the whole-tensor computation bit for bit.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn ring_window_plan_equals_whole_h() {
         let mut rng = Rng::new(93);
         for (d, r, p) in [(2, 32, 90), (3, 16, 45), (2, 7, 12), (1, 3, 11)] {

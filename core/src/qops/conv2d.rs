@@ -355,6 +355,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn conv2d_erp_q_matches_padded_oracle_on_random_shapes() {
         let mut rng = Rng::new(101);
         for n in 0..300 {
@@ -369,6 +370,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn conv2d_erp_q_preset_shapes() {
         // The encoder's stage-1 convs at full width (row tiles, wrap at both ends), channel
         // counts cut down; the 1/16 map.
@@ -421,6 +423,7 @@ mod tests {
 
     /// Random f32 layer, quantised per the doc; the f32 kernel runs on the dequantised values.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn conv2d_erp_q_is_close_to_f32() {
         let mut rng = Rng::new(103);
         let mut informative = 0;
@@ -448,6 +451,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn upsample_q_matches_oracle_and_keeps_the_range() {
         let mut rng = Rng::new(104);
         let mut shapes: Vec<Upsample2x> = (0..300)
@@ -480,6 +484,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn upsample_q_is_close_to_f32() {
         let mut rng = Rng::new(105);
         let mut informative = 0;
@@ -508,6 +513,7 @@ mod tests {
     /// The fused kernel against its definition: materialise up2(deep) with the oracle, concat,
     /// padded conv with per-part zero points.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn up_concat_q_equals_upsample_concat_conv() {
         let mut rng = Rng::new(106);
         let mut shapes: Vec<_> = (0..200).map(|_| random_up_concat(&mut rng)).collect();
@@ -554,6 +560,7 @@ mod tests {
     /// the upsample's rounding), and within the analytic bound of that rounding (half a deep
     /// step through the deep weights) of the f32 fused kernel, with a small mean error.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn up_concat_q_is_close_to_f32() {
         let mut rng = Rng::new(107);
         let mut informative = 0;

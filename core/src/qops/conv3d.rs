@@ -41,7 +41,7 @@ fn tap_index(
 /// Debug builds assert the slice lengths, odd kernels, nonzero strides and dilations, that
 /// `groups` divides both channel counts, int8 zero points and `(cin / groups) kx ky kz <=`
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
-/// with a too-short slice panics on an out-of-bounds index.
+/// never panics: a too-short slice leaves outputs unwritten.
 pub fn conv3d_q(
     shape: Conv3d,
     input: &[i8],
@@ -72,28 +72,31 @@ pub fn conv3d_q(
     let (px, py, pz) = (shape.pad(0), shape.pad(1), shape.pad(2));
     let out_vol = out_size[0] * out_size[1] * out_size[2];
     let in_vol = nx * ny * nz;
-    if out_vol == 0 {
+    let w_len = cin_g * taps;
+    if out_vol == 0 || in_vol == 0 || taps == 0 || w_len == 0 || cout_g == 0 {
         return;
     }
     let mut tile = [0i32; TILE];
-    for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
-        let g = o / cout_g;
+    let channels = output.chunks_exact_mut(out_vol).zip(weight.chunks_exact(w_len));
+    for (o, (out_c, w_o)) in channels.enumerate() {
+        let g = o.checked_div(cout_g).unwrap_or(0);
+        let group = input.chunks_exact(in_vol).skip(g * cin_g).take(cin_g);
         for t in tiles3(out_size) {
-            let acc = &mut tile[..t.len()];
+            let acc = &mut tile[..t.len().min(TILE)];
             acc.fill(0);
-            for ci in 0..cin_g {
-                let x = &input[(g * cin_g + ci) * in_vol..][..in_vol];
-                let wk = &weight[(o * cin_g + ci) * taps..][..taps];
+            for (x, wk) in group.clone().zip(w_o.chunks_exact(taps)) {
                 for tx in 0..kx {
                     let Some(xi) = tap_index(t.i, tx, sx, dx, px, nx) else { continue };
                     for ty in 0..ky {
-                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn.max(1)).enumerate() {
                             let Some(yj) = tap_index(t.j0 + jj, ty, sy, dy, py, ny) else {
                                 continue;
                             };
-                            let in_row = &x[(xi * ny + yj) * nz..][..nz];
+                            let at = (xi * ny + yj) * nz;
+                            let in_row = x.get(at..at + nz).unwrap_or_default();
                             for tz in 0..kz {
-                                let wt = i32::from(wk[(tx * ky + ty) * kz + tz]);
+                                let wt =
+                                    wk.get((tx * ky + ty) * kz + tz).map_or(0, |&w| i32::from(w));
                                 let first = (sz * t.k0 + tz * dz) as isize - pz as isize;
                                 mac_zero(acc_row, in_row, zx, wt, sz, first);
                             }
@@ -200,6 +203,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_padded_oracle_on_random_and_preset_shapes() {
         let mut rng = Rng::new(401);
         let mut shapes: Vec<_> = (0..400).map(|_| random_shape(&mut rng)).collect();
@@ -235,6 +239,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn is_close_to_f32() {
         let mut rng = Rng::new(402);
         let mut informative = 0;

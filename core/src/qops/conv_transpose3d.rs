@@ -34,8 +34,8 @@ fn source(t: usize, k: usize, n: usize) -> Option<usize> {
 /// # Panics
 /// Debug builds assert the slice lengths, int8 zero points and `27 cin <=`
 /// [`super::MAX_TAPS`] (at most `8 cin` taps land on one output); the pipeline guarantees them
-/// from the fixed preset. A release build with a too-short slice panics on an out-of-bounds
-/// index.
+/// from the fixed preset. A release build never panics: a too-short slice leaves outputs
+/// unwritten.
 pub fn conv_transpose3d_x2_q(
     shape: ConvTranspose3dX2,
     input: &[i8],
@@ -53,24 +53,26 @@ pub fn conv_transpose3d_x2_q(
     let out_size = shape.out_size();
     let in_vol = nx * ny * nz;
     let out_vol = 8 * in_vol;
-    if out_vol == 0 {
+    let cout = shape.cout;
+    if out_vol == 0 || cout == 0 {
         return;
     }
     let mut tile = [0i32; TILE];
     for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
         for t in tiles3(out_size) {
-            let acc = &mut tile[..t.len()];
+            let acc = &mut tile[..t.len().min(TILE)];
             acc.fill(0);
             let k_end = t.k0 + t.kn;
-            for c in 0..shape.cin {
-                let x = &input[c * in_vol..][..in_vol];
-                let wk = &weight[(c * shape.cout + o) * 27..][..27];
+            // Input channel c's kernel for output o: weight[c][o], 27 taps.
+            let kernels = weight.chunks_exact(27).skip(o).step_by(cout);
+            for (x, wk) in input.chunks_exact(in_vol).zip(kernels).take(shape.cin) {
                 for kx in 0..3 {
                     let Some(i) = source(t.i, kx, nx) else { continue };
                     for ky in 0..3 {
-                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn.max(1)).enumerate() {
                             let Some(j) = source(t.j0 + jj, ky, ny) else { continue };
-                            let in_row = &x[(i * ny + j) * nz..][..nz];
+                            let at = (i * ny + j) * nz;
+                            let in_row = x.get(at..at + nz).unwrap_or_default();
                             for kz in 0..3 {
                                 // First output of the chunk with the parity tap kz lands on.
                                 let k_first = t.k0 + (t.k0 + kz + 1) % 2;
@@ -81,9 +83,10 @@ pub fn conv_transpose3d_x2_q(
                                 if iz >= nz {
                                     continue;
                                 }
-                                let wt = i32::from(wk[(kx * 3 + ky) * 3 + kz]);
-                                let outs = acc_row[k_first - t.k0..].iter_mut().step_by(2);
-                                for (a, &v) in outs.zip(&in_row[iz..]) {
+                                let wt =
+                                    wk.get((kx * 3 + ky) * 3 + kz).map_or(0, |&w| i32::from(w));
+                                let outs = acc_row.iter_mut().skip(k_first - t.k0).step_by(2);
+                                for (a, &v) in outs.zip(in_row.iter().skip(iz)) {
                                     *a += wt * (i32::from(v) - zx);
                                 }
                             }
@@ -156,6 +159,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_scatter_oracle_on_random_and_preset_shapes() {
         let mut rng = Rng::new(501);
         let mut shapes: Vec<_> = (0..300).map(|_| random_shape(&mut rng)).collect();
@@ -199,6 +203,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn is_close_to_f32() {
         let mut rng = Rng::new(502);
         let mut informative = 0;

@@ -196,6 +196,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn add_matches_oracle() {
         let mut rng = Rng::new(701);
         for case in 0..500 {
@@ -234,6 +235,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn add_is_close_to_f32() {
         // Three tensors with their own ranges, summed into the calibrated output range.
         let mut rng = Rng::new(702);
@@ -273,6 +275,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn lut_indexing_and_tables() {
         let mut table = [0i8; 256];
         for (k, t) in table.iter_mut().enumerate() {
@@ -308,6 +311,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn argmax_takes_the_first_maximum() {
         let data = [3i8, 7, 7, -128, 7];
         assert_eq!(argmax_q(&data, Strided { offset: 0, stride: 1, len: 5 }), 1);

@@ -149,6 +149,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn pointwise_and_linear_match_oracle_on_random_shapes() {
         let mut rng = Rng::new(201);
         let mut shapes: Vec<_> = (0..300).map(|_| random_shape(&mut rng)).collect();
@@ -199,6 +200,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn pointwise_and_linear_are_close_to_f32() {
         let mut rng = Rng::new(202);
         let mut informative = 0;

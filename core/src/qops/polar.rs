@@ -22,7 +22,7 @@ use super::row::{finish, mac_wrap, Stage, TILE};
 /// # Panics
 /// Debug builds assert the slice lengths, `stride` in {1, 2}, `r >= 1`,
 /// `1 <= dilation < p` and int8 zero points; the pipeline guarantees them from the fixed preset.
-/// A release build with a too-short slice panics on an out-of-bounds index.
+/// A release build never panics: a too-short slice leaves outputs unwritten.
 pub fn polar_dw3x3_q(
     shape: PolarDw3x3,
     input: &[i8],
@@ -127,6 +127,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_padded_oracle_on_random_and_preset_shapes() {
         let mut rng = Rng::new(301);
         let mut shapes: Vec<_> = (0..400).map(|_| random_shape(&mut rng)).collect();
@@ -166,6 +167,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn is_close_to_f32() {
         let mut rng = Rng::new(302);
         let mut informative = 0;

@@ -26,7 +26,7 @@ use super::row::{mac_zero, tiles3, Stage, TILE};
 /// # Panics
 /// Debug builds assert the slice lengths, int8 zero points and `cin taps <=`
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
-/// with a too-short slice panics on an out-of-bounds index.
+/// never panics: a too-short slice leaves outputs unwritten.
 pub fn pool_pointwise_q(
     shape: PoolPointwise,
     input: &[i8],
@@ -45,23 +45,23 @@ pub fn pool_pointwise_q(
     let out_size = shape.out_size();
     let in_vol = nx * ny * nz;
     let out_vol = out_size[0] * out_size[1] * out_size[2];
-    if out_vol == 0 {
+    if out_vol == 0 || in_vol == 0 {
         return;
     }
     let mut tile = [0i32; TILE];
-    for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
+    let rows = output.chunks_exact_mut(out_vol).zip(weight.chunks_exact(shape.cin.max(1)));
+    for (o, (out_c, w_row)) in rows.enumerate() {
         for t in tiles3(out_size) {
-            let acc = &mut tile[..t.len()];
+            let acc = &mut tile[..t.len().min(TILE)];
             acc.fill(0);
-            for c in 0..shape.cin {
-                let x = &input[c * in_vol..][..in_vol];
-                let wt = i32::from(weight[o * shape.cin + c]);
+            for (&wt, x) in w_row.iter().zip(input.chunks_exact(in_vol)) {
+                let wt = i32::from(wt);
                 for tx in 0..fx {
                     let xi = fx * t.i + tx;
                     for ty in 0..fy {
-                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn).enumerate() {
-                            let yj = fy * (t.j0 + jj) + ty;
-                            let in_row = &x[(xi * ny + yj) * nz..][..nz];
+                        for (jj, acc_row) in acc.chunks_exact_mut(t.kn.max(1)).enumerate() {
+                            let at = (xi * ny + fy * (t.j0 + jj) + ty) * nz;
+                            let in_row = x.get(at..at + nz).unwrap_or_default();
                             for tz in 0..fz {
                                 mac_zero(acc_row, in_row, zx, wt, fz, (fz * t.k0 + tz) as isize);
                             }
@@ -130,6 +130,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn matches_oracle_on_random_and_preset_shapes() {
         let mut rng = Rng::new(601);
         let mut shapes: Vec<_> = (0..400).map(|_| random_shape(&mut rng)).collect();
@@ -163,6 +164,7 @@ mod tests {
     /// The float layer `1x1(AvgPool(x))` quantised with the multiplier carrying `1 / taps` and
     /// the bias in the accumulator's unit `s_x s_w / taps`: within 1 LSB of the f32 kernel.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn is_close_to_f32() {
         let mut rng = Rng::new(602);
         let mut informative = 0;

@@ -282,6 +282,7 @@ mod tests {
     const HALF: i64 = 1 << 30;
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn srdhm_matches_floor_reference() {
         // Edge operands: the extremes, zero, +-1, and products exactly half-way between two
         // results (a * b = k * 2^31 +- 2^30).
@@ -313,6 +314,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn rdbpot_rounds_half_away_from_zero() {
         for e in 0..=31u32 {
             for x in [i32::MIN, i32::MIN + 1, -(1 << 20) - 1, -3, -2, -1, 0, 1, 2, 3, i32::MAX] {
@@ -359,6 +361,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn multiplier_apply_matches_reference_on_every_shift() {
         let mut rng = Rng::new(3);
         for shift in Multiplier::MIN_SHIFT..=Multiplier::MAX_SHIFT {
@@ -411,6 +414,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn from_f64_round_trips_and_rejects_out_of_range() {
         let mut rng = Rng::new(4);
         for _ in 0..100_000 {
@@ -455,6 +459,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn qparams_from_range_known_values() {
         let p = QParams::from_range(0.0, 1.0);
         assert_eq!((p.scale, p.zero), ((1.0f64 / 255.0) as f32, -128));

@@ -180,6 +180,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn rows_match_oracle_on_random_cases() {
         let mut rng = Rng::new(11);
         for case in 0..5000 {
@@ -211,6 +212,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn tiles_cover_every_voxel_once() {
         let mut rng = Rng::new(12);
         let mut sizes = vec![[0, 3, 3], [3, 0, 3], [3, 3, 0], [1, 1, 1], [2, 3, 200], [16, 16, 2]];
