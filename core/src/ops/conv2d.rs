@@ -26,13 +26,19 @@ pub struct Conv2dErp {
 }
 
 impl Conv2dErp {
-    /// Output height, `h / stride`.
+    /// Output height, `h / stride` (0 for a zero stride).
     pub const fn out_h(&self) -> usize {
-        self.h / self.stride
+        match self.stride {
+            0 => 0,
+            s => self.h / s,
+        }
     }
-    /// Output width, `w / stride`.
+    /// Output width, `w / stride` (0 for a zero stride).
     pub const fn out_w(&self) -> usize {
-        self.w / self.stride
+        match self.stride {
+            0 => 0,
+            s => self.w / s,
+        }
     }
     /// Input length, `cin * h * w`.
     pub const fn input_len(&self) -> usize {

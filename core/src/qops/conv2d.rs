@@ -43,8 +43,8 @@ fn check(shape: &Conv2dErp, weight: &[i8]) {
 /// # Panics
 /// Debug builds assert the slice lengths, `stride` in {1, 2}, even `h` and `w` for stride 2,
 /// `w >= 2`, int8 zero points and `9 cin <=` [`super::MAX_TAPS`]; the pipeline guarantees them
-/// from the fixed preset. A release build with a too-short slice panics on an out-of-bounds
-/// index.
+/// from the fixed preset. A release build never panics: a too-short slice leaves outputs
+/// unwritten.
 pub fn conv2d_erp_q(
     shape: Conv2dErp,
     input: &[i8],
@@ -60,26 +60,25 @@ pub fn conv2d_erp_q(
     debug_assert_eq!(output.len(), shape.output_len());
     let (h, w, s) = (shape.h, shape.w, shape.stride);
     let (oh, ow) = (shape.out_h(), shape.out_w());
-    if oh * ow == 0 {
+    let w_len = shape.cin * 9;
+    if oh * ow == 0 || h * w == 0 || w_len == 0 {
         return;
     }
     let mut tile = [0i32; TILE];
-    for (o, out_c) in output.chunks_exact_mut(oh * ow).enumerate() {
+    let channels = output.chunks_exact_mut(oh * ow).zip(weight.chunks_exact(w_len));
+    for (o, (out_c, w_o)) in channels.enumerate() {
         let st = Stage::of(&rq, bias, o);
-        let w_o = &weight[o * shape.cin * 9..][..shape.cin * 9];
         for (i, out_row) in out_c.chunks_exact_mut(ow).enumerate() {
             for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
-                let acc = &mut tile[..out_tile.len()];
+                let acc = &mut tile[..out_tile.len().min(TILE)];
                 acc.fill(0);
                 let j0 = (s * t * TILE) as isize;
-                for (c, wk) in w_o.chunks_exact(9).enumerate() {
-                    let x = &input[c * h * w..][..h * w];
-                    for kh in 0..3 {
+                for (wk, x) in w_o.chunks_exact(9).zip(input.chunks_exact(h * w)) {
+                    for (kh, w_row) in wk.chunks_exact(3).enumerate() {
                         let Some(r) = tap_row(s * i + kh, h) else { continue };
-                        let row = &x[r * w..][..w];
-                        for kw in 0..3 {
-                            let wt = i32::from(wk[kh * 3 + kw]);
-                            mac_wrap(acc, row, zx, wt, s, j0 + kw as isize - 1);
+                        let row = x.chunks_exact(w).nth(r).unwrap_or_default();
+                        for (kw, &wt) in w_row.iter().enumerate() {
+                            mac_wrap(acc, row, zx, i32::from(wt), s, j0 + kw as isize - 1);
                         }
                     }
                 }
@@ -115,10 +114,11 @@ fn source_q(i: usize, n_in: usize, n_out: usize) -> (usize, usize, i64) {
 #[inline]
 fn upsample_row_q(x: &[i8], h: usize, w: usize, y: usize, out: &mut [i8]) {
     let (r0, r1, lh) = source_q(y, h, 2 * h);
-    let (top, bottom) = (&x[r0 * w..][..w], &x[r1 * w..][..w]);
+    let row = |r: usize| x.get(r * w..r * w + w).unwrap_or_default();
+    let (top, bottom) = (row(r0), row(r1));
     for (j, o) in out.iter_mut().enumerate() {
         let (c0, c1, lw) = source_q(j, w, 2 * w);
-        let q = |row: &[i8], c: usize| i64::from(row[c]);
+        let q = |row: &[i8], c: usize| row.get(c).map_or(0, |&v| i64::from(v));
         let t = (LAMBDA_ONE - lw) * q(top, c0) + lw * q(top, c1);
         let b = (LAMBDA_ONE - lw) * q(bottom, c0) + lw * q(bottom, c1);
         // The weights are non-negative and sum to 2^28: the blend stays within the inputs'
@@ -138,7 +138,7 @@ fn upsample_row_q(x: &[i8], h: usize, w: usize, y: usize, out: &mut [i8]) {
 ///
 /// # Panics
 /// Debug builds assert the slice lengths and `h, w >= 1`; the pipeline guarantees them from the
-/// fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
+/// fixed preset. A release build never panics: a too-short slice leaves outputs unwritten.
 pub fn upsample_bilinear2x_q(shape: Upsample2x, input: &[i8], output: &mut [i8]) {
     debug_assert!(shape.h >= 1 && shape.w >= 1);
     debug_assert_eq!(input.len(), shape.input_len());
@@ -148,8 +148,7 @@ pub fn upsample_bilinear2x_q(shape: Upsample2x, input: &[i8], output: &mut [i8])
     if plane == 0 {
         return;
     }
-    for (c, out_c) in output.chunks_exact_mut(4 * plane).enumerate() {
-        let x = &input[c * plane..][..plane];
+    for (out_c, x) in output.chunks_exact_mut(4 * plane).zip(input.chunks_exact(plane)) {
         for (y, out_row) in out_c.chunks_exact_mut(2 * w).enumerate() {
             upsample_row_q(x, h, w, y, out_row);
         }
@@ -188,7 +187,7 @@ impl UpConcatConv2dErp {
 /// # Panics
 /// Debug builds assert the slice lengths, even `h`, `w` with `w >= 2`, int8 zero points and
 /// `9 (c_deep + c_skip) <=` [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed
-/// preset. A release build with a too-short slice panics on an out-of-bounds index.
+/// preset. A release build never panics: a too-short slice leaves outputs unwritten.
 #[allow(clippy::too_many_arguments)] // two inputs with their zero points, weights, bias, output stage, scratch, output
 pub fn conv2d_erp_up_concat_q(
     shape: UpConcatConv2dErp,
@@ -214,45 +213,42 @@ pub fn conv2d_erp_up_concat_q(
     let (h, w) = (shape.h, shape.w);
     let (dh, dw) = (h / 2, w / 2);
     let plane = h * w;
-    if plane == 0 {
+    let cin = conv.cin;
+    if plane == 0 || dh * dw == 0 || cin == 0 {
         return;
     }
-    let cin = conv.cin;
     let mut tile = [0i32; TILE];
     for i in 0..h {
         // Rows i - 1, i, i + 1 of up2(deep) at slot (row mod 3) of each channel's three.
         let first_new = if i == 0 { 0 } else { i + 1 };
         for y in first_new..(i + 2).min(h) {
-            for c in 0..shape.c_deep {
-                let x = &deep[c * dh * dw..][..dh * dw];
-                upsample_row_q(x, dh, dw, y, &mut scratch[(c * 3 + y % 3) * w..][..w]);
+            let maps = deep.chunks_exact(dh * dw).zip(scratch.chunks_exact_mut(3 * w));
+            for (x, rows) in maps.take(shape.c_deep) {
+                if let Some(slot) = rows.chunks_exact_mut(w).nth(y % 3) {
+                    upsample_row_q(x, dh, dw, y, slot);
+                }
             }
         }
-        for o in 0..shape.cout {
+        let channels = output.chunks_exact_mut(plane).zip(weight.chunks_exact(cin * 9));
+        for (o, (out_c, w_o)) in channels.enumerate().take(shape.cout) {
             let st = Stage::of(&rq, bias, o);
-            let w_o = &weight[o * cin * 9..][..cin * 9];
-            let out_row = &mut output[o * plane + i * w..][..w];
+            let out_row = out_c.chunks_exact_mut(w).nth(i).unwrap_or_default();
             for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
-                let acc = &mut tile[..out_tile.len()];
+                let acc = &mut tile[..out_tile.len().min(TILE)];
                 acc.fill(0);
                 let j0 = (t * TILE) as isize;
                 for (c, wk) in w_o.chunks_exact(9).enumerate() {
-                    for kh in 0..3 {
+                    for (kh, w_row) in wk.chunks_exact(3).enumerate() {
                         let Some(r) = tap_row(i + kh, h) else { continue };
-                        let (row, z) = if c < shape.c_deep {
-                            (&scratch[(c * 3 + r % 3) * w..][..w], z_deep)
+                        let (at, z) = if c < shape.c_deep {
+                            ((c * 3 + r % 3) * w, z_deep)
                         } else {
-                            (&skip[((c - shape.c_deep) * h + r) * w..][..w], z_skip)
+                            (((c - shape.c_deep) * h + r) * w, z_skip)
                         };
-                        for kw in 0..3 {
-                            mac_wrap(
-                                acc,
-                                row,
-                                z,
-                                i32::from(wk[kh * 3 + kw]),
-                                1,
-                                j0 + kw as isize - 1,
-                            );
+                        let src = if c < shape.c_deep { &*scratch } else { skip };
+                        let row = src.get(at..at + w).unwrap_or_default();
+                        for (kw, &wt) in w_row.iter().enumerate() {
+                            mac_wrap(acc, row, z, i32::from(wt), 1, j0 + kw as isize - 1);
                         }
                     }
                 }
