@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (.ci/run calls exactly this). It installs what it needs
-# (the Cortex-M rustup targets) and never needs PyTorch: the golden fixtures are committed.
+# (the Cortex-M rustup targets; qemu-system-arm and gcc for the firmware) and never needs
+# PyTorch: the golden fixtures are committed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -8,6 +9,17 @@ step() { printf '\n==> %s\n' "$*"; }
 
 step "rustup targets"
 rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf
+
+step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin)"
+missing=()
+command -v qemu-system-arm >/dev/null || missing+=(qemu-system-arm)
+command -v gcc >/dev/null || missing+=(gcc libc6-dev)
+if [ ${#missing[@]} -gt 0 ]; then
+  sudo=(); [ "$(id -u)" -eq 0 ] || sudo=(sudo)
+  "${sudo[@]}" apt-get update
+  DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"
+fi
+qemu-system-arm --version | head -1
 
 step "rustfmt"
 cargo fmt --all --check
@@ -26,5 +38,18 @@ cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf
 
 step "rustdoc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
+
+step "firmware-sim: rustfmt, clippy and the host tests of its library (frame protocol, camera driver on embedded-hal-mock)"
+(cd firmware-sim && cargo fmt --check && cargo clippy --locked --all-targets -- -D warnings &&
+  cargo test --locked && RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps --lib)
+
+step "firmware on QEMU: every golden case on mps2-an500 (Cortex-M7) and mps3-an547 (Cortex-M55), bit-exact with the host; RAM, stack, instructions (docs/FIRMWARE.md)"
+cargo test --release --locked -p o3n-tests --test firmware -- --ignored --nocapture
+
+step "firmware-sim: clippy of the firmware for both thumb targets (the blobs the step above wrote)"
+blobs="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp/firmware/blobs"
+(cd firmware-sim && for t in thumbv7em-none-eabihf thumbv8m.main-none-eabihf; do
+  O3N_FW_BLOBS="$blobs" cargo clippy --locked --release --target "$t" -- -D warnings
+done)
 
 printf '\nall checks passed\n'

@@ -134,7 +134,8 @@ impl Tile3 {
 /// volume.
 pub(super) fn tiles3(size: [usize; 3]) -> impl Iterator<Item = Tile3> {
     let [nx, ny, nz] = size;
-    let kn_max = nz.max(1).min(TILE);
+    // Not `clamp`: its min <= max check is a panic path the compiler keeps.
+    let kn_max = if nz == 0 { 1 } else { nz.min(TILE) };
     let jn_max = (TILE / kn_max).min(ny).max(1);
     let empty = nx * ny * nz == 0;
     // `0, step, 2 step, .. < n` (as `step_by`, whose zero-step check the compiler cannot
