@@ -7,7 +7,8 @@
 #   tests/reference/regen.sh case --seed S --image I.png --out DIR [--fov DEG]
 #                                             make a new case (its own checkpoint from seed S)
 #   tests/reference/regen.sh stats            MACs, parameters and output bytes per block
-#   tests/reference/regen.sh <any python -m o3n_ref subcommand ...>
+#   tests/reference/regen.sh <any python -m o3n_ref subcommand ...>  (world, dataset, train,
+#                                             evaluate, texts, curves, selfcheck: TRAINING.md)
 #
 # It creates its own virtual environment in tests/reference/.venv from the pinned
 # requirements.txt (torch from the package index: about 5 GB, a few minutes the first time).
@@ -26,7 +27,7 @@ py() {
   local args=()
   while [ $# -gt 0 ]; do
     case "$1" in
-      --image|--out|--expected|--actual|--golden|--checkpoint) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
+      --image|--out|--expected|--actual|--golden|--checkpoint|--cache|--run|--data|--csv|--json|--pred) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
       *) args+=("$1"); shift ;;
     esac
   done

@@ -1,4 +1,6 @@
-"""Command line of the reference: python -m o3n_ref {export,case,regen,check,stats}."""
+"""Command line of the reference: python -m o3n_ref {export,case,regen,check,stats,names,scene}
+and, for the synthetic world and training (TRAINING.md), {embed,world,dataset,train,evaluate,
+texts,curves}."""
 import argparse
 import shlex
 import sys
@@ -155,6 +157,142 @@ def cmd_stats(a):
                   "the reference runs them; the core folds both (SPEC section 6).")
 
 
+# ---- the synthetic world, the teacher, training and evaluation (TRAINING.md) ----
+
+def add_world_commands(sub):
+    e = sub.add_parser("embed", help="embed the class names with all-MiniLM-L6-v2 into embeddings/")
+    e.add_argument("--out", default=None)
+    w = sub.add_parser("world", help="render one synthetic frame: image, ground truth, preview")
+    w.add_argument("--seed", type=int, required=True)
+    w.add_argument("--out", required=True)
+    d = sub.add_parser("dataset", help="frames of a split by seed: a training cache, an eval folder "
+                       "(o3n eval --data) or calibration panoramas")
+    d.add_argument("--split", choices=["train", "heldout", "val", "calib"], required=True)
+    d.add_argument("--count", type=int, required=True)
+    d.add_argument("--out", required=True)
+    d.add_argument("--layout", choices=["cache", "eval", "panoramas"], default="cache")
+    d.add_argument("--jobs", type=int, default=2)
+    t = sub.add_parser("train", help="train O3N-tiny on a frame cache (resumable)")
+    t.add_argument("--cache", required=True)
+    t.add_argument("--run", required=True)
+    t.add_argument("--cpu-minutes", type=float, default=90.0,
+                   help="budget in CPU minutes of the process, all threads (90 = 45 min of both cores)")
+    t.add_argument("--wall-minutes", type=float, default=80.0, help="and a wall-clock cap")
+    t.add_argument("--steps", type=int, default=100000)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--wd", type=float, default=1e-3)
+    t.add_argument("--seed", type=int, default=11)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--val-every", type=int, default=400)
+    t.add_argument("--above-ground-weight", type=float, default=1.0,
+                   help="cross-entropy weight factor of occupied voxels above the ground layer")
+    t.add_argument("--above-ground-from", type=int, default=0, help="... from this step on")
+    v = sub.add_parser("evaluate", help="score a checkpoint in float32 on an eval folder, as o3n eval")
+    v.add_argument("--checkpoint", default=None)
+    v.add_argument("--data", required=True)
+    v.add_argument("--names", default="vehicle,person,road,building,vegetation,terrain")
+    v.add_argument("--extended", action="store_true", help="score against labels_ext.npy (world.CLASSES)")
+    v.add_argument("--only-with", default=None, help="only frames whose extended ground truth has observed voxels of this class")
+    v.add_argument("--json", default=None)
+    v.add_argument("--method", default="O3N-tiny (PyTorch f32)")
+    v.add_argument("--pred", default=None, help="score these predictions (PRED/<frame>/labels.npy, "
+                   "o3n run's layout) instead of running the checkpoint")
+    x = sub.add_parser("texts", help="write the committed text embeddings of some names as "
+                       "text.npy + names.txt (o3n vocab --texts)")
+    x.add_argument("--names", required=True)
+    x.add_argument("--out", required=True)
+    sub.add_parser("selfcheck", help="check the synthetic world and the training path (selfcheck.py)")
+    c = sub.add_parser("curves", help="plot a run's curves.csv to a PNG")
+    c.add_argument("--csv", required=True)
+    c.add_argument("--out", required=True)
+
+
+def cmd_embed(a):
+    from . import teacher
+    teacher.write_embeddings(a.out or teacher.EMB_DIR)
+    print(f"wrote {len(teacher.NAMES)} embeddings of {teacher.PROMPT!r}")
+
+
+def cmd_world(a):
+    from . import dataset, render
+    from .fixtures import save_png
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    f = dataset.make_frame(a.seed)
+    save_png(out / "image.png", f["image"])
+    np.save(out / "labels.npy", f["labels"])
+    np.save(out / "labels_ext.npy", f["labels_ext"])
+    np.save(out / "classes.npy", f["cls"])
+    print(f"seed {a.seed}: wrote {out}/image.png, labels.npy, labels_ext.npy, classes.npy")
+
+
+def cmd_dataset(a):
+    from . import dataset
+    if a.layout == "cache":
+        dataset.build_cache(a.split, a.count, a.out, a.jobs)
+    elif a.layout == "eval":
+        dataset.write_eval_dir(a.split, a.count, a.out, a.jobs, cache=Path(a.out) / ".cache")
+    else:
+        dataset.write_panoramas(a.split, a.count, a.out)
+    print(f"{a.split}: {a.count} frames in {a.out} ({a.layout})")
+
+
+def cmd_train(a):
+    from . import train
+    tr = train.Trainer(a.cache, a.run, steps=a.steps, lr=a.lr, wd=a.wd, seed=a.seed, log_every=25,
+                       val_every=a.val_every, val_frames=8, save_every=100,
+                       above_ground_weight=a.above_ground_weight, above_ground_from=a.above_ground_from)
+    tr.train(resume=True, time_budget=a.cpu_minutes * 60, wall_budget=a.wall_minutes * 60)
+    print(f"checkpoint {Path(a.run) / 'checkpoint.safetensors'}")
+
+
+def cmd_evaluate(a):
+    import json
+    from . import evaluate
+    names = [n for n in a.names.split(",") if n]
+    if a.pred:
+        res = evaluate.score_predictions(a.pred, a.data, names, a.extended, a.only_with)
+    else:
+        frames = evaluate.read_eval_dir(a.data, extended=a.extended or bool(a.only_with))
+        frames = evaluate.with_class(frames, a.only_with)
+        P = evaluate.load_model(a.checkpoint)
+        res = evaluate.evaluate_frames(P, frames, names, extended=a.extended)
+        res["frames"] = len(frames)
+    res["names"] = names
+    print(f"{res['frames']} frames, vocabulary {names}")
+    print(evaluate.table(res, a.method))
+    if a.extended:
+        print("extended classes: " + ", ".join(f"{n} {evaluate.fmt(res['per_class'][n])}"
+                                                for n in ("box", "bench", "pole")))
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+
+
+def cmd_texts(a):
+    from . import teacher
+    names = [n for n in a.names.split(",") if n]
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "text.npy", teacher.text(names).astype(np.float32))
+    (out / "names.txt").write_text("".join(n + "\n" for n in names))
+    print(f"wrote {out}/text.npy ({len(names)} x 512) and names.txt")
+
+
+def cmd_curves(a):
+    from . import plot
+    plot.curves(a.csv, a.out)
+    print(f"wrote {a.out}")
+
+
+def cmd_selfcheck(a):
+    from . import selfcheck
+    selfcheck.main()
+
+
+WORLD_COMMANDS = {"selfcheck": cmd_selfcheck, "embed": cmd_embed, "world": cmd_world, "dataset": cmd_dataset, "train": cmd_train,
+                  "evaluate": cmd_evaluate, "texts": cmd_texts, "curves": cmd_curves}
+
+
 def main():
     ap = argparse.ArgumentParser(prog="python -m o3n_ref")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -181,8 +319,12 @@ def main():
     sc = sub.add_parser("scene", help="render a test scene to a PNG")
     sc.add_argument("--seed", type=int, required=True)
     sc.add_argument("--out", required=True)
+    add_world_commands(sub)
     a = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(getattr(a, "threads", 1) or 1)
+    if a.cmd in WORLD_COMMANDS:
+        WORLD_COMMANDS[a.cmd](a)
+        return
     if a.cmd == "export":
         export.save(export.export(a.seed), a.out, a.seed)
     elif a.cmd == "case":
