@@ -47,7 +47,7 @@ impl<'a> Arena<'a> {
         if arena.len() < plan.peak {
             return Err(Error::ArenaTooSmall);
         }
-        if bytemuck::try_cast_slice_mut::<u8, f32>(&mut arena[..4]).is_err() {
+        if (arena.as_ptr() as usize) % 4 != 0 {
             return Err(Error::ArenaMisaligned);
         }
         Ok(Arena { bytes: &mut arena[..plan.peak], plan })

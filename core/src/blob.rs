@@ -182,7 +182,7 @@ pub struct Entry<'a> {
 impl<'a> Entry<'a> {
     /// The dimensions as a slice.
     pub fn shape(&self) -> &[usize] {
-        &self.dims[..self.rank]
+        self.dims.get(..self.rank).unwrap_or(&self.dims)
     }
     /// Number of elements.
     pub fn len(&self) -> usize {

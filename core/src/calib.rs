@@ -56,8 +56,8 @@ fn pixels<'a>(
     let m = c
         .take(Name { parts: &[Part::Text(prefix), Part::Text("mask")] }, Dtype::U8, &dims)?
         .u8s()?;
-    for i in 0..m.len() {
-        if m[i] > 1 || usize::from(u[i]) >= hw[1] || usize::from(v[i]) >= hw[0] {
+    for ((&mi, &ui), &vi) in m.iter().zip(u).zip(v) {
+        if mi > 1 || usize::from(ui) >= hw[1] || usize::from(vi) >= hw[0] {
             return Err(Error::CalibrationIndexOutOfRange);
         }
     }
@@ -77,9 +77,9 @@ fn polar<'a>(
     let slot = c
         .take(Name { parts: &[Part::Text(level), Part::Text("slot")] }, Dtype::U8, &dims)?
         .u8s()?;
-    for i in 0..cell.len() {
-        let ok_cell = cell[i] == -1 || (cell[i] >= 0 && (cell[i] as usize) < cells);
-        if !ok_cell || usize::from(slot[i]) >= slots {
+    for (&ce, &sl) in cell.iter().zip(slot) {
+        let ok_cell = ce == -1 || (ce >= 0 && (ce as usize) < cells);
+        if !ok_cell || usize::from(sl) >= slots {
             return Err(Error::CalibrationIndexOutOfRange);
         }
     }
@@ -103,7 +103,8 @@ impl<'a> Calibration<'a> {
         let mut c = blob.cursor();
         let params = c.take_named("params", Dtype::F32, &[PARAMS])?.f32s()?;
         let size = c.take_named("image_size", Dtype::U16, &[2])?.u16s()?;
-        if usize::from(size[0]) != preset.image[0] || usize::from(size[1]) != preset.image[1] {
+        let &[rows, cols] = size else { return Err(Error::WrongShape) };
+        if usize::from(rows) != preset.image[0] || usize::from(cols) != preset.image[1] {
             return Err(Error::WrongImageSize);
         }
         let (cube_u, cube_v, cube_mask) = pixels(&mut c, "cube", preset.cube(2), preset.image)?;

@@ -28,6 +28,7 @@ pub mod qops;
 pub mod qpipeline;
 pub mod qtensor;
 pub mod qweights;
+mod span;
 pub mod vocab;
 pub mod weights;
 

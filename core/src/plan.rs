@@ -11,6 +11,7 @@
 //! reads; the occupancy logits are reduced to an argmax byte per voxel before the distiller;
 //! OCA's `[x; gs]` is one buffer whose second half holds `gs`.
 
+use crate::error::Error;
 use crate::preset::{Preset, TINY};
 
 /// Steps of the block schedule, in execution order (a buffer lives from its first to its last
@@ -400,6 +401,23 @@ pub const fn plan(nc: usize) -> Plan {
 /// The plan of the `tiny` int8 pass for `nc` vocabulary entries.
 pub const fn qplan(nc: usize) -> Plan {
     pack(&qbuffers(&TINY, nc))
+}
+
+/// The `tiny` int8 plans for every vocabulary size `0..=max_vocab`, packed at compile time:
+/// the firmware's pass looks its plan up ([`qplan_of`]) rather than packing at run time.
+static QPLANS: [Plan; TINY.max_vocab + 1] = {
+    let mut t = [qplan(0); TINY.max_vocab + 1];
+    let mut nc = 1;
+    while nc <= TINY.max_vocab {
+        t[nc] = qplan(nc);
+        nc += 1;
+    }
+    t
+};
+
+/// [`qplan`] from the compile-time table; [`Error::VocabTooLarge`] past `max_vocab` entries.
+pub fn qplan_of(nc: usize) -> Result<Plan, Error> {
+    QPLANS.get(nc).copied().ok_or(Error::VocabTooLarge)
 }
 
 /// Arena bytes of the `tiny` int8 pass with a full 16-entry vocabulary.

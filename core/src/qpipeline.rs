@@ -19,7 +19,7 @@ use crate::ops::pointwise::Pointwise;
 use crate::ops::polar::PolarDw3x3;
 use crate::ops::pool_pointwise::{PoolAxes, PoolPointwise};
 use crate::pipeline::{Observer, Summary};
-use crate::plan::{id, qplan};
+use crate::plan::{id, qplan_of};
 use crate::preset::{Preset, TINY};
 use crate::qops::conv2d::{conv2d_erp_q, conv2d_erp_up_concat_q};
 use crate::qops::conv3d::conv3d_q;
@@ -31,6 +31,7 @@ use crate::qops::pool_pointwise::pool_pointwise_q;
 use crate::qops::{add_ratio, rdbpot_i64, QParams, Requant};
 use crate::qtensor as qt;
 use crate::qweights::{QTable, QWeights};
+use crate::span::Span;
 use crate::vocab::Vocab;
 use crate::weights::{AsppT, BottleneckT, DownT, Int8, PsmBlockT, QConv};
 
@@ -119,7 +120,7 @@ pub fn infer_int8_observed<O: Observer>(
     labels: &mut [u8],
     obs: &mut O,
 ) -> Result<Summary, Error> {
-    let pl = qplan(vocab.len());
+    let pl = qplan_of(vocab.len())?;
     let mut a =
         Arena::checked(arena, pl, image, labels, (vocab, weights.checksum, Precision::Int8))?;
     let [frame] = a.bytes([id::FRAME])?;
@@ -137,7 +138,7 @@ pub fn infer_int8_observed<O: Observer>(
 /// # Errors
 /// [`Error::ArenaTooSmall`] (fewer than `qplan(vocab.len()).peak` bytes).
 pub fn frame_slot<'r>(vocab: &Vocab<'_>, arena: &'r mut [u8]) -> Result<&'r mut [u8], Error> {
-    let pl = qplan(vocab.len());
+    let pl = qplan_of(vocab.len())?;
     if arena.len() < pl.peak {
         return Err(Error::ArenaTooSmall);
     }
@@ -158,7 +159,7 @@ pub fn infer_int8_in_arena<'r, O: Observer>(
     arena: &'r mut [u8],
     obs: &mut O,
 ) -> Result<(Summary, &'r [u8]), Error> {
-    let pl = qplan(vocab.len());
+    let pl = qplan_of(vocab.len())?;
     let mut a = Arena::cut(arena, pl, (vocab, weights.checksum, Precision::Int8))?;
     run(weights, cal, vocab, &mut a, obs)?;
     let used = a.used();
@@ -181,17 +182,18 @@ fn run<O: Observer>(
     let q = Q { t: weights.q };
     let [h, w] = p.image;
     let e = p.enc;
-    let hw = |s: usize| [h / s, w / s];
+    // (`checked_div`: the compiler cannot see that no scale is 0.)
+    let hw = |s: usize| [h.checked_div(s).unwrap_or(0), w.checked_div(s).unwrap_or(0)];
 
     // Block 0: the input tables.
     {
         let [frame, x0] = a.bytes([id::FRAME, id::X0])?;
         let x0: &mut [i8] = bytemuck::cast_slice_mut(x0);
-        let table = m.input;
         let n = h * w;
-        for (i, px) in frame.chunks_exact(3).take(n).enumerate() {
-            for c in 0..3 {
-                x0[c * n + i] = table.get(c * 256 + usize::from(px[c])).copied().unwrap_or(0);
+        for (c, plane) in x0.chunks_exact_mut(n).take(3).enumerate() {
+            let table = lut(m.input.span(c * 256, 256)?)?;
+            for (o, px) in plane.iter_mut().zip(frame.chunks_exact(3)) {
+                *o = px.get(c).map_or(0, |&b| table[usize::from(b)]);
             }
         }
         see(obs, "00_input", &[3, h, w], x0, q.p(qt::INPUT))?;
@@ -208,13 +210,13 @@ fn run<O: Observer>(
     let mut cin = 3;
     let mut size = [h, w];
     let mut xin = qt::INPUT;
-    for (i, &(src, mid, dst)) in stages.iter().enumerate() {
+    let layers = stages.iter().zip(names).zip(&m.enc).zip(e).enumerate();
+    for (i, (((&(src, mid, dst), name), [c0, c1]), ei)) in layers {
         let half = [size[0] / 2, size[1] / 2];
         let (q0, q1) = (qt::ENC + 2 * i as u16, qt::ENC + 2 * i as u16 + 1);
         let [x, y] = a.i8s([src, mid])?;
-        let c0 = &m.enc[i][0];
         conv2d_erp_q(
-            Conv2dErp { cin, cout: e[i], h: size[0], w: size[1], stride: 2 },
+            Conv2dErp { cin, cout: ei, h: size[0], w: size[1], stride: 2 },
             x,
             q.z(xin),
             c0.w,
@@ -223,9 +225,8 @@ fn run<O: Observer>(
             y,
         );
         let [y, z] = a.i8s([mid, dst])?;
-        let c1 = &m.enc[i][1];
         conv2d_erp_q(
-            Conv2dErp { cin: e[i], cout: e[i], h: half[0], w: half[1], stride: 1 },
+            Conv2dErp { cin: ei, cout: ei, h: half[0], w: half[1], stride: 1 },
             y,
             q.z(q0),
             c1.w,
@@ -233,8 +234,8 @@ fn run<O: Observer>(
             q.rq(c1, q1, true),
             z,
         );
-        see(obs, names[i], &[e[i], half[0], half[1]], z, q.p(q1))?;
-        cin = e[i];
+        see(obs, name, &[ei, half[0], half[1]], z, q.p(q1))?;
+        cin = ei;
         size = half;
         xin = q1;
     }
@@ -258,7 +259,7 @@ fn run<O: Observer>(
         // conv's multipliers for the wider one.
         let (qd, qs) = (q.p(deep_q), q.p(skips[k]));
         if qd.scale >= qs.scale {
-            let cat = &mut cat[..sk.len()];
+            let cat = cat.head_mut(sk.len())?;
             add_q(&[q.add_in(sk, skips[k], deep_q)], qd.zero, false, cat);
             conv2d_erp_up_concat_q(
                 shape,
@@ -273,7 +274,7 @@ fn run<O: Observer>(
                 md,
             );
         } else {
-            let cat = &mut cat[..dp.len()];
+            let cat = cat.head_mut(dp.len())?;
             add_q(&[q.add_in(dp, deep_q, skips[k])], qs.zero, false, cat);
             conv2d_erp_up_concat_q(
                 shape,
@@ -300,7 +301,7 @@ fn run<O: Observer>(
             ds,
         );
         let [ds, ho] = a.i8s([dst, head_out])?;
-        let hd = &m.heads[hi];
+        let hd = m.heads.get(hi).ok_or(Error::Internal)?;
         let n = hw(s)[0] * hw(s)[1];
         pointwise_q(
             Pointwise { cin: c, cout: p.f2d, n },
@@ -335,7 +336,8 @@ fn run<O: Observer>(
             let mut sum: i64 = 0;
             for (k, &(map, mhw, s)) in maps.iter().enumerate() {
                 let id = qt::HEAD + k as u16;
-                let qv = map.get((c * mhw[0] + v / s) * mhw[1] + u / s).copied().unwrap_or(0);
+                let (vs, us) = (v.checked_div(s).unwrap_or(0), u.checked_div(s).unwrap_or(0));
+                let qv = map.get((c * mhw[0] + vs) * mhw[1] + us).copied().unwrap_or(0);
                 sum += i64::from(i32::from(qv) - q.z(id))
                     * i64::from(add_ratio(q.p(id).scale, q.p(out).scale));
             }
@@ -355,14 +357,16 @@ fn run<O: Observer>(
         see(obs, "03_flosp_cube", &[p.f3d, cube[0], cube[1], cube[2]], vc1, q.p(qt::VC1))?;
         let z = p.cyl_z;
         let cells = cal.cyl_mask.len() / z;
+        if cells == 0 {
+            return Err(Error::Internal);
+        }
         let mut g = [0i8; 256];
         let mut o = [0i8; 64];
         let (g, o) = (&mut g[..p.f2d * z], &mut o[..c1]);
         let zg = q.z(qt::CYL_GATHER) as i8;
         let col = &m.collapse;
-        let (us, vs, masks) =
-            (cal.cyl_u.chunks_exact(z), cal.cyl_v.chunks_exact(z), cal.cyl_mask.chunks_exact(z));
-        for (cell, ((cu, cv), cm)) in us.zip(vs).zip(masks).enumerate() {
+        for (cell, cm) in cal.cyl_mask.chunks_exact(z).enumerate() {
+            let (cu, cv) = (cal.cyl_u.span(cell * z, z)?, cal.cyl_v.span(cell * z, z)?);
             for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
                 let (u, v) = (usize::from(u), usize::from(v));
                 for (c, gc) in g.chunks_exact_mut(z).enumerate() {
@@ -502,13 +506,13 @@ fn run<O: Observer>(
             b[7],
         ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
-        process(&m.p1, &q, f3, cube, vc1, qt::VC1, ua, ub, &mut bn, qt::BOTTLENECK);
+        process(&m.p1, &q, f3, cube, vc1, qt::VC1, ua, ub, &mut bn, qt::BOTTLENECK)?;
         let x = qt::BOTTLENECK + 2 * bc + 7;
         down(&m.d1, &q, f3, cube, ua, x, &mut bn, qt::DOWN)?;
         let n2 = 2 * f3 * (v1 / 8);
-        let ins =
-            [q.add_in(&bn[7][..n2], qt::DOWN + 11, qt::SKIP), q.add_in(phi2, qt::VOX, qt::SKIP)];
-        add_q(&ins, q.z(qt::SKIP), false, &mut l2[..n2]);
+        let d1 = bn[7].head(n2)?;
+        let ins = [q.add_in(d1, qt::DOWN + 11, qt::SKIP), q.add_in(phi2, qt::VOX, qt::SKIP)];
+        add_q(&ins, q.z(qt::SKIP), false, l2.head_mut(n2)?);
     }
     {
         let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.i8s([
@@ -528,21 +532,23 @@ fn run<O: Observer>(
         ])?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
         let q0 = qt::BOTTLENECK + 3 * bc;
-        process(&m.p2, &q, 2 * f3, l2c, l2, qt::SKIP, va, vb, &mut bn, q0);
+        process(&m.p2, &q, 2 * f3, l2c, l2, qt::SKIP, va, vb, &mut bn, q0)?;
         let x = q0 + 2 * bc + 7;
         down(&m.d2, &q, 2 * f3, l2c, va, x, &mut bn, qt::DOWN + qt::DOWN_COUNT)?;
         let n3 = 4 * f3 * (v1 / 64);
         let d2 = qt::DOWN + qt::DOWN_COUNT + 11;
-        let ins =
-            [q.add_in(&bn[7][..n3], d2, qt::SKIP + 1), q.add_in(phi3, qt::VOX + 1, qt::SKIP + 1)];
-        add_q(&ins, q.z(qt::SKIP + 1), false, &mut l3[..n3]);
+        let ins = [
+            q.add_in(bn[7].head(n3)?, d2, qt::SKIP + 1),
+            q.add_in(phi3, qt::VOX + 1, qt::SKIP + 1),
+        ];
+        add_q(&ins, q.z(qt::SKIP + 1), false, l3.head_mut(n3)?);
     }
     {
         let [l3, l2, u2] = a.i8s([id::L3, id::L2, id::U2])?;
-        up(&m.up2, &q, 4 * f3, 2 * f3, l3c, l3, qt::SKIP + 1, qt::UP, u2);
+        up(&m.up2, &q, 4 * f3, 2 * f3, l3c, l3, qt::SKIP + 1, qt::UP, u2)?;
         residual(&q, u2, qt::UP, l2, qt::SKIP, qt::UP + 1);
         let [u2, vc1, v3d] = a.i8s([id::U2, id::VC1, id::V3D])?;
-        up(&m.up1, &q, 2 * f3, f3, l2c, u2, qt::UP + 1, qt::UP + 2, v3d);
+        up(&m.up1, &q, 2 * f3, f3, l2c, u2, qt::UP + 1, qt::UP + 2, v3d)?;
         residual(&q, v3d, qt::UP + 2, vc1, qt::VC1, qt::UP + 3);
         see(obs, "08_unet", &[f3, cube[0], cube[1], cube[2]], v3d, q.p(qt::UP + 3))?;
     }
@@ -573,8 +579,8 @@ fn run<O: Observer>(
             q.rq(hcv, qt::HEAD_CONV, true),
             hc,
         );
-        aspp(&m.head_aspp, &q, f3, cube, hc, qt::HEAD_CONV, hacc, hta, htb, htc, qt::HEAD_ASPP);
-        up(&m.head_up, &q, f3, f3 / 2, cube, hacc, qt::HEAD_ASPP + 12, qt::HEAD_UP, hu);
+        aspp(&m.head_aspp, &q, f3, cube, hc, qt::HEAD_CONV, hacc, hta, htb, htc, qt::HEAD_ASPP)?;
+        up(&m.head_up, &q, f3, f3 / 2, cube, hacc, qt::HEAD_ASPP + 12, qt::HEAD_UP, hu)?;
         let cls = &m.head_cls;
         pointwise_q(
             Pointwise { cin: f3 / 2, cout: p.occ_classes, n: gv },
@@ -639,12 +645,12 @@ fn run<O: Observer>(
             gs.w,
             gs.bias,
             q.rq(gs, o_gs, true),
-            &mut eg[d * v1..],
+            eg.get_mut(d * v1..).ok_or(Error::Internal)?,
         );
     }
     {
         let [hid, cst] = a.i8s([id::HID, id::COST])?;
-        cost(vocab, &q, hd, hid, cst);
+        cost(vocab, &q, hd, hid, cst)?;
         see(obs, "11_cost", &[nc, cube[0], cube[1], cube[2]], cst, q.p(qt::COST))?;
     }
 
@@ -701,8 +707,11 @@ fn psm_block<O: Observer>(
     let l = rp[0] * rp[1];
     let d = 2 * c;
     let r = c.div_ceil(16);
+    if l == 0 || r == 0 || rp[1] == 0 {
+        return Err(Error::Internal);
+    }
     let (cl, dl) = (c * l, d * l);
-    let t = &mut s.t[..cl];
+    let t = s.t.head_mut(cl)?;
     // x = x + dw3x3(x)
     polar_dw3x3_q(
         dw(c, rp, 1),
@@ -720,11 +729,11 @@ fn psm_block<O: Observer>(
     layer_norm_q(x, q.p(base + k::X1), w.ln1.gamma, w.ln1.beta, c, l, t, q.p(base + k::LN1));
     tell(base + k::LN1, t);
     // in_proj: rows [a; z], each with its own output quantisation.
-    let (a, z) = (&mut s.a[..dl], &mut s.z[..dl]);
+    let (a, z) = (s.a.head_mut(dl)?, s.z.head_mut(dl)?);
     let ip = &w.ssm.in_proj;
-    let (wa, wz) = ip.w.split_at(d * c);
-    let (ba, bz) = ip.bias.split_at(d);
-    let (ra, rz) = ip.rq.split_at(2 * d);
+    let (wa, wz) = ip.w.split_at_checked(d * c).ok_or(Error::Internal)?;
+    let (ba, bz) = ip.bias.split_at_checked(d).ok_or(Error::Internal)?;
+    let (ra, rz) = ip.rq.split_at_checked(2 * d).ok_or(Error::Internal)?;
     let shape = Pointwise { cin: c, cout: d, n: l };
     pointwise_q(
         shape,
@@ -745,7 +754,7 @@ fn psm_block<O: Observer>(
         z,
     );
     // u = SiLU(dw3x3(a))
-    let u = &mut s.u[..dl];
+    let u = s.u.head_mut(dl)?;
     let cv = &w.ssm.conv;
     polar_dw3x3_q(
         dw(d, rp, 1),
@@ -763,37 +772,45 @@ fn psm_block<O: Observer>(
     tell(base + k::U, u);
     // The scan (f32 island): x_proj accumulators dequantised, dt_proj, softplus, recurrence.
     let qu = q.p(base + k::U);
-    let (h, cc) = (&mut s.h[..dl], &mut s.cc[..l]);
+    let (h, cc) = (s.h.head_mut(dl)?, s.cc.head_mut(l)?);
     {
         let mut state = [0.0f32; 128];
         let mut ut = [0i8; 128];
         let mut acc = [0i32; 8];
         let mut av = [0.0f32; 128];
-        let (state, ut, acc, av) = (&mut state[..d], &mut ut[..d], &mut acc[..r + 2], &mut av[..d]);
+        let (state, ut, acc, av) =
+            (state.head_mut(d)?, ut.head_mut(d)?, acc.head_mut(r + 2)?, av.head_mut(d)?);
         for (x, &al) in av.iter_mut().zip(w.ssm.a_log) {
             *x = -libm::expf(al);
         }
         let xp = &w.ssm.x_proj;
-        for tt in 0..l {
-            for ch in 0..d {
-                ut[ch] = u[ch * l + tt];
+        for (tt, ctt) in cc.iter_mut().enumerate() {
+            for (o, row) in ut.iter_mut().zip(u.chunks_exact(l)) {
+                *o = row.get(tt).copied().unwrap_or(0);
             }
             linear_q(ut, qu.zero, xp.w, xp.bias, acc);
             let mut dr = [0.0f32; 8];
-            for (j, v) in dr.iter_mut().enumerate().take(r + 2) {
-                *v = acc[j] as f32 * xp.deq[j];
+            for ((v, &aj), &deq) in dr.iter_mut().zip(acc.iter()).zip(xp.deq) {
+                *v = aj as f32 * deq;
             }
-            let (bt, ct) = (dr[r], dr[r + 1]);
-            cc[tt] = ct;
-            for ch in 0..d {
-                let mut dt = w.ssm.dt_b[ch];
-                for (j, &drj) in dr[..r].iter().enumerate() {
-                    dt += w.ssm.dt_w[ch * r + j] * drj;
+            let (Some(&bt), Some(&ct)) = (dr.get(r), dr.get(r + 1)) else {
+                return Err(Error::Internal);
+            };
+            *ctt = ct;
+            let dr = dr.head(r)?;
+            let lanes = state.iter_mut().zip(ut.iter()).zip(av.iter()).zip(w.ssm.dt_b);
+            let lanes = lanes.zip(w.ssm.dt_w.chunks_exact(r)).zip(h.chunks_exact_mut(l));
+            for (((((st, &utc), &avc), &dtb), dtw), hrow) in lanes {
+                let mut dt = dtb;
+                for (&wj, &drj) in dtw.iter().zip(dr) {
+                    dt += wj * drj;
                 }
                 let delta = softplus(dt);
-                let uv = qu.dequantize(ut[ch]);
-                state[ch] = libm::expf(delta * av[ch]) * state[ch] + delta * bt * uv;
-                h[ch * l + tt] = state[ch];
+                let uv = qu.dequantize(utc);
+                *st = libm::expf(delta * avc) * *st + delta * bt * uv;
+                if let Some(ho) = hrow.get_mut(tt) {
+                    *ho = *st;
+                }
             }
         }
     }
@@ -803,21 +820,22 @@ fn psm_block<O: Observer>(
     {
         let mut y = [0.0f32; 128];
         let mut yn = [0.0f32; 128];
-        let (y, yn) = (&mut y[..d], &mut yn[..d]);
+        let (y, yn) = (y.head_mut(d)?, yn.head_mut(d)?);
         let (rr, pp) = (rp[0] as isize, rp[1] as isize);
         let [f1, f3, f5] = w.ssm.fuse;
         for (tt, &ct) in cc.iter().enumerate() {
             let (ri, pi) = ((tt / rp[1]) as isize, (tt % rp[1]) as isize);
-            let kernels = f1.chunks_exact(9).zip(f3.chunks_exact(9)).zip(f5.chunks_exact(9));
             let per_ch = y.iter_mut().zip(h.chunks_exact(l)).zip(u.chunks_exact(l)).zip(w.ssm.d);
-            for ((((yc, hrow), uc), &dc), ((k1, k3), k5)) in per_ch.zip(kernels) {
+            for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
+                let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
                 let mut hf = 0.0f32;
                 for (kw, dil) in [(k1, 1isize), (k3, 3), (k5, 5)] {
                     let mut acc = 0.0f32;
                     for (dr, krow) in (-1..=1isize).zip(kw.chunks_exact(3)) {
-                        let rr_i = (ri + dil * dr).clamp(0, rr - 1) as usize;
+                        // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
+                        let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
                         for (dp, &kv) in (-1..=1isize).zip(krow) {
-                            let pc = (pi + dil * dp).rem_euclid(pp) as usize;
+                            let pc = (pi + dil * dp).checked_rem_euclid(pp).unwrap_or(0) as usize;
                             acc += kv * hrow.get(rr_i * rp[1] + pc).copied().unwrap_or(0.0);
                         }
                     }
@@ -870,19 +888,13 @@ fn psm_block<O: Observer>(
     let mut out = [0i8; 32];
     let mut xq = [0i8; 32];
     let mut res = [0i8; 32];
-    let (xv, xn, xnq, hid, out, xq, res) = (
-        &mut xv[..c],
-        &mut xn[..c],
-        &mut xnq[..c],
-        &mut hid[..4 * c],
-        &mut out[..c],
-        &mut xq[..c],
-        &mut res[..c],
-    );
+    let (xv, xn, xnq, hid) =
+        (xv.head_mut(c)?, xn.head_mut(c)?, xnq.head_mut(c)?, hid.head_mut(4 * c)?);
+    let (out, xq, res) = (out.head_mut(c)?, xq.head_mut(c)?, res.head_mut(c)?);
     for tt in 0..l {
-        for ch in 0..c {
-            xq[ch] = x[ch * l + tt];
-            xv[ch] = qx3.dequantize(xq[ch]);
+        for ((o, v), row) in xq.iter_mut().zip(xv.iter_mut()).zip(x.chunks_exact(l)) {
+            *o = row.get(tt).copied().unwrap_or(0);
+            *v = qx3.dequantize(*o);
         }
         layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
         qln.quantize_slice(xn, xnq);
@@ -910,8 +922,10 @@ fn psm_block<O: Observer>(
         tell(base + k::LN2, xnq);
         tell(base + k::FC2, out);
         add_q(&ins, qx4.zero, false, res);
-        for ch in 0..c {
-            x[ch * l + tt] = res[ch];
+        for (row, &v) in x.chunks_exact_mut(l).zip(res.iter()) {
+            if let Some(o) = row.get_mut(tt) {
+                *o = v;
+            }
         }
     }
     tell(base + k::X4, x);
@@ -932,14 +946,19 @@ fn layer_norm_q(
 ) {
     let mut v = [0.0f32; 64];
     let mut n = [0.0f32; 64];
-    let (v, n) = (&mut v[..c], &mut n[..c]);
+    let (Some(v), Some(n)) = (v.get_mut(..c), n.get_mut(..c)) else { return };
+    if l == 0 {
+        return;
+    }
     for t in 0..l {
-        for ch in 0..c {
-            v[ch] = qx.dequantize(x[ch * l + t]);
+        for (vc, row) in v.iter_mut().zip(x.chunks_exact(l)) {
+            *vc = qx.dequantize(row.get(t).copied().unwrap_or(0));
         }
         layer_norm_vec(v, gamma, beta, n);
-        for ch in 0..c {
-            out[ch * l + t] = qy.quantize(n[ch]);
+        for (&nc, row) in n.iter().zip(out.chunks_exact_mut(l)) {
+            if let Some(o) = row.get_mut(t) {
+                *o = qy.quantize(nc);
+            }
         }
     }
 }
@@ -959,22 +978,27 @@ fn voxelise(
     slot: &[u8],
     out: &mut [i8],
 ) {
-    let l = x.len() / cin;
+    let l = x.len().checked_div(cin).unwrap_or(0);
     let n = cell.len();
+    if l == 0 || n == 0 {
+        return;
+    }
     let zx = q.z(x_id);
     let rq = q.rq(w, out_id, false);
     for (i, (&ce, &sl)) in cell.iter().zip(slot).enumerate() {
-        for c in 0..f_l {
-            out[c * n + i] = if ce < 0 {
+        for (c, out_c) in out.chunks_exact_mut(n).take(f_l).enumerate() {
+            let Some(y) = out_c.get_mut(i) else { continue };
+            *y = if ce < 0 {
                 rq.zero as i8
             } else {
                 let o = c * z_l + usize::from(sl);
                 let pidx = ce as usize;
+                let w_o = w.w.chunks_exact(cin).nth(o).unwrap_or_default();
                 let mut acc: i32 = 0;
-                for k in 0..cin {
-                    acc += (i32::from(x[k * l + pidx]) - zx) * i32::from(w.w[o * cin + k]);
+                for (&wk, x_k) in w_o.iter().zip(x.chunks_exact(l)) {
+                    acc += (i32::from(x_k.get(pidx).copied().unwrap_or(0)) - zx) * i32::from(wk);
                 }
-                rq.output(o, acc.saturating_add(w.bias[o]))
+                rq.output(o, acc.saturating_add(w.bias.get(o).copied().unwrap_or(0)))
             };
         }
     }
@@ -1004,19 +1028,19 @@ fn axis_conv(
     x_id: u16,
     out_id: u16,
     out: &mut [i8],
-) -> [usize; 3] {
+) -> Result<[usize; 3], Error> {
     let shape = Conv3d::along(c, size, axis, d, stride);
     let o = shape.out_size();
     conv3d_q(
         shape,
-        &x[..c * vox(size)],
+        x.head(c * vox(size))?,
         q.z(x_id),
         k.w,
         k.bias,
         q.rq(k, out_id, false),
-        &mut out[..c * vox(o)],
+        out.head_mut(c * vox(o))?,
     );
-    o
+    Ok(o)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1031,16 +1055,17 @@ fn pw(
     x_id: u16,
     out_id: u16,
     out: &mut [i8],
-) {
+) -> Result<(), Error> {
     pointwise_q(
         Pointwise { cin, cout, n },
-        &x[..cin * n],
+        x.head(cin * n)?,
         q.z(x_id),
         k.w,
         k.bias,
         q.rq(k, out_id, relu),
-        &mut out[..cout * n],
+        out.head_mut(cout * n)?,
     );
+    Ok(())
 }
 
 /// Bottleneck3D in int8 (ids as [`crate::qtensor::BOTTLENECK`]).
@@ -1056,39 +1081,40 @@ fn bottleneck(
     out: &mut [i8],
     bn: &mut [&mut [i8]; 8],
     q0: u16,
-) {
+) -> Result<(), Error> {
     let qq = c / 4;
     let n = vox(size);
     let m = qq * n;
     let [o1, o2, o3, o4, t, ..] = bn;
-    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1);
-    axis_conv(&w.conv_z, q, qq, size, 2, d, 1, o1, q0, q0 + 1, o2);
-    relu_copy(&o2[..m], q.z(q0 + 1), &mut t[..m]);
-    axis_conv(&w.conv_y, q, qq, size, 1, d, 1, t, q0 + 1, q0 + 2, o4);
-    let ins = [q.add_in(&o4[..m], q0 + 2, q0 + 3), q.add_in(&o2[..m], q0 + 1, q0 + 3)];
-    add_q(&ins, q.z(q0 + 3), false, &mut o3[..m]);
-    relu_copy(&o3[..m], q.z(q0 + 3), &mut o1[..m]);
-    axis_conv(&w.conv_x, q, qq, size, 0, d, 1, o1, q0 + 3, q0 + 4, o4);
+    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1)?;
+    axis_conv(&w.conv_z, q, qq, size, 2, d, 1, o1, q0, q0 + 1, o2)?;
+    relu_copy(o2.head(m)?, q.z(q0 + 1), t.head_mut(m)?);
+    axis_conv(&w.conv_y, q, qq, size, 1, d, 1, t, q0 + 1, q0 + 2, o4)?;
+    let ins = [q.add_in(o4.head(m)?, q0 + 2, q0 + 3), q.add_in(o2.head(m)?, q0 + 1, q0 + 3)];
+    add_q(&ins, q.z(q0 + 3), false, o3.head_mut(m)?);
+    relu_copy(o3.head(m)?, q.z(q0 + 3), o1.head_mut(m)?);
+    axis_conv(&w.conv_x, q, qq, size, 0, d, 1, o1, q0 + 3, q0 + 4, o4)?;
     // o4 = conv_x + o2 + o3; only R(o4) is read, so the ReLU is fused into the sum.
     let ins = [
-        q.add_in(&o4[..m], q0 + 4, q0 + 5),
-        q.add_in(&o2[..m], q0 + 1, q0 + 5),
-        q.add_in(&o3[..m], q0 + 3, q0 + 5),
+        q.add_in(o4.head(m)?, q0 + 4, q0 + 5),
+        q.add_in(o2.head(m)?, q0 + 1, q0 + 5),
+        q.add_in(o3.head(m)?, q0 + 3, q0 + 5),
     ];
-    add_q(&ins, q.z(q0 + 5), true, &mut t[..m]);
-    pw(&w.conv5, q, qq, c, n, false, t, q0 + 5, q0 + 6, out);
+    add_q(&ins, q.z(q0 + 5), true, t.head_mut(m)?);
+    pw(&w.conv5, q, qq, c, n, false, t, q0 + 5, q0 + 6, out)?;
     // out = R(conv5 + x), written over conv5's output.
     let cn = c * n;
     let ratio_o = add_ratio(q.p(q0 + 6).scale, q.p(q0 + 7).scale);
-    let others = [q.add_in(&x[..cn], x_id, q0 + 7)];
+    let others = [q.add_in(x.head(cn)?, x_id, q0 + 7)];
     crate::qops::elementwise::add_q_inplace(
-        &mut out[..cn],
+        out.head_mut(cn)?,
         q.z(q0 + 6),
         ratio_o,
         &others,
         q.z(q0 + 7),
         true,
     );
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1103,11 +1129,12 @@ fn process(
     pong: &mut [i8],
     bn: &mut [&mut [i8]; 8],
     q0: u16,
-) {
+) -> Result<(), Error> {
     let k = qt::BOTTLENECK_COUNT;
-    bottleneck(&w[0], q, c, size, 1, x, x_id, ping, bn, q0);
-    bottleneck(&w[1], q, c, size, 2, ping, q0 + 7, pong, bn, q0 + k);
-    bottleneck(&w[2], q, c, size, 3, pong, q0 + k + 7, ping, bn, q0 + 2 * k);
+    let [w0, w1, w2] = w;
+    bottleneck(w0, q, c, size, 1, x, x_id, ping, bn, q0)?;
+    bottleneck(w1, q, c, size, 2, ping, q0 + 7, pong, bn, q0 + k)?;
+    bottleneck(w2, q, c, size, 3, pong, q0 + k + 7, ping, bn, q0 + 2 * k)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1122,19 +1149,19 @@ fn pool(
     x_id: u16,
     out_id: u16,
     out: &mut [i8],
-) -> [usize; 3] {
+) -> Result<[usize; 3], Error> {
     let shape = PoolPointwise { cin, cout, size, axes };
     let o = shape.out_size();
     pool_pointwise_q(
         shape,
-        &x[..cin * vox(size)],
+        x.head(cin * vox(size))?,
         q.z(x_id),
         k.w,
         k.bias,
         q.rq(k, out_id, false),
-        &mut out[..cout * vox(o)],
+        out.head_mut(cout * vox(o))?,
     );
-    o
+    Ok(o)
 }
 
 /// Down in int8; the result (quantised as `q0 + 11`) lands in `bn[7]`'s first `2c x size/8`.
@@ -1152,41 +1179,40 @@ fn down(
     let qq = c / 4;
     let n = vox(size);
     let [o1, o2, s2, t, o3, s3, s4, o4] = bn;
-    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1);
-    let sz2 = axis_conv(&w.conv_z, q, qq, size, 2, 1, 2, o1, q0, q0 + 1, o2);
+    pw(&w.conv1, q, c, qq, n, true, x, x_id, q0, o1)?;
+    let sz2 = axis_conv(&w.conv_z, q, qq, size, 2, 1, 2, o1, q0, q0 + 1, o2)?;
     let m2 = qq * vox(sz2);
-    let sz3 = pool(&w.sc2, q, qq, qq, sz2, PoolAxes::Y, o2, q0 + 1, q0 + 2, s2);
+    let sz3 = pool(&w.sc2, q, qq, qq, sz2, PoolAxes::Y, o2, q0 + 1, q0 + 2, s2)?;
     let m3 = qq * vox(sz3);
-    relu_copy(&o2[..m2], q.z(q0 + 1), &mut t[..m2]);
-    axis_conv(&w.conv_y, q, qq, sz2, 1, 1, 2, t, q0 + 1, q0 + 3, o3);
+    relu_copy(o2.head(m2)?, q.z(q0 + 1), t.head_mut(m2)?);
+    axis_conv(&w.conv_y, q, qq, sz2, 1, 1, 2, t, q0 + 1, q0 + 3, o3)?;
     {
-        let ins = [q.add_in(&o3[..m3], q0 + 3, q0 + 4), q.add_in(&s2[..m3], q0 + 2, q0 + 4)];
-        add_q(&ins, q.z(q0 + 4), false, &mut t[..m3]);
-        o3[..m3].copy_from_slice(&t[..m3]);
+        let ins = [q.add_in(o3.head(m3)?, q0 + 3, q0 + 4), q.add_in(s2.head(m3)?, q0 + 2, q0 + 4)];
+        add_q(&ins, q.z(q0 + 4), false, t.head_mut(m3)?);
+        for (o, &v) in o3.iter_mut().zip(t.head(m3)?) {
+            *o = v;
+        }
     }
-    let sz4 = pool(&w.sc3, q, qq, qq, sz3, PoolAxes::X, s2, q0 + 2, q0 + 5, s3);
+    let sz4 = pool(&w.sc3, q, qq, qq, sz3, PoolAxes::X, s2, q0 + 2, q0 + 5, s3)?;
     let m4 = qq * vox(sz4);
-    pool(&w.sc4, q, qq, qq, sz3, PoolAxes::X, o3, q0 + 4, q0 + 6, s4);
-    relu_copy(&o3[..m3], q.z(q0 + 4), &mut t[..m3]);
-    axis_conv(&w.conv_x, q, qq, sz3, 0, 1, 2, t, q0 + 4, q0 + 7, o2);
+    pool(&w.sc4, q, qq, qq, sz3, PoolAxes::X, o3, q0 + 4, q0 + 6, s4)?;
+    relu_copy(o3.head(m3)?, q.z(q0 + 4), t.head_mut(m3)?);
+    axis_conv(&w.conv_x, q, qq, sz3, 0, 1, 2, t, q0 + 4, q0 + 7, o2)?;
     {
         let ins = [
-            q.add_in(&o2[..m4], q0 + 7, q0 + 8),
-            q.add_in(&s3[..m4], q0 + 5, q0 + 8),
-            q.add_in(&s4[..m4], q0 + 6, q0 + 8),
+            q.add_in(o2.head(m4)?, q0 + 7, q0 + 8),
+            q.add_in(s3.head(m4)?, q0 + 5, q0 + 8),
+            q.add_in(s4.head(m4)?, q0 + 6, q0 + 8),
         ];
-        add_q(&ins, q.z(q0 + 8), true, &mut t[..m4]);
+        add_q(&ins, q.z(q0 + 8), true, t.head_mut(m4)?);
     }
     let n4 = vox(sz4);
     // conv5 into s2, the residual into o1, their sum into o4 (bn[7]).
-    pw(&w.conv5, q, qq, 2 * c, n4, false, t, q0 + 8, q0 + 9, s2);
-    pool(&w.sc_res, q, c, 2 * c, size, PoolAxes::Xyz, x, x_id, q0 + 10, o1);
+    pw(&w.conv5, q, qq, 2 * c, n4, false, t, q0 + 8, q0 + 9, s2)?;
+    pool(&w.sc_res, q, c, 2 * c, size, PoolAxes::Xyz, x, x_id, q0 + 10, o1)?;
     let k = 2 * c * n4;
-    if o4.len() < k || s2.len() < k || o1.len() < k {
-        return Err(Error::Internal);
-    }
-    let ins = [q.add_in(&s2[..k], q0 + 9, q0 + 11), q.add_in(&o1[..k], q0 + 10, q0 + 11)];
-    add_q(&ins, q.z(q0 + 11), true, &mut o4[..k]);
+    let ins = [q.add_in(s2.head(k)?, q0 + 9, q0 + 11), q.add_in(o1.head(k)?, q0 + 10, q0 + 11)];
+    add_q(&ins, q.z(q0 + 11), true, o4.head_mut(k)?);
     Ok(())
 }
 
@@ -1201,18 +1227,19 @@ fn up(
     x_id: u16,
     out_id: u16,
     out: &mut [i8],
-) {
+) -> Result<(), Error> {
     let shape = ConvTranspose3dX2 { cin, cout, size };
     let o = vox(shape.out_size());
     conv_transpose3d_x2_q(
         shape,
-        &x[..cin * vox(size)],
+        x.head(cin * vox(size))?,
         q.z(x_id),
         k.w,
         k.bias,
         q.rq(k, out_id, true),
-        &mut out[..cout * o],
+        out.head_mut(cout * o)?,
     );
+    Ok(())
 }
 
 /// ASPP-dw in int8: `out = R(x + sum of the three branches)` with one rounding (ids as
@@ -1231,7 +1258,7 @@ fn aspp(
     t2: &mut [i8],
     t3: &mut [i8],
     q0: u16,
-) {
+) -> Result<(), Error> {
     let n = vox(size);
     let m = c * n;
     for (bi, br) in w.branch.iter().enumerate() {
@@ -1246,77 +1273,77 @@ fn aspp(
             stride: [1; 3],
             dilation: [d; 3],
         };
+        let [k0, k1, k2, k3] = br;
+        conv3d_q(dwc, x.head(m)?, q.z(x_id), k0.w, k0.bias, q.rq(k0, qb, false), t1.head_mut(m)?);
+        pw(k1, q, c, c, n, true, t1, qb, qb + 1, t2)?;
         conv3d_q(
             dwc,
-            &x[..m],
-            q.z(x_id),
-            br[0].w,
-            br[0].bias,
-            q.rq(&br[0], qb, false),
-            &mut t1[..m],
-        );
-        pw(&br[1], q, c, c, n, true, t1, qb, qb + 1, t2);
-        conv3d_q(
-            dwc,
-            &t2[..m],
+            t2.head(m)?,
             q.z(qb + 1),
-            br[2].w,
-            br[2].bias,
-            q.rq(&br[2], qb + 2, false),
-            &mut t1[..m],
+            k2.w,
+            k2.bias,
+            q.rq(k2, qb + 2, false),
+            t1.head_mut(m)?,
         );
         let dst: &mut [i8] = match bi {
             0 => out,
             1 => t3,
             _ => t2,
         };
-        pw(&br[3], q, c, c, n, false, t1, qb + 2, qb + 3, dst);
+        pw(k3, q, c, c, n, false, t1, qb + 2, qb + 3, dst)?;
     }
     let ratio_b0 = add_ratio(q.p(q0 + 3).scale, q.p(q0 + 12).scale);
     let others = [
-        q.add_in(&x[..m], x_id, q0 + 12),
-        q.add_in(&t3[..m], q0 + 7, q0 + 12),
-        q.add_in(&t2[..m], q0 + 11, q0 + 12),
+        q.add_in(x.head(m)?, x_id, q0 + 12),
+        q.add_in(t3.head(m)?, q0 + 7, q0 + 12),
+        q.add_in(t2.head(m)?, q0 + 11, q0 + 12),
     ];
     crate::qops::elementwise::add_q_inplace(
-        &mut out[..m],
+        out.head_mut(m)?,
         q.z(q0 + 3),
         ratio_b0,
         &others,
         q.z(q0 + 12),
         true,
     );
+    Ok(())
 }
 
 /// The folded cosine cost (f32 island) from the int8 hidden, quantised.
-fn cost(v: &Vocab<'_>, q: &Q<'_>, hid: usize, h: &[i8], out: &mut [i8]) {
-    let n = h.len() / hid;
-    let nc = v.len();
+fn cost(v: &Vocab<'_>, q: &Q<'_>, hid: usize, h: &[i8], out: &mut [i8]) -> Result<(), Error> {
+    let n = h.len().checked_div(hid).ok_or(Error::Internal)?;
+    if n == 0 {
+        return Err(Error::Internal);
+    }
     let qh = q.p(qt::DIST + 2);
     let qc = q.p(qt::COST);
     let mut hv = [0.0f32; 64];
-    let hv = &mut hv[..hid];
+    let hv = hv.head_mut(hid)?;
     for i in 0..n {
-        for (k, x) in hv.iter_mut().enumerate() {
-            *x = qh.dequantize(h[k * n + i]);
+        for (x, row) in hv.iter_mut().zip(h.chunks_exact(n)) {
+            *x = qh.dequantize(row.get(i).copied().unwrap_or(0));
         }
         let mut s = v.b_sq;
-        for (r, &hr) in hv.iter().enumerate() {
+        for ((&hr, gram_r), &gr) in hv.iter().zip(v.gram.chunks_exact(hid)).zip(v.g) {
             let mut gh = 0.0;
-            for (c, &hc) in hv.iter().enumerate() {
-                gh += v.gram[r * hid + c] * hc;
+            for (&gv, &hc) in gram_r.iter().zip(hv.iter()) {
+                gh += gv * hc;
             }
-            s += hr * gh + 2.0 * v.g[r] * hr;
+            s += hr * gh + 2.0 * gr * hr;
         }
         let nv = libm::sqrtf(s.max(0.0)).max(1e-8);
-        for l in 0..nc {
-            let mut dot = v.t_b[l];
-            for (k, &x) in hv.iter().enumerate() {
-                dot += v.m[l * hid + k] * x;
+        let classes = v.t_b.iter().zip(v.m.chunks_exact(hid)).zip(v.t_norm);
+        for (((&tb, m_l), &tn), out_l) in classes.zip(out.chunks_exact_mut(n)).take(v.len()) {
+            let mut dot = tb;
+            for (&mk, &x) in m_l.iter().zip(hv.iter()) {
+                dot += mk * x;
             }
-            out[l * n + i] = qc.quantize(dot / (nv * v.t_norm[l].max(1e-8)));
+            if let Some(o) = out_l.get_mut(i) {
+                *o = qc.quantize(dot / (nv * tn.max(1e-8)));
+            }
         }
     }
+    Ok(())
 }
 
 const MAX_D: usize = 8;
@@ -1343,24 +1370,23 @@ fn oca(
     let n = vox(size);
     let nc = v.len();
     let dn = d * n;
-    if nc > MAX_NC || d > MAX_D {
+    if nc > MAX_NC || d > MAX_D || n == 0 {
         return Err(Error::Internal);
     }
     for l in 0..nc {
-        let e = &mut eg[..dn];
         let emb = &w.embed;
         conv3d_q(
             Conv3d::dense(1, d, size, [3, 3, 3]),
-            &cost[l * n..(l + 1) * n],
+            cost.span(l * n, n)?,
             q.z(qt::COST),
             emb.w,
             emb.bias,
             q.rq(emb, o(k::EMBED), true),
-            e,
+            eg.head_mut(dn)?,
         );
-        pw(&w.fuse, q, d + 8, d, n, true, eg, o(k::EMBED), o(k::FUSE), f);
-        let xl = &mut x[l * dn..(l + 1) * dn];
-        aspp(&w.aspp, q, d, size, &f[..dn], o(k::FUSE), xl, ta, tb, tc, o(k::ASPP));
+        pw(&w.fuse, q, d + 8, d, n, true, eg, o(k::EMBED), o(k::FUSE), f)?;
+        let xl = x.span_mut(l * dn, dn)?;
+        aspp(&w.aspp, q, d, size, f.head(dn)?, o(k::FUSE), xl, ta, tb, tc, o(k::ASPP))?;
     }
     // Class aggregation per voxel.
     let (qx, qln1, qx1, qln2, qx2) =
@@ -1369,85 +1395,84 @@ fn oca(
     let mut qv = [[0.0f32; MAX_D]; MAX_NC];
     let mut kv = [[0.0f32; MAX_D]; MAX_NC];
     let mut vv = [[0.0f32; MAX_D]; MAX_NC];
-    let mut xn = [0.0f32; MAX_D];
-    let mut xnq = [0i8; MAX_D];
-    let mut acc = [0i32; MAX_D];
-    let mut hid = [0i8; 2 * MAX_D];
-    let mut f2 = [0i8; MAX_D];
-    let mut x1q = [0i8; MAX_D];
-    let mut x2q = [0i8; MAX_D];
+    let (mut xn, mut xnq, mut acc) = ([0.0f32; MAX_D], [0i8; MAX_D], [0i32; MAX_D]);
+    let (mut hid, mut f2) = ([0i8; 2 * MAX_D], [0i8; MAX_D]);
+    let (mut x1q, mut x2q) = ([0i8; MAX_D], [0i8; MAX_D]);
+    let (xn, xnq, acc) = (xn.head_mut(d)?, xnq.head_mut(d)?, acc.head_mut(d)?);
+    let (hid, f2) = (hid.head_mut(2 * d)?, f2.head_mut(d)?);
+    let (x1q, x2q) = (x1q.head_mut(d)?, x2q.head_mut(d)?);
     let cin_qk = d + 8;
     for i in 0..n {
-        for l in 0..nc {
-            for c in 0..d {
-                tok[l][c] = qx.dequantize(x[l * dn + c * n + i]);
+        let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv).enumerate().take(nc);
+        for (l, (((tok_l, qv_l), kv_l), vv_l)) in rows {
+            let tok_l = tok_l.head_mut(d)?;
+            for (tc, row) in tok_l.iter_mut().zip(x.span(l * dn, dn)?.chunks_exact(n)) {
+                *tc = qx.dequantize(row.get(i).copied().unwrap_or(0));
             }
-            layer_norm_vec(&tok[l][..d], w.ln1.gamma, w.ln1.beta, &mut xn[..d]);
-            qln1.quantize_slice(&xn[..d], &mut xnq[..d]);
-            for (lin, bias, out) in [(&w.q, &v.q_bias, &mut qv[l]), (&w.k, &v.k_bias, &mut kv[l])] {
-                for (oc, y) in out.iter_mut().enumerate().take(d) {
-                    let mut a = bias.get(l * d + oc).copied().unwrap_or(0);
-                    for (&xq, &wq) in xnq[..d].iter().zip(&lin.w[oc * cin_qk..]) {
+            layer_norm_vec(tok_l, w.ln1.gamma, w.ln1.beta, xn);
+            qln1.quantize_slice(xn, xnq);
+            for (lin, bias, out) in [(&w.q, &v.q_bias, qv_l), (&w.k, &v.k_bias, kv_l)] {
+                let lanes = out.iter_mut().zip(lin.w.chunks_exact(cin_qk)).zip(lin.deq);
+                for (((y, w_row), &deq), &b) in lanes.zip(bias.span(l * d, d)?) {
+                    let mut a = b;
+                    for (&xq, &wq) in xnq.iter().zip(w_row) {
                         a += (i32::from(xq) - qln1.zero) * i32::from(wq);
                     }
-                    *y = elu_plus_one(a as f32 * lin.deq[oc]);
+                    *y = elu_plus_one(a as f32 * deq);
                 }
             }
-            linear_q(&xnq[..d], qln1.zero, w.v.w, w.v.bias, &mut acc[..d]);
-            for oc in 0..d {
-                vv[l][oc] = acc[oc] as f32 * w.v.deq[oc];
+            linear_q(xnq, qln1.zero, w.v.w, w.v.bias, acc);
+            for ((y, &a), &deq) in vv_l.iter_mut().zip(acc.iter()).zip(w.v.deq) {
+                *y = a as f32 * deq;
             }
         }
         let mut sm = [[0.0f32; MAX_D]; MAX_D];
         let mut z = [0.0f32; MAX_D];
-        for mm in 0..nc {
-            for aa in 0..d {
-                z[aa] += kv[mm][aa];
-                for bb in 0..d {
-                    sm[aa][bb] += kv[mm][aa] * vv[mm][bb];
+        for (kv_m, vv_m) in kv.iter().zip(&vv).take(nc) {
+            for ((za, sm_a), &ka) in z.iter_mut().zip(sm.iter_mut()).zip(kv_m).take(d) {
+                *za += ka;
+                for (s, &vb) in sm_a.iter_mut().zip(vv_m).take(d) {
+                    *s += ka * vb;
                 }
             }
         }
-        for l in 0..nc {
+        let rows = tok.iter_mut().zip(&qv).enumerate().take(nc);
+        for (l, (tok_l, qv_l)) in rows {
             let mut den = 0.0;
-            for aa in 0..d {
-                den += qv[l][aa] * z[aa];
+            for (&qa, &za) in qv_l.iter().zip(&z).take(d) {
+                den += qa * za;
             }
             den += 1e-6;
-            for bb in 0..d {
+            let tok_l = tok_l.head_mut(d)?;
+            for (bb, tb) in tok_l.iter_mut().enumerate() {
                 let mut num = 0.0;
-                for aa in 0..d {
-                    num += qv[l][aa] * sm[aa][bb];
+                for (&qa, sm_a) in qv_l.iter().zip(&sm).take(d) {
+                    num += qa * sm_a.get(bb).copied().unwrap_or(0.0);
                 }
-                tok[l][bb] += num / den;
+                *tb += num / den;
             }
-            qx1.quantize_slice(&tok[l][..d], &mut x1q[..d]);
-            for c in 0..d {
-                tok[l][c] = qx1.dequantize(x1q[c]);
+            qx1.quantize_slice(tok_l, x1q);
+            for (tc, &xq) in tok_l.iter_mut().zip(x1q.iter()) {
+                *tc = qx1.dequantize(xq);
             }
-            layer_norm_vec(&tok[l][..d], w.ln2.gamma, w.ln2.beta, &mut xn[..d]);
-            qln2.quantize_slice(&xn[..d], &mut xnq[..d]);
+            layer_norm_vec(tok_l, w.ln2.gamma, w.ln2.beta, xn);
+            qln2.quantize_slice(xn, xnq);
             linear_requant_q(
-                &xnq[..d],
+                xnq,
                 qln2.zero,
                 w.fc1.w,
                 w.fc1.bias,
                 q.rq(&w.fc1, o(k::FC1), true),
-                &mut hid[..2 * d],
+                hid,
             );
-            linear_requant_q(
-                &hid[..2 * d],
-                q.z(o(k::FC1)),
-                w.fc2.w,
-                w.fc2.bias,
-                q.rq(&w.fc2, o(k::FC2), false),
-                &mut f2[..d],
-            );
-            let ins =
-                [q.add_in(&x1q[..d], o(k::X1), o(k::X2)), q.add_in(&f2[..d], o(k::FC2), o(k::X2))];
-            add_q(&ins, qx2.zero, false, &mut x2q[..d]);
-            for c in 0..d {
-                x[l * dn + c * n + i] = x2q[c];
+            let rq2 = q.rq(&w.fc2, o(k::FC2), false);
+            linear_requant_q(hid, q.z(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
+            let ins = [q.add_in(x1q, o(k::X1), o(k::X2)), q.add_in(f2, o(k::FC2), o(k::X2))];
+            add_q(&ins, qx2.zero, false, x2q);
+            for (row, &xq) in x.span_mut(l * dn, dn)?.chunks_exact_mut(n).zip(x2q.iter()) {
+                if let Some(xo) = row.get_mut(i) {
+                    *xo = xq;
+                }
             }
         }
     }
@@ -1456,29 +1481,32 @@ fn oca(
         let hd = &w.head;
         conv3d_q(
             Conv3d::dense(d, 1, size, [3, 3, 3]),
-            &x[l * dn..(l + 1) * dn],
+            x.span(l * dn, dn)?,
             qx2.zero,
             hd.w,
             hd.bias,
             q.rq(hd, o(k::HEAD), false),
-            &mut p[l * n..(l + 1) * n],
+            p.span_mut(l * n, n)?,
         );
     }
     let (qh, qc, qp) = (q.p(o(k::HEAD)), q.p(qt::COST), q.p(o(k::P)));
     let mut s = [0.0f32; MAX_NC];
     for i in 0..n {
         let mut mx = f32::NEG_INFINITY;
-        for l in 0..nc {
-            s[l] = qh.dequantize(p[l * n + i]) + qc.dequantize(cost[l * n + i]);
-            mx = mx.max(s[l]);
+        for (l, sl) in s.iter_mut().enumerate().take(nc) {
+            let at = |m: &[i8]| m.get(l * n + i).copied().unwrap_or(0);
+            *sl = qh.dequantize(at(p)) + qc.dequantize(at(cost));
+            mx = mx.max(*sl);
         }
         let mut sum = 0.0;
         for v in s.iter_mut().take(nc) {
             *v = libm::expf(*v - mx);
             sum += *v;
         }
-        for l in 0..nc {
-            p[l * n + i] = qp.quantize(s[l] / sum);
+        for (l, &sl) in s.iter().enumerate().take(nc) {
+            if let Some(po) = p.get_mut(l * n + i) {
+                *po = qp.quantize(sl / sum);
+            }
         }
     }
     Ok(())
@@ -1496,7 +1524,7 @@ fn merge(
 ) {
     let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
     let (qc, qp) = (q.p(qt::COST), q.p(qt::OCA + qt::oca::P));
-    let score =
-        |l: usize, j: usize| qc.dequantize(cost[l * half + j]) + qp.dequantize(p[l * half + j]);
+    let at = |t: &[i8], l: usize, j: usize| t.get(l * half + j).copied().unwrap_or(0);
+    let score = |l: usize, j: usize| qc.dequantize(at(cost, l, j)) + qp.dequantize(at(p, l, j));
     crate::blocks::merge::merge_by(v, grid, y, score, labels);
 }

@@ -79,7 +79,9 @@ impl<'a> Vocab<'a> {
         let h = preset.dist_hidden;
         let names = c.take_named("names", Dtype::U8, &[nc, NAME_BYTES])?.u8s()?;
         let roles = c.take_named("roles", Dtype::U8, &[nc])?.u8s()?;
-        let crc = c.take_named("model_checksum", Dtype::I32, &[1])?.i32s()?;
+        let &[crc] = c.take_named("model_checksum", Dtype::I32, &[1])?.i32s()? else {
+            return Err(Error::WrongShape);
+        };
         let dim = |e: crate::blob::Entry<'a>, want: &[usize]| -> Result<&'a [f32], Error> {
             if e.shape() != want {
                 return Err(Error::VocabDimension);
@@ -91,7 +93,7 @@ impl<'a> Vocab<'a> {
         let t_norm = dim(c.take_any("t_norm", Dtype::F32)?, &[nc])?;
         let gram = dim(c.take_any("gram", Dtype::F32)?, &[h, h])?;
         let g = dim(c.take_any("g", Dtype::F32)?, &[h])?;
-        let b_sq = dim(c.take_any("b_sq", Dtype::F32)?, &[1])?;
+        let b_sq_t = dim(c.take_any("b_sq", Dtype::F32)?, &[1])?;
         let guidance = dim(c.take_any("guidance", Dtype::F32)?, &[nc, preset.d_o])?;
         let precision = blob.precision();
         let (mut q_bias, mut k_bias): (&[i32], &[i32]) = (&[], &[]);
@@ -106,34 +108,35 @@ impl<'a> Vocab<'a> {
         if !c.at_end() {
             return Err(Error::BadTensorEntry);
         }
-        for s in [m, t_b, t_norm, gram, g, b_sq, guidance] {
+        for s in [m, t_b, t_norm, gram, g, b_sq_t, guidance] {
             if s.iter().any(|x| !x.is_finite()) {
                 return Err(Error::NonFiniteWeight);
             }
         }
+        let &[b_sq] = b_sq_t else { return Err(Error::VocabDimension) };
         let mut seen = [false; 4];
-        for (i, &r) in roles.iter().enumerate() {
-            if r > 3 || (r > 0 && seen[r as usize]) {
+        for (&r, field) in roles.iter().zip(names.chunks_exact(NAME_BYTES)) {
+            if r > 3 || (r > 0 && seen[usize::from(r)]) {
                 return Err(Error::BadVocabEntry);
             }
-            seen[r as usize] = r > 0;
-            let field = &names[i * NAME_BYTES..(i + 1) * NAME_BYTES];
+            seen[usize::from(r)] = r > 0;
             let len = field.iter().position(|&b| b == 0).ok_or(Error::BadVocabEntry)?;
-            let padded = field[len..].iter().all(|&b| b == 0);
-            if len == 0 || !padded || core::str::from_utf8(&field[..len]).is_err() {
+            let (name, pad) = field.split_at_checked(len).ok_or(Error::BadVocabEntry)?;
+            let padded = pad.iter().all(|&b| b == 0);
+            if len == 0 || !padded || core::str::from_utf8(name).is_err() {
                 return Err(Error::BadVocabEntry);
             }
         }
         Ok(Vocab {
             names,
             roles,
-            model_checksum: crc[0] as u32,
+            model_checksum: crc as u32,
             m,
             t_b,
             t_norm,
             gram,
             g,
-            b_sq: b_sq[0],
+            b_sq,
             guidance,
             q_bias,
             k_bias,
@@ -155,7 +158,7 @@ impl<'a> Vocab<'a> {
     pub fn name(&self, i: usize) -> &'a str {
         let field = self.names.get(i * NAME_BYTES..(i + 1) * NAME_BYTES).unwrap_or(&[]);
         let len = field.iter().position(|&b| b == 0).unwrap_or(0);
-        core::str::from_utf8(&field[..len]).unwrap_or("")
+        core::str::from_utf8(field.get(..len).unwrap_or_default()).unwrap_or("")
     }
 
     /// The role of entry `i` (novel for `i >= len`).

@@ -21,7 +21,8 @@ pub fn merge(
     labels: &mut [u8],
 ) {
     let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
-    merge_by(v, grid, y, |l, j| cost[l * half + j] + p[l * half + j], labels);
+    let at = |t: &[f32], l: usize, j: usize| t.get(l * half + j).copied().unwrap_or(0.0);
+    merge_by(v, grid, y, |l, j| at(cost, l, j) + at(p, l, j), labels);
 }
 
 /// [`merge`] with the novel score of entry `l` at half-resolution cell `j` given by `score`
@@ -45,7 +46,8 @@ pub fn merge_by(
         for iy in 0..gy {
             for iz in 0..gz {
                 let i = (ix * gy + iy) * gz + iz;
-                labels[i] = match y[i] {
+                let (Some(out), Some(&yi)) = (labels.get_mut(i), y.get(i)) else { continue };
+                *out = match yi {
                     0 => EMPTY,
                     k @ 1..=3 => base[usize::from(k)],
                     _ => {

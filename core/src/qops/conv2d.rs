@@ -11,7 +11,7 @@ pub use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp, Upsample2x};
 
 use super::requant::{rdbpot_i64, Requant};
 use super::row::{finish, mac_wrap, Stage, TILE};
-use super::{check_layer, check_zero};
+use super::{any_zero, check_layer, check_zero};
 
 /// Input row read by padded row index `padded` (`s*i + kh`, one above the real row), or
 /// `None` in the zero padding.
@@ -61,7 +61,7 @@ pub fn conv2d_erp_q(
     let (h, w, s) = (shape.h, shape.w, shape.stride);
     let (oh, ow) = (shape.out_h(), shape.out_w());
     let w_len = shape.cin * 9;
-    if oh * ow == 0 || h * w == 0 || w_len == 0 {
+    if any_zero([oh, ow, oh * ow, h, w, h * w, w_len]) {
         return;
     }
     let mut tile = [0i32; TILE];
@@ -145,7 +145,7 @@ pub fn upsample_bilinear2x_q(shape: Upsample2x, input: &[i8], output: &mut [i8])
     debug_assert_eq!(output.len(), shape.output_len());
     let (h, w) = (shape.h, shape.w);
     let plane = h * w;
-    if plane == 0 {
+    if any_zero([w, 2 * w, plane, 4 * plane]) {
         return;
     }
     for (out_c, x) in output.chunks_exact_mut(4 * plane).zip(input.chunks_exact(plane)) {
@@ -214,7 +214,7 @@ pub fn conv2d_erp_up_concat_q(
     let (dh, dw) = (h / 2, w / 2);
     let plane = h * w;
     let cin = conv.cin;
-    if plane == 0 || dh * dw == 0 || cin == 0 {
+    if any_zero([w, 3 * w, plane, dh * dw, cin, cin * 9]) {
         return;
     }
     let mut tile = [0i32; TILE];

@@ -84,7 +84,8 @@ pub fn conv3d_q(
         for t in tiles3(out_size) {
             let acc = &mut tile[..t.len().min(TILE)];
             acc.fill(0);
-            for (x, wk) in group.clone().zip(w_o.chunks_exact(taps)) {
+            for (ci, x) in group.clone().enumerate() {
+                let Some(wk) = w_o.get(ci * taps..ci * taps + taps) else { continue };
                 for tx in 0..kx {
                     let Some(xi) = tap_index(t.i, tx, sx, dx, px, nx) else { continue };
                     for ty in 0..ky {

@@ -8,9 +8,9 @@
 
 pub use crate::ops::conv_transpose3d::ConvTranspose3dX2;
 
-use super::check_layer;
 use super::requant::Requant;
 use super::row::{tiles3, Stage, TILE};
+use super::{any_zero, check_layer};
 
 /// Input index `i` whose tap `k` lands on output `t = 2i - 1 + k`, or `None`.
 #[inline]
@@ -54,7 +54,7 @@ pub fn conv_transpose3d_x2_q(
     let in_vol = nx * ny * nz;
     let out_vol = 8 * in_vol;
     let cout = shape.cout;
-    if out_vol == 0 || cout == 0 {
+    if any_zero([in_vol, out_vol, cout]) {
         return;
     }
     let mut tile = [0i32; TILE];

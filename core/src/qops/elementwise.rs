@@ -45,22 +45,33 @@ fn sum_output(sum: i64, zero: i32, lo: i64) -> i8 {
 ///
 /// # Panics
 /// Debug builds assert the lengths and int8 zero points; the pipeline guarantees them from the
-/// fixed preset. A release build with a too-short input panics on an out-of-bounds index.
+/// fixed preset. Release builds never panic: a too-short input leaves the output unwritten.
 pub fn add_q(inputs: &[AddInput<'_>], zero: i32, relu: bool, output: &mut [i8]) {
     check_zero(zero);
     for input in inputs {
         debug_assert_eq!(input.q.len(), output.len());
         check_zero(input.zero);
     }
+    if inputs.iter().any(|input| input.q.len() < output.len()) {
+        return;
+    }
     let lo = floor(zero, relu);
     for (idx, y) in output.iter_mut().enumerate() {
-        let mut sum = 0i64;
-        for input in inputs {
-            let v = i64::from(input.q[idx]) - i64::from(input.zero);
-            sum += v * i64::from(input.ratio);
-        }
-        *y = sum_output(sum, zero, lo);
+        *y = sum_output(terms(inputs, idx, 0), zero, lo);
     }
+}
+
+/// `start + sum_i (q_i[idx] - z_i) * A_i` (an index past an input, which the callers rule out,
+/// adds nothing).
+#[inline]
+fn terms(inputs: &[AddInput<'_>], idx: usize, start: i64) -> i64 {
+    let mut sum = start;
+    for input in inputs {
+        if let Some(&q) = input.q.get(idx) {
+            sum += (i64::from(q) - i64::from(input.zero)) * i64::from(input.ratio);
+        }
+    }
+    sum
 }
 
 /// [`add_q`] in place: `dst` (zero point `dst_zero`, ratio `dst_ratio`) is the first summand
@@ -85,14 +96,13 @@ pub fn add_q_inplace(
         debug_assert_eq!(input.q.len(), dst.len());
         check_zero(input.zero);
     }
+    if others.iter().any(|input| input.q.len() < dst.len()) {
+        return;
+    }
     let lo = floor(zero, relu);
     for (idx, y) in dst.iter_mut().enumerate() {
-        let mut sum = (i64::from(*y) - i64::from(dst_zero)) * i64::from(dst_ratio);
-        for input in others {
-            let v = i64::from(input.q[idx]) - i64::from(input.zero);
-            sum += v * i64::from(input.ratio);
-        }
-        *y = sum_output(sum, zero, lo);
+        let first = (i64::from(*y) - i64::from(dst_zero)) * i64::from(dst_ratio);
+        *y = sum_output(terms(others, idx, first), zero, lo);
     }
 }
 
@@ -139,19 +149,22 @@ pub fn lut_q_inplace(table: &[i8; 256], data: &mut [i8]) {
 /// `data.len() > offset + (len - 1) * stride` when `len >= 1`.
 ///
 /// # Panics
-/// Debug builds assert the set lies inside `data`; release builds panic on the out-of-bounds
-/// index. The pipeline derives the set from the preset, so neither happens.
+/// Debug builds assert the set lies inside `data`. Release builds never panic: members past
+/// the end of `data` are skipped (0 if the first is). The pipeline derives the set from the
+/// preset, so neither happens.
 pub fn argmax_q(data: &[i8], set: Strided) -> usize {
     if set.len == 0 {
         return 0;
     }
     debug_assert!(set.offset + (set.len - 1) * set.stride < data.len());
+    let at = |k: usize| data.get(set.offset + k * set.stride).copied();
+    let Some(mut best_v) = at(0) else { return 0 };
     let mut best = 0;
-    let mut best_v = data[set.offset];
     for k in 1..set.len {
-        let v = data[set.offset + k * set.stride];
-        if v > best_v {
-            (best, best_v) = (k, v);
+        if let Some(v) = at(k) {
+            if v > best_v {
+                (best, best_v) = (k, v);
+            }
         }
     }
     best
@@ -164,8 +177,8 @@ pub fn argmax_q(data: &[i8], set: Strided) -> usize {
 /// `logits.len() == k * out.len()`, `1 <= k <= 256`.
 ///
 /// # Panics
-/// Debug builds assert the shapes; the pipeline guarantees them from the fixed preset. A
-/// release build with a too-short `logits` panics on an out-of-bounds index.
+/// Debug builds assert the shapes; the pipeline guarantees them from the fixed preset.
+/// Release builds never panic (as [`argmax_q`]).
 pub fn argmax_classes_q(logits: &[i8], k: usize, out: &mut [u8]) {
     debug_assert!((1..=256).contains(&k));
     debug_assert_eq!(logits.len(), k * out.len());

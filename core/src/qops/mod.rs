@@ -49,6 +49,15 @@ pub use requant::{add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Multiplier, 
 /// `|q_w| <= 128` their i32 sum cannot overflow (`MAX_TAPS * 255 * 128 <= i32::MAX`).
 pub const MAX_TAPS: usize = i32::MAX as usize / (255 * 128);
 
+/// True when any of `dims` is 0. Kernels return early then, before they cut slices into
+/// chunks of those sizes, so the compiler sees every chunk size is nonzero and links no panic
+/// (`tests/panic-sites.sh`). A product is listed beside its factors: with wrapping
+/// arithmetic neither being zero implies the other is not.
+#[inline(always)]
+pub(crate) fn any_zero<const N: usize>(dims: [usize; N]) -> bool {
+    dims.contains(&0)
+}
+
 /// Debug-asserts an int8 zero point.
 #[inline]
 pub(crate) fn check_zero(z: i32) {

@@ -6,9 +6,9 @@
 
 pub use crate::ops::polar::PolarDw3x3;
 
-use super::check_layer;
 use super::requant::Requant;
 use super::row::{finish, mac_wrap, Stage, TILE};
+use super::{any_zero, check_layer};
 
 /// int8 depthwise 3x3 conv on a polar map with clamped rings and wrapped azimuth:
 /// `acc[c, i, j] = sat(bias[c] + sum_{dr, dp} (x[c, clamp(s*i + d*dr, 0, R-1),
@@ -41,7 +41,7 @@ pub fn polar_dw3x3_q(
     check_layer(9, shape.c, bias, &rq, zx);
     let (r, p, d, s) = (shape.r, shape.p, shape.dilation, shape.stride);
     let (out_r, out_p) = (shape.out_r(), shape.out_p());
-    if out_r * out_p == 0 || r * p == 0 {
+    if any_zero([out_r, out_p, out_r * out_p, r, p, r * p]) {
         return;
     }
     let last = r as isize - 1;
