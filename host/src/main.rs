@@ -42,7 +42,8 @@ enum Command {
     Compare(cmd::compare::Args),
     /// Memory and compute footprint of a preset: MACs, weights, activations, arena (f32, int8).
     Footprint(cmd::footprint::Args),
-    /// Run the bundled model and vocabulary on the sample panoramas; pictures in ./o3n-demo/.
+    /// Run the bundled trained model (int8) on 8 sample panoramas, score them against their
+    /// ground truth; pictures in ./o3n-demo/.
     #[command(after_long_help = cmd::demo::AFTER_HELP)]
     Demo(cmd::demo::Args),
 }

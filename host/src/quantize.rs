@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use o3n_core::blob::{Kind, Name, Precision};
 use o3n_core::ops::activation::{gelu_tanh, silu};
 use o3n_core::qops::elementwise::lut_from_fn;
@@ -379,7 +379,23 @@ impl Source<'static, Int8> for Writer {
 /// # Errors
 /// A tensor missing or mis-shaped, or a blob the core refuses.
 pub fn quantise(checkpoint: &[u8], ranges: &Ranges) -> Result<Vec<u8>> {
-    let q = ranges.qparams();
+    quantise_with(checkpoint, ranges.qparams())
+}
+
+/// Quantise a checkpoint with a given activation table (one [`QParams`] per
+/// [`o3n_core::qtensor`] id, as [`Ranges::qparams`] gives and an int8 blob stores): the
+/// blob is a function of the checkpoint and the table, so an int8 blob's own table
+/// reproduces it from its checkpoint.
+///
+/// # Errors
+/// As [`quantise`]; a table of another length.
+pub fn quantise_with(checkpoint: &[u8], q: Vec<QParams>) -> Result<Vec<u8>> {
+    ensure!(
+        q.len() == usize::from(qt::COUNT),
+        "{} activation parameters; the tiny preset has {}",
+        q.len(),
+        qt::COUNT
+    );
     let mut w = BlobWriter::new(Kind::Weights, Precision::Int8, TINY);
     let n = usize::from(qt::COUNT);
     w.add_f32("q.scale", &[n], &q.iter().map(|p| p.scale).collect::<Vec<_>>())?;

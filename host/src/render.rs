@@ -171,6 +171,14 @@ pub const BEV_SCALE: u32 = 8;
 /// # Shapes
 /// `labels`: `64 x 64 x 8`.
 pub fn bev(labels: &[u8], palette: &Palette) -> RgbImage {
+    bev_titled(labels, palette, "bird's-eye view: highest occupied voxel per column")
+}
+
+/// [`bev`] with another title (the demo's ground-truth map).
+///
+/// # Shapes
+/// `labels`: `64 x 64 x 8`.
+pub fn bev_titled(labels: &[u8], palette: &Palette, title: &str) -> RgbImage {
     let [gx, gy, gz] = TINY.grid;
     let s = i64::from(BEV_SCALE);
     let map = gx as i64 * s;
@@ -186,7 +194,7 @@ pub fn bev(labels: &[u8], palette: &Palette) -> RgbImage {
     let w = pad + map + 2 * pad + legend_w.max(text_width("voxels per class", 1)) + pad;
     let h = top + map + 36;
     let mut img = RgbImage::from_pixel(w as u32, h as u32, Rgb(PANEL_RGB));
-    text(&mut img, pad, 8, "bird's-eye view: highest occupied voxel per column", 1, TEXT_RGB);
+    text(&mut img, pad, 8, title, 1, TEXT_RGB);
 
     for ix in 0..gx {
         for iy in 0..gy {

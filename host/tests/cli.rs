@@ -1,13 +1,16 @@
 //! The `o3n` binary end to end (`std::process::Command` on `CARGO_BIN_EXE_o3n`): the demo on a
 //! fresh folder, `run` on one image and on a folder, `eval` against the reference's own labels,
-//! `--help` everywhere, and every refusal as one line that leaves no output behind.
+//! `run` and `eval` of an int8 model against the core's int8 pass called here, `--help`
+//! everywhere, and every refusal as one line that leaves no output behind.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use o3n_core::blob::{checksum, Kind, Precision, ENTRY_BYTES, HEADER_BYTES};
-use o3n_core::TINY;
-use o3n_host::blob::BlobWriter;
+use o3n_core::qweights::QWeights;
+use o3n_core::{Calibration, Vocab, TINY};
+use o3n_host::blob::{Aligned, BlobWriter};
+use o3n_host::cmd::eval::{pct, quadocc_map, Confusion};
 
 const EXE: &str = env!("CARGO_BIN_EXE_o3n");
 
@@ -17,6 +20,15 @@ fn golden() -> PathBuf {
 
 fn case(name: &str) -> PathBuf {
     golden().join("cases").join(name)
+}
+
+/// The demo's bundle: the trained model's int8 blob and the held-out samples.
+fn bundle() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("demo")
+}
+
+fn sample(name: &str) -> PathBuf {
+    bundle().join("samples").join(name)
 }
 
 /// A fresh scratch folder of this test.
@@ -138,20 +150,63 @@ fn every_subcommand_has_help() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// The bundled samples, by name.
+fn samples() -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(bundle().join("samples"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
 #[test]
-fn demo_on_a_fresh_folder_writes_the_pictures_of_every_sample() {
+fn demo_on_a_fresh_folder_runs_the_int8_model_and_scores_every_sample() {
     let dir = scratch("demo");
     let o = ok(o3n(&dir, &["demo"]));
     let text = stdout(&o);
     assert!(text.contains("05_psm_stage1") && text.contains("arena:"), "{text}");
-    for sample in ["a-default", "b-rotated-fov", "c-human360-box"] {
-        assert!(text.contains(sample), "{text}");
-        check_outputs(&dir.join("o3n-demo").join(sample));
-    }
-    // The blobs it leaves work with `o3n run` (the command it suggests).
+    assert!(text.contains("the int8 pass") && text.contains("QARENA_BYTES"), "{text}");
+    let names = samples();
+    assert_eq!(names.len(), 8);
     let out = dir.join("o3n-demo");
-    assert!(out.join("model.o3n").is_file() && out.join("vocab.o3v").is_file());
+    for sample in &names {
+        // Its run line and its row of the IoU table.
+        assert_eq!(text.lines().filter(|l| l.contains(sample.as_str())).count(), 2, "{text}");
+        check_outputs(&out.join(sample));
+        // The ground truth's map, drawn as the prediction's (the legend's width follows its
+        // counts).
+        let truth = image::open(out.join(sample).join("truth.png")).unwrap();
+        let bev = image::open(out.join(sample).join("bev.png")).unwrap();
+        assert!(truth.height() == bev.height() && truth.width() >= 512);
+        assert!(truth.to_rgb8() != bev.to_rgb8());
+    }
     assert!(!dir.join(".o3n-demo.part").exists());
+    // The blobs it leaves are the int8 model and vocabulary, and `o3n eval` with them on a
+    // sample gives the demo's row of that sample (one sample: each pass costs seconds in a
+    // debug build).
+    assert!(out.join("model.o3n").is_file() && out.join("vocab.o3v").is_file());
+    let name = "900005-night";
+    // Its table row (its run line, before, starts with its name too).
+    let demo_row = text.lines().rev().find(|l| l.trim_start().starts_with(name)).unwrap();
+    let demo_row: Vec<&str> = demo_row.split_whitespace().collect();
+    let data = dir.join("data");
+    std::fs::create_dir_all(data.join(name)).unwrap();
+    for f in ["image.png", "labels.npy"] {
+        std::fs::copy(sample(name).join(f), data.join(name).join(f)).unwrap();
+    }
+    let (m, v) = (out.join("model.o3n"), out.join("vocab.o3v"));
+    let eval = stdout(&ok(o3n(
+        &dir,
+        &["eval", "--model", m.to_str().unwrap(), "--vocab", v.to_str().unwrap(), "--data", "data"],
+    )));
+    let row = eval.lines().find(|l| l.starts_with("| o3n-tiny int8")).expect("int8 row");
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    // eval: mIoU, vehicle, road, building, novel, person, vegetation, terrain, base;
+    // demo: mIoU, novel, base, vehicle, road, building, person, vegetation, terrain.
+    let from_eval = [3, 7, 11, 4, 5, 6, 8, 9, 10].map(|i| cells[i]);
+    assert_eq!(demo_row[1..10], from_eval, "demo {demo_row:?} against eval {row}");
+    assert!(text.lines().any(|l| l.trim_start().starts_with("all 8")), "{text}");
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -393,6 +448,181 @@ fn eval_scores_the_reference_labels_near_100_and_restricts_the_view() {
         &o3n(&dir, &["eval", "--model", m, "--vocab", v, "--data", "data", "--fov", "0"]),
         "--fov 0",
     );
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// The six-name text embeddings of the demo's vocabulary as `texts6/{text.npy, names.txt}`.
+fn six_texts(dir: &Path) -> PathBuf {
+    let (names, rows) = o3n_host::cmd::demo::default_vocabulary().unwrap();
+    let t = dir.join("texts6");
+    std::fs::create_dir_all(&t).unwrap();
+    let flat: Vec<f32> = rows.concat();
+    o3n_host::npy::write_f32(&t.join("text.npy"), &[names.len(), 512], &flat).unwrap();
+    std::fs::write(t.join("names.txt"), names.join("\n") + "\n").unwrap();
+    t.join("text.npy")
+}
+
+/// `int8.o3n` (the demo's blob of the trained model) and `f32.o3n` (its checkpoint converted),
+/// each with the six-name vocabulary compiled for it (`int8.o3v`, `f32.o3v`).
+fn trained_blobs(dir: &Path) {
+    std::fs::copy(bundle().join("o3n-tiny-int8.o3n"), dir.join("int8.o3n")).unwrap();
+    let ckpt = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/reference/trained/o3n-tiny.safetensors");
+    ok(o3n(dir, &["convert", "--checkpoint", ckpt.to_str().unwrap(), "--out", "f32.o3n"]));
+    let texts = six_texts(dir);
+    for m in ["int8", "f32"] {
+        let (model, vocab) = (format!("{m}.o3n"), format!("{m}.o3v"));
+        let t = texts.to_str().unwrap();
+        ok(o3n(dir, &["vocab", "--model", &model, "--texts", t, "--out", &vocab]));
+    }
+}
+
+/// The labels of the core's int8 pass, called here, on a 384 x 96 PNG with the default
+/// calibration.
+fn int8_labels(model: &Path, vocab: &Path, image: &Path) -> Vec<u8> {
+    let (m, v) = (Aligned::read(model).unwrap(), Aligned::read(vocab).unwrap());
+    let c = Aligned::from_bytes(&o3n_host::calib::default_blob().unwrap());
+    let w = QWeights::parse(m.bytes()).unwrap();
+    let v = Vocab::parse(v.bytes(), &TINY).unwrap();
+    let c = Calibration::parse(c.bytes(), &TINY).unwrap();
+    let rgb = image::open(image).unwrap().into_rgb8().into_raw();
+    let mut arena = vec![0u128; o3n_core::plan::QARENA_BYTES.div_ceil(16)];
+    let mut labels = vec![0u8; TINY.grid_voxels()];
+    o3n_core::qpipeline::infer_int8(
+        &w,
+        &rgb,
+        &c,
+        &v,
+        bytemuck::cast_slice_mut(&mut arena),
+        &mut labels,
+    )
+    .unwrap();
+    labels
+}
+
+#[test]
+fn run_takes_an_int8_model_and_gives_the_int8_pass_labels() {
+    let dir = scratch("run-int8");
+    trained_blobs(&dir);
+    let image = sample("900002-day").join("image.png");
+    let image = image.to_str().unwrap();
+    let run = |m: &str, out: &str| {
+        let (model, vocab) = (format!("{m}.o3n"), format!("{m}.o3v"));
+        ok(o3n(
+            &dir,
+            &["run", "--model", &model, "--vocab", &vocab, "--image", image, "--out", out],
+        ))
+    };
+    let text = stdout(&run("int8", "out-int8"));
+    assert!(
+        text.contains("(int8 pass)") && text.contains("the int8 core's QARENA_BYTES"),
+        "{text}"
+    );
+    let got = check_outputs(&dir.join("out-int8"));
+    let want = int8_labels(&dir.join("int8.o3n"), &dir.join("int8.o3v"), Path::new(image));
+    assert!(got == want, "o3n run's int8 labels are not the core's int8 pass");
+    // The f32 pass of the same checkpoint labels some voxels otherwise (int8 and f32 agree on
+    // about 99 % of them): the run above did not fall back to f32.
+    let text = stdout(&run("f32", "out-f32"));
+    assert!(text.contains("(f32 pass)") && text.contains("ARENA_BYTES"), "{text}");
+    let f32_labels = check_outputs(&dir.join("out-f32"));
+    let differ = got.iter().zip(&f32_labels).filter(|(a, b)| a != b).count();
+    assert!(differ > 0 && differ < got.len() / 20, "{differ} labels differ from f32");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// The rows of eval's per-class table (`| class | group | IoU | TP | FP | FN |`).
+fn class_rows(text: &str) -> Vec<String> {
+    let start = text.lines().position(|l| l.starts_with("| class | group |")).expect("table");
+    text.lines().skip(start + 2).take(7).map(str::to_string).collect()
+}
+
+#[test]
+fn eval_scores_an_int8_model_with_the_int8_pass() {
+    let dir = scratch("eval-int8");
+    trained_blobs(&dir);
+    let data = dir.join("data");
+    let frames = ["900005-night"];
+    let map = quadocc_map(&o3n_host::cmd::eval::CLASSES);
+    let mut want = Confusion::default();
+    for f in frames {
+        let d = data.join(f);
+        std::fs::create_dir_all(&d).unwrap();
+        for file in ["image.png", "labels.npy"] {
+            std::fs::copy(sample(f).join(file), d.join(file)).unwrap();
+        }
+        let gt = o3n_host::cmd::eval::read_ground_truth(&d.join("labels.npy")).unwrap();
+        let labels =
+            int8_labels(&dir.join("int8.o3n"), &dir.join("int8.o3v"), &d.join("image.png"));
+        want.add_frame(&gt, &labels, &map);
+    }
+    let eval = |m: &str| {
+        let (model, vocab) = (format!("{m}.o3n"), format!("{m}.o3v"));
+        stdout(&ok(o3n(&dir, &["eval", "--model", &model, "--vocab", &vocab, "--data", "data"])))
+    };
+    let text = eval("int8");
+    assert!(text.contains("model int8.o3n (int8 pass)"), "{text}");
+    let row = text.lines().find(|l| l.starts_with("| o3n-tiny int8 (int8.o3n) |")).expect("row");
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    assert_eq!(cells[3], pct(want.miou_all()), "{row}");
+    assert_eq!(cells[7], pct(want.miou(&o3n_host::cmd::eval::NOVEL)), "{row}");
+    assert_eq!(cells[11], pct(want.miou(&o3n_host::cmd::eval::BASE)), "{row}");
+    let rows = class_rows(&text);
+    for (k, r) in rows.iter().take(6).enumerate() {
+        let c: Vec<&str> = r.split('|').map(str::trim).collect();
+        let n = |x: u64| o3n_host::cmd::run::thousands(x as usize);
+        let k = k + 1;
+        assert_eq!(c[4..7], [n(want.tp[k]), n(want.fp[k]), n(want.fn_[k])], "{r}");
+    }
+    // The f32 pass of the same checkpoint counts otherwise.
+    let f32_text = eval("f32");
+    assert!(f32_text.contains("| o3n-tiny f32 (f32.o3n) |"), "{f32_text}");
+    assert_ne!(class_rows(&f32_text), rows);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// Overwrite the first bytes of tensor `name` of a blob with `bytes` and fix the checksum.
+fn patch(blob: &mut [u8], name: &str, bytes: &[u8]) {
+    let count = u32::from_le_bytes(blob[16..20].try_into().unwrap()) as usize;
+    let e = (0..count)
+        .map(|i| HEADER_BYTES + i * ENTRY_BYTES)
+        .find(|&e| blob[e..e + 32].split(|&b| b == 0).next() == Some(name.as_bytes()))
+        .expect("tensor in blob");
+    let off = u32::from_le_bytes(blob[e + 56..e + 60].try_into().unwrap()) as usize;
+    blob[off..off + bytes.len()].copy_from_slice(bytes);
+    let crc = checksum(blob);
+    blob[28..32].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// An int8 model with a vocabulary of the f32 model, or with an f32 vocabulary that claims
+/// the int8 model's checksum: refused in one line, by `run` and by `eval`.
+#[test]
+fn int8_models_refuse_f32_vocabularies() {
+    let dir = scratch("int8-refuse");
+    trained_blobs(&dir);
+    let int8 = std::fs::read(dir.join("int8.o3n")).unwrap();
+    let mut forged = std::fs::read(dir.join("f32.o3v")).unwrap();
+    patch(&mut forged, "model_checksum", &int8[28..32]);
+    std::fs::write(dir.join("forged.o3v"), forged).unwrap();
+    let image = sample("900002-day").join("image.png");
+    let image = image.to_str().unwrap();
+    for (vocab, want) in [
+        ("f32.o3v", "compiled for another model than int8.o3n"),
+        ("forged.o3v", "an f32 vocabulary for the int8 model int8.o3n"),
+    ] {
+        let o = o3n(
+            &dir,
+            &["run", "--model", "int8.o3n", "--vocab", vocab, "--image", image, "--out", "out"],
+        );
+        refused(&o, want);
+        assert!(!dir.join("out").exists());
+        let data = bundle().join("samples");
+        let o = o3n(
+            &dir,
+            &["eval", "--model", "int8.o3n", "--vocab", vocab, "--data", data.to_str().unwrap()],
+        );
+        refused(&o, want);
+    }
     std::fs::remove_dir_all(dir).ok();
 }
 

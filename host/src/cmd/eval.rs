@@ -1,5 +1,5 @@
-//! `o3n eval`: IoU per QuadOcc class and mIoU (all, novel, base) of the model against ground
-//! truth, printed as the paper's tables; per 45-degree azimuth sector (`--sectors`) and on a
+//! `o3n eval`: IoU per QuadOcc class and mIoU (all, novel, base) of the model (the f32 or the
+//! int8 pass, as the model blob says) against ground truth, printed as the paper's tables; per 45-degree azimuth sector (`--sectors`) and on a
 //! forward-centred restricted field of view (`--fov`), as the paper's field-of-view analysis.
 
 use std::path::{Path, PathBuf};
@@ -10,7 +10,7 @@ use o3n_core::TINY;
 
 use crate::blob::Aligned;
 use crate::calib::{self, CalibParams};
-use crate::cmd::run::{load_panorama, progress, say, thousands, Blobs};
+use crate::cmd::run::{load_panorama, precision_name, progress, say, thousands, Blobs};
 
 /// The long help: the data layout and how the scores are counted.
 pub const AFTER_HELP: &str = "\
@@ -39,7 +39,8 @@ are scored.";
 /// Score the model against ground truth: IoU per class, mIoU over all, novel and base classes.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The model blob (from `o3n convert`).
+    /// The model blob (from `o3n convert`, f32 or `--int8`): scored with the core's f32 or
+    /// int8 pass.
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The vocabulary blob (from `o3n vocab`); entries named after QuadOcc classes are scored.
@@ -146,13 +147,25 @@ impl Confusion {
     pub fn miou_all(&self) -> Option<f64> {
         self.miou(&[1, 2, 3, 4, 5, 6])
     }
+
+    /// Count a frame: its ground truth (QuadOcc ids, 255 ignored) against its predicted
+    /// labels (vocabulary ids, 254, 255) through `map` ([`quadocc_map`]).
+    ///
+    /// # Shapes
+    /// `gt` and `labels`: `64 x 64 x 8`.
+    pub fn add_frame(&mut self, gt: &[u8], labels: &[u8], map: &[u8; 256]) {
+        for (&g, &l) in gt.iter().zip(labels) {
+            self.add(g, map[usize::from(l)]);
+        }
+    }
 }
 
 fn ratio(a: u64, b: u64) -> Option<f64> {
     (b > 0).then(|| 100.0 * a as f64 / b as f64)
 }
 
-fn pct(x: Option<f64>) -> String {
+/// A percentage with two decimals, `-` for none.
+pub fn pct(x: Option<f64>) -> String {
     x.map_or_else(|| "-".to_string(), |v| format!("{v:.2}"))
 }
 
@@ -183,28 +196,29 @@ pub const SECTOR_NAMES: [&str; 8] =
 /// An unreadable file, another shape or dtype, Fortran order, an id outside the set.
 pub fn read_ground_truth(path: &Path) -> Result<Vec<u8>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let npy = npyz::NpyFile::new(&bytes[..])
-        .with_context(|| format!("{}: not an .npy file", path.display()))?;
+    parse_ground_truth(&bytes, &path.display().to_string())
+}
+
+/// [`read_ground_truth`] of the bytes of a `labels.npy`; `source` names it in messages.
+///
+/// # Errors
+/// As [`read_ground_truth`].
+pub fn parse_ground_truth(bytes: &[u8], source: &str) -> Result<Vec<u8>> {
+    let npy = npyz::NpyFile::new(bytes).with_context(|| format!("{source}: not an .npy file"))?;
     let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
-    ensure!(
-        shape == TINY.grid,
-        "{}: shape {shape:?}; ground truth must be 64 x 64 x 8",
-        path.display()
-    );
+    ensure!(shape == TINY.grid, "{source}: shape {shape:?}; ground truth must be 64 x 64 x 8");
     let descr = npy.dtype().descr();
     ensure!(
         descr.trim_matches('\'') == "|u1",
-        "{}: dtype {descr}; ground truth must be uint8 QuadOcc ids",
-        path.display()
+        "{source}: dtype {descr}; ground truth must be uint8 QuadOcc ids"
     );
     ensure!(
         !matches!(npy.order(), npyz::Order::Fortran),
-        "{}: Fortran order; write it in C order",
-        path.display()
+        "{source}: Fortran order; write it in C order"
     );
-    let v = npy.into_vec::<u8>().with_context(|| format!("cannot read {}", path.display()))?;
+    let v = npy.into_vec::<u8>().with_context(|| format!("cannot read {source}"))?;
     if let Some(&bad) = v.iter().find(|&&x| x > 6 && x != IGNORED) {
-        bail!("{}: id {bad}; ground truth ids are 0 to 6 and 255 (ignored)", path.display());
+        bail!("{source}: id {bad}; ground truth ids are 0 to 6 and 255 (ignored)");
     }
     Ok(v)
 }
@@ -416,9 +430,10 @@ pub fn run(a: Args) -> Result<()> {
     let plural = if ev.frames == 1 { "" } else { "s" };
     say(format_args!("## o3n eval: {} frame{plural} of {}\n", ev.frames, a.data.display()));
     say(format_args!(
-        "model {}, vocabulary {} ({}), calibration {}; {view}; {} voxels scored, {} left out \
-         (ignored or out of view)\n",
+        "model {} ({} pass), vocabulary {} ({}), calibration {}; {view}; {} voxels scored, {} \
+         left out (ignored or out of view)\n",
         a.model.display(),
+        precision_name(blobs.precision()),
         a.vocab.display(),
         names.join(", "),
         a.calib.as_ref().map_or_else(|| "default".to_string(), |p| p.display().to_string()),
@@ -426,7 +441,8 @@ pub fn run(a: Args) -> Result<()> {
         thousands(ev.left_out as usize)
     ));
     let method = format!(
-        "o3n-tiny f32 ({})",
+        "o3n-tiny {} ({})",
+        precision_name(blobs.precision()),
         a.model.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned())
     );
     say(tables(&ev, &method).trim_end());

@@ -1,9 +1,11 @@
-//! `o3n run`: the f32 model on one panorama or a folder of them; labels, scores, pictures and
-//! a point cloud per image, and a summary (voxels per class, time per block, arena).
+//! `o3n run`: the model (f32 or int8, as the blob says) on one panorama or a folder of them;
+//! labels, scores, pictures and a point cloud per image, and a summary (voxels per class,
+//! time per block, arena).
 //!
 //! The pieces `o3n eval` and `o3n demo` share live here too: [`Blobs`] (the three validated
-//! blobs), [`Engine`] (one pass with per-block timing and the occupancy head's confidence),
-//! [`panorama`] (any PNG or JPEG to the model's 384 x 96 band) and [`write_outputs`].
+//! blobs), [`Model`] (a model blob of either precision), [`Engine`] (one pass with per-block
+//! timing and the occupancy head's confidence), [`panorama`] (any PNG or JPEG to the model's
+//! 384 x 96 band) and [`write_outputs`].
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -12,7 +14,10 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, ensure, Context, Result};
 use image::{imageops, DynamicImage};
 use indicatif::{ProgressBar, ProgressStyle};
+use o3n_core::blob::Precision;
 use o3n_core::blocks::merge::{EMPTY, UNNAMED};
+use o3n_core::qops::QParams;
+use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::Aligned;
@@ -38,10 +43,10 @@ Outputs in --out (one subfolder per image, named after the file, for a folder of
   labels.npy     64 x 64 x 8 u8, x-major (x forward, y left, z up; z fastest): vocabulary ids,
                  254 occupied but named by no entry, 255 empty
   scores.npy     64 x 64 x 8 f32: softmax probability, over the occupancy head's 5 logits
-                 (block 09), of the class the head chose at that voxel (empty, person,
-                 vegetation, terrain or unknown): the head's confidence in the voxel's
-                 occupancy and base class; a novel label's choice among novel entries is not
-                 in it
+                 (block 09; an int8 model's dequantised), of the class the head chose at
+                 that voxel (empty, person, vegetation, terrain or unknown): the head's
+                 confidence in the voxel's occupancy and base class; a novel label's choice
+                 among novel entries is not in it
   bev.png        bird's-eye map: colour of the highest occupied voxel per column, forward (+X)
                  up, with a legend
   overlay.png    occupied voxel centres projected onto the panorama, coloured by class
@@ -54,7 +59,7 @@ existing --out is replaced only if it holds nothing but o3n outputs.";
 /// point cloud.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The model blob (from `o3n convert`).
+    /// The model blob (from `o3n convert`, f32 or `--int8`): the core's f32 or int8 pass.
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The vocabulary blob (from `o3n vocab`, compiled against this model).
@@ -142,6 +147,65 @@ pub fn load_panorama(path: &Path, params: &CalibParams) -> Result<Panorama> {
     panorama(img, &path.display().to_string(), params)
 }
 
+/// A validated model blob of either precision: the f32 pass ([`o3n_core::infer`]) or the
+/// int8 one ([`o3n_core::qpipeline::infer_int8`], what the firmware runs). The weight trees
+/// are kilobytes of slice views, of different sizes, so each is boxed.
+#[derive(Clone, Debug)]
+pub enum Model<'a> {
+    /// An f32 blob (`o3n convert`).
+    F32(Box<Weights<'a>>),
+    /// An int8 blob (`o3n convert --int8`).
+    Int8(Box<QWeights<'a>>),
+}
+
+impl<'a> Model<'a> {
+    /// Validate a model blob as the precision its header names.
+    ///
+    /// # Errors
+    /// As [`Weights::parse`] and [`QWeights::parse`].
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, o3n_core::Error> {
+        match Weights::parse(bytes) {
+            Err(o3n_core::Error::WrongPrecision) => {
+                QWeights::parse(bytes).map(|w| Model::Int8(Box::new(w)))
+            }
+            r => r.map(|w| Model::F32(Box::new(w))),
+        }
+    }
+
+    /// The blob's checksum (vocabularies record it).
+    pub fn checksum(&self) -> u32 {
+        match self {
+            Model::F32(w) => w.checksum,
+            Model::Int8(w) => w.checksum,
+        }
+    }
+
+    /// The blob's precision.
+    pub fn precision(&self) -> Precision {
+        match self {
+            Model::F32(_) => Precision::F32,
+            Model::Int8(_) => Precision::Int8,
+        }
+    }
+}
+
+/// `f32` or `int8`.
+pub fn precision_name(p: Precision) -> &'static str {
+    match p {
+        Precision::F32 => "f32",
+        Precision::Int8 => "int8",
+    }
+}
+
+/// Arena bytes the pass of `p` needs for any vocabulary (16 entries): the f32 core's
+/// `ARENA_BYTES` or the int8 core's `QARENA_BYTES`.
+pub fn arena_bytes(p: Precision) -> usize {
+    match p {
+        Precision::F32 => o3n_core::plan::ARENA_BYTES,
+        Precision::Int8 => o3n_core::plan::QARENA_BYTES,
+    }
+}
+
 /// The three blobs of a run in aligned memory, each validated, the vocabulary checked against
 /// the model, and the calibration's parameters (for the pictures).
 pub struct Blobs {
@@ -149,6 +213,7 @@ pub struct Blobs {
     vocab: Aligned,
     calib: Aligned,
     params: CalibParams,
+    precision: Precision,
 }
 
 impl Blobs {
@@ -201,7 +266,7 @@ impl Blobs {
         names: [&str; 3],
     ) -> Result<Self> {
         let [mn, vn, cn] = names;
-        let w = Weights::parse(model.bytes()).map_err(|e| {
+        let w = Model::parse(model.bytes()).map_err(|e| {
             anyhow!("{mn}: not a usable model blob: {e}; make one with o3n convert")
         })?;
         let v = Vocab::parse(vocab.bytes(), &TINY).map_err(|e| {
@@ -210,15 +275,24 @@ impl Blobs {
         Calibration::parse(calib.bytes(), &TINY).map_err(|e| {
             anyhow!("{cn}: not a usable calibration blob: {e}; make one with o3n calib")
         })?;
-        if v.model_checksum != w.checksum {
+        if v.model_checksum != w.checksum() {
             bail!(
                 "{vn}: compiled for another model than {mn} (model checksum {:08x}, this one \
                  {:08x}); compile it again with o3n vocab --model {mn}",
                 v.model_checksum,
-                w.checksum
+                w.checksum()
             );
         }
-        Ok(Blobs { model, vocab, calib, params })
+        let precision = w.precision();
+        if v.precision != precision {
+            bail!(
+                "{vn}: an {} vocabulary for the {} model {mn}; compile it again with o3n vocab \
+                 --model {mn}",
+                precision_name(v.precision),
+                precision_name(precision)
+            );
+        }
+        Ok(Blobs { model, vocab, calib, params, precision })
     }
 
     /// The same model and vocabulary with another calibration blob, made from `params`.
@@ -246,13 +320,18 @@ impl Blobs {
         &self.params
     }
 
+    /// The model's precision (the pass [`Blobs::engine`] runs).
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
     /// An engine over these blobs, with its own arena.
     ///
     /// # Errors
     /// None in practice: the blobs were validated by [`Blobs::new`].
     pub fn engine(&self) -> Result<Engine<'_>> {
         let err = |e: o3n_core::Error| anyhow!("internal error: a validated blob fails: {e}");
-        let weights = Weights::parse(self.model.bytes()).map_err(err)?;
+        let weights = Model::parse(self.model.bytes()).map_err(err)?;
         let vocab = Vocab::parse(self.vocab.bytes(), &TINY).map_err(err)?;
         let cal = Calibration::parse(self.calib.bytes(), &TINY).map_err(err)?;
         let names: Vec<String> = (0..vocab.len()).map(|i| vocab.name(i).to_string()).collect();
@@ -263,7 +342,7 @@ impl Blobs {
             params: self.params,
             palette: Palette::new(&names),
             names,
-            arena: vec![0u128; o3n_core::plan::ARENA_BYTES.div_ceil(16)],
+            arena: vec![0u128; arena_bytes(self.precision).div_ceil(16)],
         })
     }
 }
@@ -303,23 +382,43 @@ pub struct Frame {
     pub arena_bytes: usize,
 }
 
-/// Times each block and keeps the occupancy logits.
+/// Times each block and keeps the occupancy logits (an int8 pass's dequantised).
 struct Timer {
     last: Instant,
     blocks: [Duration; 14],
     logits: Vec<f32>,
 }
 
-impl Observer for Timer {
-    fn block(&mut self, name: &'static str, _shape: &[usize], data: &[f32]) -> ControlFlow<()> {
+impl Timer {
+    /// Charge the time since the last block output to block `name`'s number; keep the logits.
+    fn see(&mut self, name: &str, logits: impl FnOnce(&mut Vec<f32>)) {
         let now = Instant::now();
         let k = name.get(..2).and_then(|d| d.parse::<usize>().ok()).unwrap_or(0).min(13);
         self.blocks[k] += now - self.last;
         if name == "09_occupancy_logits" {
             self.logits.clear();
-            self.logits.extend_from_slice(data);
+            logits(&mut self.logits);
         }
         self.last = Instant::now();
+    }
+}
+
+impl Observer for Timer {
+    fn block(&mut self, name: &'static str, _shape: &[usize], data: &[f32]) -> ControlFlow<()> {
+        self.see(name, |l| l.extend_from_slice(data));
+        ControlFlow::Continue(())
+    }
+
+    fn qblock(
+        &mut self,
+        name: &'static str,
+        _shape: &[usize],
+        data: &[i8],
+        q: QParams,
+    ) -> ControlFlow<()> {
+        // One scale per tensor: the dequantised logits keep the int8 order (and ties), so
+        // the confidence is of the class the int8 head chose.
+        self.see(name, |l| l.extend(data.iter().map(|&v| q.dequantize(v))));
         ControlFlow::Continue(())
     }
 }
@@ -340,7 +439,7 @@ pub fn head_confidence(logits: &[f32], classes: usize) -> Vec<f32> {
 
 /// One pass at a time over validated blobs.
 pub struct Engine<'a> {
-    weights: Weights<'a>,
+    weights: Model<'a>,
     vocab: Vocab<'a>,
     cal: Calibration<'a>,
     /// The calibration's parameters (pictures, masks).
@@ -357,7 +456,12 @@ impl Engine<'_> {
         &self.names
     }
 
-    /// Run one image.
+    /// The pass this engine runs.
+    pub fn precision(&self) -> Precision {
+        self.weights.precision()
+    }
+
+    /// Run one image through the f32 or the int8 pass (the model blob's precision).
     ///
     /// # Shapes
     /// `image`: `96 x 384 x 3` RGB.
@@ -368,15 +472,27 @@ impl Engine<'_> {
         let mut labels = vec![0u8; TINY.grid_voxels()];
         let start = Instant::now();
         let mut t = Timer { last: start, blocks: [Duration::ZERO; 14], logits: Vec::new() };
-        let summary = o3n_core::infer_observed(
-            &self.weights,
-            image,
-            &self.cal,
-            &self.vocab,
-            bytemuck::cast_slice_mut(&mut self.arena),
-            &mut labels,
-            &mut t,
-        )
+        let arena = bytemuck::cast_slice_mut(&mut self.arena);
+        let summary = match &self.weights {
+            Model::F32(w) => o3n_core::infer_observed(
+                w,
+                image,
+                &self.cal,
+                &self.vocab,
+                arena,
+                &mut labels,
+                &mut t,
+            ),
+            Model::Int8(w) => o3n_core::qpipeline::infer_int8_observed(
+                w,
+                image,
+                &self.cal,
+                &self.vocab,
+                arena,
+                &mut labels,
+                &mut t,
+            ),
+        }
         .map_err(|e| anyhow!("inference failed: {e}"))?;
         let end = Instant::now();
         t.blocks[13] += end - t.last;
@@ -394,9 +510,9 @@ impl Engine<'_> {
     }
 }
 
-/// The files [`write_outputs`] writes (and `o3n demo`'s blobs): an existing output folder
-/// holding nothing else may be replaced.
-pub const OUTPUT_FILES: [&str; 7] = [
+/// The files [`write_outputs`] writes (and `o3n demo`'s blobs and ground-truth map): an
+/// existing output folder holding nothing else may be replaced.
+pub const OUTPUT_FILES: [&str; 8] = [
     "labels.npy",
     "scores.npy",
     "bev.png",
@@ -404,6 +520,7 @@ pub const OUTPUT_FILES: [&str; 7] = [
     "occupancy.ply",
     "model.o3n",
     "vocab.o3v",
+    "truth.png",
 ];
 
 /// Write `labels.npy`, `scores.npy`, `bev.png`, `overlay.png` and `occupancy.ply` of a frame
@@ -503,6 +620,7 @@ pub fn thousands(n: usize) -> String {
 /// Accumulates the summary of one or more frames.
 pub struct Report {
     palette: Palette,
+    precision: Precision,
     counts: [usize; 256],
     blocks: [Duration; 14],
     total: Duration,
@@ -511,10 +629,11 @@ pub struct Report {
 }
 
 impl Report {
-    /// An empty report for a vocabulary's palette.
-    pub fn new(palette: &Palette) -> Self {
+    /// An empty report for an engine's vocabulary and pass.
+    pub fn new(engine: &Engine<'_>) -> Self {
         Report {
-            palette: palette.clone(),
+            palette: engine.palette.clone(),
+            precision: engine.precision(),
             counts: [0; 256],
             blocks: [Duration::ZERO; 14],
             total: Duration::ZERO,
@@ -581,12 +700,16 @@ impl Report {
             s.push_str(format!("  {l:<lw$}    {r}").trim_end());
             s.push('\n');
         }
+        let (core, arena) = match self.precision {
+            Precision::F32 => ("f32", "ARENA_BYTES"),
+            Precision::Int8 => ("int8", "QARENA_BYTES"),
+        };
         s.push_str(&format!(
-            "  arena: {} bytes used by the plan for {} vocabulary entries (the f32 core's \
-             ARENA_BYTES, for 16: {})\n",
+            "  arena: {} bytes used by the plan for {} vocabulary entries (the {core} core's \
+             {arena}, for 16: {})\n",
             thousands(self.arena_bytes),
             self.palette.len(),
-            thousands(o3n_core::plan::ARENA_BYTES)
+            thousands(arena_bytes(self.precision))
         ));
         s
     }
@@ -623,7 +746,13 @@ pub fn run(a: Args) -> Result<()> {
     let images = if batch { images_in(&a.image)? } else { vec![a.image.clone()] };
     check_replaceable(&a.out)?;
     let stage = StagedDir::new(&a.out)?;
-    let mut report = Report::new(&engine.palette);
+    let mut report = Report::new(&engine);
+    say(format_args!(
+        "o3n run: {} ({} pass), vocabulary {}",
+        a.model.display(),
+        precision_name(engine.precision()),
+        engine.names().join(", ")
+    ));
     let pb = progress(images.len());
     for path in &images {
         let name = path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
