@@ -39,17 +39,29 @@ cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf
 step "rustdoc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
 
-step "firmware-sim: rustfmt, clippy and the host tests of its library (frame protocol, camera driver on embedded-hal-mock)"
-(cd firmware-sim && cargo fmt --check && cargo clippy --locked --all-targets -- -D warnings &&
+step "firmware-sim: rustfmt, clippy (with the malformed-corpus runner) and the host tests of its library (frame protocol, camera driver on embedded-hal-mock)"
+(cd firmware-sim && cargo fmt --check -p o3n-firmware-sim -p o3n-firmware-malformed &&
+  cargo clippy --locked --workspace --all-targets -- -D warnings &&
   cargo test --locked && RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps --lib)
 
 step "firmware on QEMU: every golden case on mps2-an500 (Cortex-M7) and mps3-an547 (Cortex-M55), bit-exact with the host; RAM, stack, instructions (docs/FIRMWARE.md)"
 cargo test --release --locked -p o3n-tests --test firmware -- --ignored --nocapture
 
-step "firmware-sim: clippy of the firmware for both thumb targets (the blobs the step above wrote)"
-blobs="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp/firmware/blobs"
+step "malformed-blob corpus on QEMU: every case of tests/malformed/MANIFEST.tsv through the core's parsers on both boards gives its documented error (docs/ROBUSTNESS.md)"
+cargo test --release --locked -p o3n-tests --test firmware_malformed -- --ignored --nocapture
+
+step "firmware-sim: clippy of the firmware and the corpus runner for both thumb targets (the blobs the steps above wrote)"
+tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
 (cd firmware-sim && for t in thumbv7em-none-eabihf thumbv8m.main-none-eabihf; do
-  O3N_FW_BLOBS="$blobs" cargo clippy --locked --release --target "$t" -- -D warnings
+  O3N_FW_BLOBS="$tmp/firmware/blobs" cargo clippy --locked --release --target "$t" -- -D warnings
+  O3N_FW_MALFORMED="$tmp/firmware-malformed/bases" cargo clippy --locked --release \
+    -p o3n-firmware-malformed --target "$t" -- -D warnings
 done)
+
+step "no reachable panic on the firmware path: the parsers and the int8 pass link for Cortex-M7 and Cortex-M55 with a panic handler that calls an undefined symbol (docs/ROBUSTNESS.md)"
+bash tests/panic-sites.sh
+
+step "Miri over o3n-core's unit tests (armv7; the slow ones are gated, docs/ROBUSTNESS.md)"
+bash tests/miri.sh
 
 printf '\nall checks passed\n'

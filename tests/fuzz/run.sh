@@ -7,15 +7,17 @@
 #   RUNS_PARSER=10000 RUNS_INFER=20 bash tests/fuzz/run.sh   # a quick smoke run
 #
 # Needs the nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`). The first run builds
-# work/ and corpus/ with seed.sh. The parser targets are cargo-fuzz's default build: release
-# with debug assertions and overflow checks (an integer overflow is a crash, as a bounds
-# failure is), AddressSanitizer and sanitizer coverage everywhere. A pass of the network
-# takes 0.7 s even uninstrumented and its control flow hardly depends on the pixels, so the
-# inference targets get sanitizer coverage on the harness only, no AddressSanitizer
-# (`cargo rustc`, target/harness-only*/), and by default the core as the firmware ships it
-# (release: bounds checks, no overflow checks or debug assertions); INFER_CHECKS=1 turns both
-# on (about twice as slow). docs/ROBUSTNESS.md has the figures. Exit status 1 if any target
-# crashed, hung or ran out of memory; its input is kept in artifacts/<target>/.
+# work/ and corpus/ with seed.sh; a target without corpus/<target>/ gets its seeds from seed.py
+# alone. The parser targets and the frame target (the firmware's camera driver on a fuzzed frame
+# stream) are cargo-fuzz's default build: release with debug assertions and overflow checks (an
+# integer overflow is a crash, as a bounds failure is), AddressSanitizer and sanitizer coverage
+# everywhere. A pass of the network takes 0.7 s even uninstrumented and its control flow hardly
+# depends on the pixels, so the inference targets get sanitizer coverage on the harness only, no
+# AddressSanitizer (`cargo rustc`, target/harness-only*/), and by default the core as the
+# firmware ships it (release: bounds checks, no overflow checks or debug assertions);
+# INFER_CHECKS=1 turns both on (about twice as slow). docs/ROBUSTNESS.md has the figures. Exit
+# status 1 if any target crashed, hung or ran out of memory; its input is kept in
+# artifacts/<target>/.
 set -uo pipefail
 cd "$(dirname "$0")"
 
@@ -35,12 +37,8 @@ vocab         $RUNS_PARSER  10  65536   cargo-fuzz    -
 calib         $RUNS_PARSER  10  262144  cargo-fuzz    -
 infer_int8    $RUNS_INFER   60  110592  harness-only  -reduce_inputs=0 -len_control=0
 infer_f32     $RUNS_INFER   60  110592  harness-only  -reduce_inputs=0 -len_control=0
+frame         $RUNS_PARSER  10  131072  cargo-fuzz    -
 EOF
-    # TODO(issue #8, frame protocol): the firmware frame-protocol target goes here once the
-    # camera driver in firmware-sim/ lands. Add fuzz_targets/frame.rs (decode a fuzzed frame
-    # stream with the firmware's frame parser, host build, no QEMU), a [[bin]] in Cargo.toml,
-    # seeds of recorded frames in seed.py, and this line:
-    # frame         $RUNS_PARSER  10  131072  cargo-fuzz    -
 }
 
 if [ ! -d work ] || [ ! -d corpus ]; then
@@ -86,6 +84,10 @@ while read -r target runs timeout max_len build extra <&3; do
         summary+=("$(printf '%-13s build failed' "$target")")
         status=1
         continue
+    fi
+    # A target added since seed.sh last ran gets its seeds alone (the others' corpora stay).
+    if [ ! -d "corpus/$target" ]; then
+        python3 seed.py "$target" || exit 1
     fi
     mkdir -p "artifacts/$target"
     # libFuzzer's artifacts: crash-, timeout-, oom-, leak- (slow-unit- files are not failures).

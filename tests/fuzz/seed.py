@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Seed corpora of the fuzz targets, from the blobs seed.sh built in work/ and the committed
-fixtures (golden images, the malformed corpus). Writes corpus/<target>/; nothing here is
-committed.
+fixtures (golden images, the malformed corpus). Writes corpus/<target>/ for the targets named
+on the command line, or for all; nothing here is committed. (`python3 seed.py frame` needs no
+work/: its seeds are the golden images as the camera sends them.)
 
 Besides whole blobs, the parser targets get *prefix* blobs: the first k tensors of the real
 model in a valid container (count k, checksum recomputed), small enough that the fuzzer runs
@@ -116,36 +117,81 @@ def malformed(parser):
             yield f[0], (d / "cases" / (f[0] + ".bin")).read_bytes()
 
 
+def frame(rgb, w, h, version=1):
+    """The bytes a camera sends for an RGB888 image (firmware-sim/src/frame.rs, docs/FIRMWARE.md):
+    the 24-byte little-endian header (magic, version, format, width, height, payload length,
+    payload CRC-32, header CRC-32), then the rows. Written here from the spec with zlib's CRC-32,
+    apart from the Rust code under test."""
+    assert len(rgb) == w * h * 3
+    head = b"O3NF" + struct.pack("<HHHHII", version, 1, w, h, len(rgb),
+                                 zlib.crc32(rgb) & 0xFFFFFFFF)
+    return head + struct.pack("<I", zlib.crc32(head) & 0xFFFFFFFF) + rgb
+
+
+def frame_seeds(images):
+    """Recorded frames of the golden images, and a few the driver must refuse: a row byte
+    flipped, a header bit flipped, cut inside a row, the header alone, a frame of another size,
+    another protocol version."""
+    out = [("frame-" + name, frame(rgb, 384, 96)) for name, rgb in images]
+    good, rgb = out[0][1], images[0][1]
+    bad = bytearray(good)
+    bad[24 + 1000] ^= 0x10
+    out.append(("corrupt-row", bytes(bad)))
+    bad = bytearray(good)
+    bad[9] ^= 0x01
+    out.append(("corrupt-header", bytes(bad)))
+    out.append(("cut-in-row-40", good[:24 + 40 * 1152 + 500]))
+    out.append(("header-only", good[:24]))
+    out.append(("size-4x2", frame(bytes(range(24)), 4, 2)))
+    out.append(("version-2", frame(rgb, 384, 96, version=2)))
+    return out
+
+
 def write(target, name, data):
     d = CORPUS / target
     d.mkdir(parents=True, exist_ok=True)
     (d / name).write_bytes(data)
 
 
-def main():
+def main(targets):
+    def want(target):
+        return not targets or target in targets
+
     limit = 64 * 1024
     for target, model, parser in [("weights_f32", "model-f32.o3n", "weights-f32"),
                                   ("weights_int8", "model-int8.o3n", "weights-int8")]:
+        if not want(target):
+            continue
         blob = (WORK / model).read_bytes()
         write(target, "full", blob)
         for k, p in prefixes(blob, limit):
             write(target, "prefix-%03d" % k, p)
         for name, data in malformed(parser):
             write(target, "malformed-" + name, data)
-    for v in sorted(WORK.glob("vocab-*.o3v")):
-        write("vocab", v.stem, v.read_bytes())
-    for name, data in malformed("vocab"):
-        write("vocab", "malformed-" + name, data)
-    for c in sorted(WORK.glob("calib*.o3c")):
-        write("calib", c.stem, c.read_bytes())
-    images = [(p.parent.name, p) for p in sorted((TESTS / "golden/cases").glob("*/image.png"))]
-    images += [(p.stem, p) for p in sorted((TESTS / "golden/calib-scenes").glob("*.png"))[:5]]
-    for name, p in images:
-        rgb = png_rgb(p)
-        assert len(rgb) == 96 * 384 * 3, p
+    if want("vocab"):
+        for v in sorted(WORK.glob("vocab-*.o3v")):
+            write("vocab", v.stem, v.read_bytes())
+        for name, data in malformed("vocab"):
+            write("vocab", "malformed-" + name, data)
+    if want("calib"):
+        for c in sorted(WORK.glob("calib*.o3c")):
+            write("calib", c.stem, c.read_bytes())
+    paths = [(p.parent.name, p) for p in sorted((TESTS / "golden/cases").glob("*/image.png"))]
+    paths += [(p.stem, p) for p in sorted((TESTS / "golden/calib-scenes").glob("*.png"))[:5]]
+    images = []
+    if any(want(t) for t in ("infer_int8", "infer_f32", "frame")):
+        images = [(name, png_rgb(p)) for name, p in paths]
+    for name, rgb in images:
+        assert len(rgb) == 96 * 384 * 3, name
         for target in ("infer_int8", "infer_f32"):
-            write(target, name, rgb)
+            if want(target):
+                write(target, name, rgb)
+    if want("frame"):
+        for name, data in frame_seeds(images):
+            write("frame", name, data)
     for d in sorted(CORPUS.iterdir()):
+        if not want(d.name):
+            continue
         files = list(d.iterdir())
         print("corpus/%s: %d seeds, %d bytes" % (d.name, len(files),
                                                 sum(f.stat().st_size for f in files)))
@@ -153,4 +199,4 @@ def main():
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

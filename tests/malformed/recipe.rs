@@ -172,7 +172,7 @@ fn hex_byte(s: &str) -> Result<u8, RecipeError> {
 }
 
 fn hex_into(s: &str, dst: &mut [u8], xor: bool) -> Result<(), RecipeError> {
-    if s.len() % 2 != 0 || s.len() / 2 != dst.len() {
+    if s.len() != 2 * dst.len() {
         return Err("hex bytes: an even number of digits");
     }
     for (i, d) in dst.iter_mut().enumerate() {
