@@ -36,6 +36,8 @@ list_sites() { # target: why the link failed, by o3n-core source line
 }
 
 status=0
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
 for board in "thumbv7em-none-eabihf cortex-m7" "thumbv8m.main-none-eabihf cortex-m55"; do
     read -r target cpu <<<"$board"
     rustup target add "$target" >/dev/null 2>&1 || true
@@ -43,18 +45,17 @@ for board in "thumbv7em-none-eabihf cortex-m7" "thumbv8m.main-none-eabihf cortex
     # The probe's own artifacts: touching main.rs makes cargo relink, so a stale ELF never
     # passes for a fresh one.
     touch src/main.rs
-    if cargo build --release --target "$target" -q 2>/tmp/o3n-panic-probe.$$; then
+    if cargo build --release --target "$target" -q 2>"$log"; then
         echo "$target ($cpu): links: no reachable panic"
     else
-        if grep -q o3n_core_reached_a_panic /tmp/o3n-panic-probe.$$; then
+        if grep -q o3n_core_reached_a_panic "$log"; then
             echo "$target ($cpu): a panic is reachable (the link needs o3n_core_reached_a_panic)"
             list_sites "$target"
         else
-            cat /tmp/o3n-panic-probe.$$
+            cat "$log"
             echo "$target ($cpu): the probe did not build"
         fi
         status=1
     fi
-    rm -f /tmp/o3n-panic-probe.$$
 done
 exit $status
