@@ -1524,7 +1524,9 @@ fn merge(
 ) {
     let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
     let (qc, qp) = (q.p(qt::COST), q.p(qt::OCA + qt::oca::P));
-    let at = |t: &[i8], l: usize, j: usize| t.get(l * half + j).copied().unwrap_or(0);
-    let score = |l: usize, j: usize| qc.dequantize(at(cost, l, j)) + qp.dequantize(at(p, l, j));
+    use crate::blocks::merge::cell;
+    let score = |l: usize, j: usize| {
+        qc.dequantize(cell(cost, half, l, j)) + qp.dequantize(cell(p, half, l, j))
+    };
     crate::blocks::merge::merge_by(v, grid, y, score, labels);
 }

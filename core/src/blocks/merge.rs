@@ -21,8 +21,13 @@ pub fn merge(
     labels: &mut [u8],
 ) {
     let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
-    let at = |t: &[f32], l: usize, j: usize| t.get(l * half + j).copied().unwrap_or(0.0);
-    merge_by(v, grid, y, |l, j| at(cost, l, j) + at(p, l, j), labels);
+    merge_by(v, grid, y, |l, j| cell(cost, half, l, j) + cell(p, half, l, j), labels);
+}
+
+/// Entry `l`'s value at half-resolution cell `j` of an `Nc x half` tensor (the default past
+/// its end, which the plan rules out: no panic on the firmware path).
+pub(crate) fn cell<T: Copy + Default>(t: &[T], half: usize, l: usize, j: usize) -> T {
+    t.get(l * half + j).copied().unwrap_or_default()
 }
 
 /// [`merge`] with the novel score of entry `l` at half-resolution cell `j` given by `score`
