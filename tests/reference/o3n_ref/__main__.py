@@ -167,7 +167,7 @@ def add_world_commands(sub):
     w.add_argument("--out", required=True)
     d = sub.add_parser("dataset", help="frames of a split by seed: a training cache, an eval folder "
                        "(o3n eval --data) or calibration panoramas")
-    d.add_argument("--split", choices=["train", "heldout", "val", "calib"], required=True)
+    d.add_argument("--split", choices=["train", "dense", "heldout", "val", "calib"], required=True)
     d.add_argument("--count", type=int, required=True)
     d.add_argument("--out", required=True)
     d.add_argument("--layout", choices=["cache", "eval", "panoramas"], default="cache")
@@ -201,6 +201,12 @@ def add_world_commands(sub):
                        "text.npy + names.txt (o3n vocab --texts)")
     x.add_argument("--names", required=True)
     x.add_argument("--out", required=True)
+    q = sub.add_parser("confusion", help="where each ground-truth class goes: occupancy channel "
+                       "and label per extended class, in % (a checkpoint on an eval folder)")
+    q.add_argument("--checkpoint", required=True)
+    q.add_argument("--data", required=True)
+    q.add_argument("--frames", type=int, default=40, help="the first N frames of DATA")
+    q.add_argument("--names", default="vehicle,person,road,building,vegetation,terrain,box")
     sub.add_parser("selfcheck", help="check the synthetic world and the training path (selfcheck.py)")
     c = sub.add_parser("curves", help="plot a run's curves.csv to a PNG")
     c.add_argument("--csv", required=True)
@@ -284,13 +290,23 @@ def cmd_curves(a):
     print(f"wrote {a.out}")
 
 
+def cmd_confusion(a):
+    from . import evaluate
+    names = [n for n in a.names.split(",") if n]
+    frames = evaluate.read_eval_dir(a.data, extended=True)[: a.frames]
+    occ, lab, heads = evaluate.occupancy_confusion(evaluate.load_model(a.checkpoint), frames, names)
+    print(f"{len(frames)} frames, vocabulary {names}; rows: ground truth, % of its scored voxels\n")
+    print(evaluate.confusion_tables(occ, lab, heads, names))
+
+
 def cmd_selfcheck(a):
     from . import selfcheck
     selfcheck.main()
 
 
 WORLD_COMMANDS = {"selfcheck": cmd_selfcheck, "embed": cmd_embed, "world": cmd_world, "dataset": cmd_dataset, "train": cmd_train,
-                  "evaluate": cmd_evaluate, "texts": cmd_texts, "curves": cmd_curves}
+                  "evaluate": cmd_evaluate, "texts": cmd_texts, "curves": cmd_curves,
+                  "confusion": cmd_confusion}
 
 
 def main():

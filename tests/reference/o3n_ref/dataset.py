@@ -2,9 +2,9 @@
 layout of docs/CLI.md (`o3n eval --data DIR`).
 
 Splits are seed ranges, so nothing generated needs committing: training frames are seeds
-TRAIN_SEED + i, held-out frames HELDOUT_SEED + i, the small validation set that training
-watches VAL_SEED + i, int8 calibration panoramas CALIB_SEED + i (all disjoint for
-i < 100,000).
+TRAIN_SEED + i and DENSE_SEED + i (scenes with more small objects), held-out frames
+HELDOUT_SEED + i, the small validation set that training watches VAL_SEED + i, int8
+calibration panoramas CALIB_SEED + i (all disjoint for i < 100,000).
 
 A cached frame (`<dir>/<seed>.npz`) holds the image, the per-pixel extended class map, both
 ground truths, and the voxel-pixel pairs of L_vox-pix: for every full-resolution pixel whose
@@ -23,10 +23,11 @@ from . import render, scenes, spec, world
 from .fixtures import save_png
 
 TRAIN_SEED = 100_000
+DENSE_SEED = 200_000      # training frames with more small objects (world.random_scene(dense))
 HELDOUT_SEED = 900_000
 CALIB_SEED = 700_000
 VAL_SEED = 800_000
-SPLITS = {"train": TRAIN_SEED, "heldout": HELDOUT_SEED, "calib": CALIB_SEED, "val": VAL_SEED}
+SPLITS = {"train": TRAIN_SEED, "dense": DENSE_SEED, "heldout": HELDOUT_SEED, "calib": CALIB_SEED, "val": VAL_SEED}
 LIGHT_CODE = {k: i for i, k in enumerate(world.LIGHTING)}
 
 
@@ -44,8 +45,12 @@ def pairs(depth, z_min=spec.QUADOCC_Z[0]):
     return (key // 100_000).astype(np.int32), (key % 100_000).astype(np.int32)
 
 
+def is_dense(seed):
+    return DENSE_SEED <= seed < DENSE_SEED + 100_000
+
+
 def make_frame(seed):
-    f = render.render_frame(seed)
+    f = render.render_frame(seed, dense=is_dense(seed))
     pv, pp = pairs(f["depth"])
     return dict(seed=np.int64(seed), image=f["image"], cls=f["cls"], labels=f["labels"],
                 labels_ext=f["labels_ext"], pair_vox=pv, pair_pix=pp,

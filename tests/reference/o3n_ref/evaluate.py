@@ -100,6 +100,44 @@ def evaluate_frames(P, frames, names, extended=False, tabs=None):
     return report(conf, extended)
 
 
+def occupancy_confusion(P, frames, names, tabs=None):
+    """Where each ground-truth class goes, on the scored voxels of frames with labels_ext:
+    (occ, lab, heads) with occ[c, y] counting voxels of extended class c (world.CLASSES) whose
+    occupancy argmax is channel y (0 empty, 1 person, 2 vegetation, 3 terrain, 4 unknown) and
+    lab[c, k] those labelled vocabulary entry k (k = len(names): empty, k + 1: anything else)."""
+    tabs = tabs or tables.all_tables(tables.Calibration())
+    vocab = vocabulary(P, names)
+    n = len(world.CLASSES)
+    occ = np.zeros((n, 5), np.int64)
+    lab = np.zeros((n, len(names) + 2), np.int64)
+    for f in frames:
+        with torch.no_grad():
+            out, _ = model.forward(P, f["image"], tabs, vocab)
+        y = out["09_occupancy_logits"].reshape(5, -1).argmax(0).numpy()
+        k = out["13_labels"].numpy().reshape(-1).astype(np.int64)
+        k = np.where(k == spec.LABEL_EMPTY, len(names), np.minimum(k, len(names) + 1))
+        g = f["labels_ext"].reshape(-1).astype(np.int64)
+        m = g != 255
+        np.add.at(occ, (g[m], y[m]), 1)
+        np.add.at(lab, (g[m], k[m]), 1)
+    return occ, lab, ["empty", "person", "vegetation", "terrain", "unknown"]
+
+
+def confusion_tables(occ, lab, heads, names):
+    """The two tables of occupancy_confusion as markdown, each row in % of the class's voxels."""
+    out = []
+    for title, m, cols in (("occupancy head", occ, heads),
+                           ("label", lab, list(names) + ["empty", "other"])):
+        out.append(f"| ground truth ({title}) | voxels | " + " | ".join(cols) + " |")
+        out.append("|---|---:|" + "---:|" * len(cols))
+        for c in range(1, len(world.CLASSES)):
+            t = int(m[c].sum())
+            cells = " | ".join(f"{100 * v / t:.1f}" if t else "-" for v in m[c])
+            out.append(f"| {world.CLASSES[c]} | {t:,} | {cells} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def report(conf, extended=False):
     cls_names = world.CLASSES if extended else spec.QUADOCC
     per = {cls_names[c]: conf.iou(c) for c in range(1, conf.n)}

@@ -392,9 +392,9 @@ def downsample(labels, k=2):
     return out
 
 
-def render_frame(seed, z_min=spec.QUADOCC_Z[0]):
+def render_frame(seed, z_min=spec.QUADOCC_Z[0], dense=False):
     """One frame by seed: dict(image, cls, depth, labels, labels_ext, scene)."""
-    scene = world.random_scene(seed)
+    scene = world.random_scene(seed, dense)
     img, cls, depth = render(scene)
     labels, ext = ground_truth(scene, z_min)
     return dict(image=img, cls=cls, depth=depth, labels=labels, labels_ext=ext, scene=scene)

@@ -272,7 +272,10 @@ def _lighting(g, kind):
                 exposure=exposure, noise=3.0 if kind != "night" else 6.0)
 
 
-def random_scene(seed):
+def random_scene(seed, dense=False):
+    """The scene of a seed. `dense` (the training split `dense`, TRAINING.md) draws more of the
+    small objects: vehicles 4 to 12 (0 to 8), persons 4 to 14 (0 to 10), boxes 3 to 8 (0 to 4)
+    and benches 1 to 3 (0 to 2); the other draws are as without it."""
     g = np.random.default_rng(seed)
     kind = LIGHTING[int(g.choice(3, p=[0.5, 0.25, 0.25]))]
     light = _lighting(g, kind)
@@ -358,7 +361,7 @@ def random_scene(seed):
                            light=dict(seed=int(g.integers(1 << 30)))))
 
     # --- vehicles: on roads, along their direction (driving or parked)
-    for _ in range(int(g.integers(0, 9)) if roads else 0):
+    for _ in range(int(g.integers(4, 13) if dense else g.integers(0, 9)) if roads else 0):
         yaw = road_yaw() + (math.pi if g.random() < 0.5 else 0.0)
         big = g.random() < 0.2
         L, Wd = (g.uniform(5.0, 7.5), g.uniform(2.0, 2.5)) if big else (g.uniform(3.8, 4.9), g.uniform(1.65, 1.95))
@@ -382,7 +385,7 @@ def random_scene(seed):
                                col * 0.5 + np.array([40, 50, 60]) * 0.5, "glass"))
 
     # --- persons
-    for _ in range(int(g.integers(0, 11))):
+    for _ in range(int(g.integers(4, 15) if dense else g.integers(0, 11))):
         spot = place(0.4, any_ground, rmin=1.2, rmax=16)
         if spot is None:
             continue
@@ -438,7 +441,8 @@ def random_scene(seed):
                            grey, light=dict(lamp=True)))
 
     # --- boxes (open-vocabulary class): crates and cartons on the ground
-    for _ in range(int(g.choice([0, 1, 2, 3, 4], p=[0.3, 0.25, 0.2, 0.15, 0.1]))):
+    n_boxes = g.integers(3, 9) if dense else g.choice([0, 1, 2, 3, 4], p=[0.3, 0.25, 0.2, 0.15, 0.1])
+    for _ in range(int(n_boxes)):
         s = g.uniform(0.45, 1.2)
         spot = place(s, any_ground, rmin=1.5, rmax=14)
         if spot is None:
@@ -448,7 +452,7 @@ def random_scene(seed):
                            _colour(g, BOX_COLOURS[int(g.integers(len(BOX_COLOURS)))], 15), "carton"))
 
     # --- benches (open-vocabulary class)
-    for _ in range(int(g.choice([0, 1, 2], p=[0.5, 0.35, 0.15]))):
+    for _ in range(int(g.integers(1, 4) if dense else g.choice([0, 1, 2], p=[0.5, 0.35, 0.15]))):
         L = g.uniform(1.4, 1.9)
         spot = place(L / 2 + 0.2, any_ground, rmin=1.5, rmax=14)
         if spot is None:
