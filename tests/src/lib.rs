@@ -194,3 +194,63 @@ pub fn case_roles(case: &Path) -> Vec<u64> {
         .map(|a| a.iter().filter_map(Value::as_u64).collect())
         .unwrap_or_default()
 }
+
+/// The repository's root folder.
+pub fn repo_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
+}
+
+/// A QEMU board the firmware suites run on.
+pub struct Board {
+    /// The core, for messages.
+    pub name: &'static str,
+    /// QEMU's `-machine`.
+    pub machine: &'static str,
+    /// The Rust target the firmware is built for.
+    pub target: &'static str,
+}
+
+/// The two boards: the Cortex-M7 (`mps2-an500`) and the Cortex-M55 (`mps3-an547`).
+pub const BOARDS: [Board; 2] = [
+    Board { name: "Cortex-M7", machine: "mps2-an500", target: "thumbv7em-none-eabihf" },
+    Board { name: "Cortex-M55", machine: "mps3-an547", target: "thumbv8m.main-none-eabihf" },
+];
+
+/// One line of the malformed-input corpus' manifest (`tests/malformed/MANIFEST.tsv`).
+#[derive(Debug, Clone)]
+pub struct MalformedCase {
+    /// The case's name (a file case's bytes are `<name>.bin`).
+    pub name: String,
+    /// `file`, or the valid blob the recipe edits.
+    pub base: String,
+    /// The recipe (`-` for none).
+    pub ops: String,
+    /// The parser the bytes go to.
+    pub parser: String,
+    /// The `o3n_core::Error` variant it must give, or `Ok`.
+    pub expect: String,
+    /// What the case is.
+    pub why: String,
+}
+
+/// Every case of `tests/malformed/MANIFEST.tsv`, in its order (panics on a malformed line).
+pub fn malformed_manifest() -> Vec<MalformedCase> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("malformed/MANIFEST.tsv");
+    let text = fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines().filter(|l| !l.starts_with('#') && !l.is_empty());
+    assert_eq!(lines.next(), Some("case\tbase\tops\tparser\texpect\twhy"), "manifest header");
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split('\t').collect();
+            assert_eq!(f.len(), 6, "manifest line {l:?}: 6 tab-separated fields");
+            MalformedCase {
+                name: f[0].into(),
+                base: f[1].into(),
+                ops: f[2].into(),
+                parser: f[3].into(),
+                expect: f[4].into(),
+                why: f[5].into(),
+            }
+        })
+        .collect()
+}

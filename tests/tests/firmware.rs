@@ -3,9 +3,10 @@
 //!
 //! The one test here (ignored by a plain `cargo test`: it needs `qemu-system-arm`, gcc and the
 //! thumb targets, which `tests/run-all.sh` installs) does all of it:
-//! 1. writes the blobs the firmware carries in flash into `target/tmp/firmware/blobs/` (the
-//!    int8 model converted from the committed reference checkpoint, each case's calibration and
-//!    vocabulary), and each case's frame file as the camera sends it (`o3n_firmware_sim::frame`);
+//! 1. writes the blobs the firmware carries in flash into `firmware/blobs/` of the target
+//!    directory's `tmp/` (the int8 model converted from the committed reference checkpoint,
+//!    each case's calibration and vocabulary), and each case's frame file as the camera sends
+//!    it (`o3n_firmware_sim::frame`);
 //! 2. builds the instruction-counting QEMU plugin (`firmware-sim/plugin/icount.c`) with gcc and
 //!    the firmware for each board (`O3N_FW_BLOBS` names the blob folder);
 //! 3. runs every case in QEMU under a time-out, decodes the defmt log with `defmt-decoder`, and
@@ -14,7 +15,7 @@
 //!    HardFault must end with their own exit codes;
 //! 4. prints per board flash and RAM bytes (ELF sections, read with `object`), stack, the
 //!    instructions of the pass and per MAC (`o3n footprint`'s count for the case's vocabulary),
-//!    and writes them to `target/tmp/firmware/results.md` (`docs/FIRMWARE.md` records them).
+//!    and writes them to `firmware/results.md` there (`docs/FIRMWARE.md` records them).
 //!
 //! `cargo test --release -p o3n-tests --test firmware -- --ignored --nocapture` runs it.
 //! `O3N_QEMU_TIMEOUT_S` sets the time-out of one QEMU run (default 300 s).
@@ -32,28 +33,15 @@ use o3n_core::{Calibration, Vocab, TINY};
 use o3n_firmware_sim::frame::Header;
 use o3n_firmware_sim::report::{exit, hex, sha256, LogitHash, ResultLine};
 use o3n_host::blob::Aligned;
-use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir};
+use o3n_tests::{
+    case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, repo_dir, Board, BOARDS,
+};
 use object::{Object as _, ObjectSection as _, ObjectSymbol as _, SectionFlags, SectionKind};
 
 /// The RAM budget of the part: arena, statics and stack.
 const RAM_BUDGET: u64 = 1 << 20;
 /// The stack budget.
 const STACK_BUDGET: u64 = 64 << 10;
-
-struct Board {
-    name: &'static str,
-    machine: &'static str,
-    target: &'static str,
-}
-
-const BOARDS: [Board; 2] = [
-    Board { name: "Cortex-M7", machine: "mps2-an500", target: "thumbv7em-none-eabihf" },
-    Board { name: "Cortex-M55", machine: "mps3-an547", target: "thumbv8m.main-none-eabihf" },
-];
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
-}
 
 fn hex_str(d: &[u8; 32]) -> String {
     String::from_utf8(hex(d).to_vec()).expect("hex is ASCII")
@@ -82,7 +70,7 @@ fn prepare(work: &Path) -> Vec<Case> {
     let weights = QWeights::parse(model.bytes()).expect("int8 model");
 
     let pinned: serde_json::Value = serde_json::from_str(
-        &fs::read_to_string(repo().join("tests/int8-hashes.json")).expect("int8-hashes.json"),
+        &fs::read_to_string(repo_dir().join("tests/int8-hashes.json")).expect("int8-hashes.json"),
     )
     .expect("json");
     let mut cases = Vec::new();
@@ -179,7 +167,7 @@ fn run_ok(cmd: &mut Command, what: &str) -> std::process::Output {
 }
 
 fn build_plugin(work: &Path) -> PathBuf {
-    let src = repo().join("firmware-sim/plugin");
+    let src = repo_dir().join("firmware-sim/plugin");
     let so = work.join("libo3n-icount.so");
     run_ok(
         Command::new("gcc")
@@ -193,7 +181,7 @@ fn build_plugin(work: &Path) -> PathBuf {
 
 /// Builds the firmware for `board`; returns the ELF's path.
 fn build_firmware(board: &Board, blobs: &Path) -> PathBuf {
-    let fw = repo().join("firmware-sim");
+    let fw = repo_dir().join("firmware-sim");
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let out = run_ok(
         Command::new(cargo)

@@ -4,9 +4,10 @@
 //!
 //! The QEMU test here (ignored by a plain `cargo test`: it needs `qemu-system-arm` and the thumb
 //! targets, which `tests/run-all.sh` installs):
-//! 1. writes the three bases the recipes edit into `target/tmp/firmware-malformed/bases/`, built
-//!    as `malformed.rs` builds them (the f32 model converted from the committed reference
-//!    checkpoint, the int8 model calibrated on one scene, the default calibration);
+//! 1. writes the three bases the recipes edit into `firmware-malformed/bases/` of the target
+//!    directory's `tmp/`, built as `malformed.rs` builds them (the f32 model converted from the
+//!    committed reference checkpoint, the int8 model calibrated on one scene, the default
+//!    calibration);
 //! 2. builds the runner (`firmware-sim/malformed/`, a test-only binary) for each board, with
 //!    every case in flash (`O3N_FW_MALFORMED` names the bases' folder; the committed files and
 //!    the manifest are read from `tests/malformed/`);
@@ -26,50 +27,15 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use o3n_core::TINY;
-use o3n_tests::{checkpoint_bytes, golden_dir};
+use o3n_tests::{
+    checkpoint_bytes, golden_dir, malformed_manifest, repo_dir, Board, MalformedCase as Case,
+    BOARDS,
+};
 use object::{Object as _, ObjectSection as _, ObjectSymbol as _, SectionFlags, SectionKind};
 
 /// The first word of a verdict line of the runner, and of its last line.
 const TAG: &str = "o3n-malformed";
 const DONE_TAG: &str = "o3n-malformed-done";
-
-struct Board {
-    name: &'static str,
-    machine: &'static str,
-    target: &'static str,
-}
-
-const BOARDS: [Board; 2] = [
-    Board { name: "Cortex-M7", machine: "mps2-an500", target: "thumbv7em-none-eabihf" },
-    Board { name: "Cortex-M55", machine: "mps3-an547", target: "thumbv8m.main-none-eabihf" },
-];
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
-}
-
-/// One line of the manifest (the columns this test needs).
-#[derive(Debug, Clone)]
-struct Case {
-    name: String,
-    parser: String,
-    expect: String,
-    why: String,
-}
-
-fn manifest() -> Vec<Case> {
-    let path = repo().join("tests/malformed/MANIFEST.tsv");
-    let text = fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines().filter(|l| !l.starts_with('#') && !l.is_empty());
-    assert_eq!(lines.next(), Some("case\tbase\tops\tparser\texpect\twhy"), "manifest header");
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split('\t').collect();
-            assert_eq!(f.len(), 6, "manifest line {l:?}: 6 tab-separated fields");
-            Case { name: f[0].into(), parser: f[3].into(), expect: f[4].into(), why: f[5].into() }
-        })
-        .collect()
-}
 
 /// The bases, built as `malformed.rs` builds them: the f32 model converted from the reference
 /// checkpoint, the int8 model calibrated on one scene only (the cases need its layout, not its
@@ -100,7 +66,7 @@ fn write_if_changed(path: &Path, bytes: &[u8]) {
 /// and the Cortex-M7 build would get cortex-m-rt's `set-msplim`, which only the Cortex-M55's
 /// asks for (and the product's M7 build does not have).
 fn build_runner(board: &Board, bases: &Path) -> PathBuf {
-    let fw = repo().join("firmware-sim");
+    let fw = repo_dir().join("firmware-sim");
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let out = Command::new(cargo)
         .current_dir(&fw)
@@ -291,7 +257,7 @@ fn the_malformed_corpus_gives_its_documented_errors_on_both_boards() {
     let (bases, runs) = (work.join("bases"), work.join("runs"));
     write_bases(&bases);
     fs::create_dir_all(&runs).expect("runs folder");
-    let cases = manifest();
+    let cases = malformed_manifest();
     println!("{} cases; bases written in {:.1} s", cases.len(), t0.elapsed().as_secs_f64());
 
     let mut elves = Vec::new();
@@ -367,6 +333,8 @@ fn the_malformed_corpus_gives_its_documented_errors_on_both_boards() {
 fn every_kind_of_mismatch_is_reported() {
     let case = |name: &str, expect: &str| Case {
         name: name.into(),
+        base: "file".into(),
+        ops: "-".into(),
         parser: "calib".into(),
         expect: expect.into(),
         why: "why".into(),

@@ -19,42 +19,10 @@ use std::sync::OnceLock;
 
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Error, Vocab, Weights, TINY};
-use o3n_tests::{checkpoint_bytes, golden_dir};
+use o3n_tests::{checkpoint_bytes, golden_dir, malformed_manifest, MalformedCase as Case};
 
 fn corpus_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("malformed")
-}
-
-/// One line of the manifest.
-#[derive(Debug, Clone)]
-struct Case {
-    name: String,
-    base: String,
-    ops: String,
-    parser: String,
-    expect: String,
-    why: String,
-}
-
-fn manifest() -> Vec<Case> {
-    let path = corpus_dir().join("MANIFEST.tsv");
-    let text = fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines().filter(|l| !l.starts_with('#') && !l.is_empty());
-    assert_eq!(lines.next(), Some("case\tbase\tops\tparser\texpect\twhy"), "manifest header");
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split('\t').collect();
-            assert_eq!(f.len(), 6, "manifest line {l:?}: 6 tab-separated fields");
-            Case {
-                name: f[0].into(),
-                base: f[1].into(),
-                ops: f[2].into(),
-                parser: f[3].into(),
-                expect: f[4].into(),
-                why: f[5].into(),
-            }
-        })
-        .collect()
 }
 
 fn model_f32() -> &'static [u8] {
@@ -112,7 +80,7 @@ fn verdict(parser: &str, bytes: &[u8]) -> String {
 /// number of cases run.
 fn run(bases: &[&str]) -> usize {
     let cases: Vec<Case> =
-        manifest().into_iter().filter(|c| bases.contains(&c.base.as_str())).collect();
+        malformed_manifest().into_iter().filter(|c| bases.contains(&c.base.as_str())).collect();
     let mut failures = Vec::new();
     for case in &cases {
         let base = base(case);
@@ -168,7 +136,7 @@ fn calibration_recipes() {
 /// error the issue names is exercised.
 #[test]
 fn the_manifest_is_complete() {
-    let cases = manifest();
+    let cases = malformed_manifest();
     let names: BTreeSet<&str> = cases.iter().map(|c| c.name.as_str()).collect();
     assert_eq!(names.len(), cases.len(), "duplicate case names");
     assert!(cases.len() >= 30, "{} cases; the issue asks for at least 30", cases.len());
