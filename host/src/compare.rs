@@ -11,20 +11,26 @@ use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::Aligned;
 
+/// One pass's values of a quantised activation over the images (int8 ones dequantised), and
+/// the int8 pass's quantisation of it (`None` in the f32 pass).
+pub type Seen = (Vec<f32>, Option<QParams>);
+
 /// Keeps every block output of one pass (int8 outputs dequantised) and, when asked, every
 /// quantised activation (by [`o3n_core::qtensor`] id).
 #[derive(Default)]
-pub struct Blocks(pub BTreeMap<&'static str, Vec<f32>>, pub Option<BTreeMap<u16, Vec<f32>>>);
+pub struct Blocks(pub BTreeMap<&'static str, Vec<f32>>, pub Option<BTreeMap<u16, Seen>>);
 
 impl Observer for Blocks {
     fn tensor(&mut self, id: u16, data: &[f32]) {
         if let Some(t) = &mut self.1 {
-            t.entry(id).or_default().extend_from_slice(data);
+            t.entry(id).or_default().0.extend_from_slice(data);
         }
     }
     fn qtensor(&mut self, id: u16, data: &[i8], q: QParams) {
         if let Some(t) = &mut self.1 {
-            t.entry(id).or_default().extend(data.iter().map(|&v| q.dequantize(v)));
+            let e = t.entry(id).or_default();
+            e.0.extend(data.iter().map(|&v| q.dequantize(v)));
+            e.1 = Some(q);
         }
     }
     fn block(&mut self, name: &'static str, _shape: &[usize], data: &[f32]) -> ControlFlow<()> {
@@ -85,8 +91,10 @@ pub struct Report {
     pub agree: usize,
     /// Voxels compared.
     pub voxels: usize,
-    /// Per quantised activation reported by both passes (`--tensors`).
-    pub tensors: BTreeMap<u16, Stat>,
+    /// Per quantised activation reported by both passes (`--tensors`): the int8 pass against
+    /// the f32 pass, and the f32 tensor rounded alone with the int8 pass's quantisation (the
+    /// error this tensor's own rounding and clipping add, without what comes from upstream).
+    pub tensors: BTreeMap<u16, (Stat, Stat)>,
 }
 
 /// The blobs of a comparison: both models with their vocabularies, one calibration.
@@ -149,10 +157,14 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>], tensors: bool) -> Result<Rep
             }
         }
         if let (Some(tf), Some(tq)) = (&bf.1, &bq.1) {
-            for (id, f) in tf {
-                if let Some(q) = tq.get(id) {
+            for (id, (f, _)) in tf {
+                if let Some((q, Some(qp))) = tq.get(id) {
                     if q.len() == f.len() {
-                        report.tensors.entry(*id).or_default().add(f, q);
+                        let alone: Vec<f32> =
+                            f.iter().map(|&v| qp.dequantize(qp.quantize(v))).collect();
+                        let e = report.tensors.entry(*id).or_default();
+                        e.0.add(f, q);
+                        e.1.add(f, &alone);
                     }
                 }
             }
@@ -171,9 +183,15 @@ impl Report {
             s += &format!("| {name} | {:.1} | {:.5} |\n", st.sqnr_db(), st.cosine());
         }
         if !self.tensors.is_empty() {
-            s += "\n| quantised tensor id | SQNR (dB) | cosine |\n|---|---:|---:|\n";
-            for (id, st) in &self.tensors {
-                s += &format!("| {id} | {:.1} | {:.5} |\n", st.sqnr_db(), st.cosine());
+            s += "\n| quantised tensor id | SQNR (dB) | cosine | rounded alone (dB) |\n";
+            s += "|---|---:|---:|---:|\n";
+            for (id, (st, alone)) in &self.tensors {
+                s += &format!(
+                    "| {id} | {:.1} | {:.5} | {:.1} |\n",
+                    st.sqnr_db(),
+                    st.cosine(),
+                    alone.sqnr_db()
+                );
             }
         }
         s += &format!(

@@ -31,7 +31,8 @@ pub struct Args {
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Also compare every quantised activation the int8 pass reports (by o3n_core::qtensor
-    /// id): where the error enters.
+    /// id), beside the f32 tensor rounded alone with the int8 pass's quantisation: where the
+    /// error enters, and how much of it is that tensor's own rounding.
     #[arg(long)]
     pub tensors: bool,
 }
