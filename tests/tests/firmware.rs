@@ -33,10 +33,12 @@ use o3n_core::{Calibration, Vocab, TINY};
 use o3n_firmware_sim::frame::Header;
 use o3n_firmware_sim::report::{exit, hex, sha256, LogitHash, ResultLine};
 use o3n_host::blob::Aligned;
+mod common;
+
+use common::{decode_defmt, memory, symbol, write_if_changed, Memory};
 use o3n_tests::{
     case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, repo_dir, Board, BOARDS,
 };
-use object::{Object as _, ObjectSection as _, ObjectSymbol as _, SectionFlags, SectionKind};
 
 /// The RAM budget of the part: arena, statics and stack.
 const RAM_BUDGET: u64 = 1 << 20;
@@ -136,14 +138,6 @@ fn prepare(work: &Path) -> Vec<Case> {
     cases
 }
 
-/// Writes `bytes` unless the file already holds them (the firmware's build script reruns when a
-/// blob's time stamp changes).
-fn write_if_changed(path: &Path, bytes: &[u8]) {
-    if fs::read(path).ok().as_deref() != Some(bytes) {
-        fs::write(path, bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    }
-}
-
 /// An image as the camera sends it: header, then rows.
 fn frame_bytes(image: &[u8]) -> Vec<u8> {
     let [h, w] = TINY.image;
@@ -203,7 +197,7 @@ fn build_firmware(board: &Board, blobs: &Path) -> PathBuf {
         .expect("cargo reported no firmware executable")
 }
 
-/// What the ELF says: sizes and the markers' addresses.
+/// What the ELF says: its memory and the markers' addresses.
 struct Elf {
     flash: u64,
     ram: u64,
@@ -215,48 +209,12 @@ struct Elf {
 
 fn read_elf(bytes: &[u8]) -> Elf {
     let f = object::File::parse(bytes).expect("firmware ELF");
-    let (mut flash, mut ram, mut sections) = (0, 0, Vec::new());
-    for s in f.sections() {
-        let SectionFlags::Elf { sh_flags } = s.flags() else { panic!("not an ELF") };
-        const SHF_WRITE: u64 = 0x1;
-        const SHF_ALLOC: u64 = 0x2;
-        if sh_flags & SHF_ALLOC == 0 || s.size() == 0 {
-            continue;
-        }
-        let name = s.name().unwrap_or("?").to_string();
-        // Zero-initialised or uninitialised statics take RAM only; initialised data takes RAM
-        // and its load image in flash; everything else (vectors, code, constants, blobs) flash.
-        let place = if s.kind() == SectionKind::UninitializedData {
-            ram += s.size();
-            "RAM"
-        } else if sh_flags & SHF_WRITE != 0 {
-            ram += s.size();
-            flash += s.size();
-            "RAM + flash"
-        } else {
-            flash += s.size();
-            "flash"
-        };
-        sections.push((name, s.size(), place));
-    }
-    let sym = |pred: &dyn Fn(&str) -> bool, what: &str| -> u64 {
-        let found: Vec<u64> = f
-            .symbols()
-            .filter(|s| s.name().is_ok_and(pred))
-            .map(|s| s.address())
-            .collect::<std::collections::BTreeSet<_>>()
-            .into_iter()
-            .collect();
-        assert_eq!(found.len(), 1, "symbol {what}: {found:x?}");
-        found[0]
-    };
-    let stack_reserved =
-        sym(&|n| n == "_stack_start", "_stack_start") - sym(&|n| n == "_stack_end", "_stack_end");
+    let Memory { flash, ram, stack_reserved, sections } = memory(&f);
     // Thumb function symbols carry the Thumb bit; QEMU sees even addresses.
-    let begin = sym(&|n| n.contains("o3n_mark_inference_begin"), "begin marker") & !1;
-    let end = sym(&|n| n.contains("o3n_mark_inference_end"), "end marker") & !1;
+    let begin = symbol(&f, &|n| n.contains("o3n_mark_inference_begin"), "begin marker") & !1;
+    let end = symbol(&f, &|n| n.contains("o3n_mark_inference_end"), "end marker") & !1;
     assert_ne!(begin, end, "the two markers were merged");
-    Elf { flash, ram: ram + stack_reserved, stack_reserved, sections, begin, end }
+    Elf { flash, ram, stack_reserved, sections, begin, end }
 }
 
 /// One QEMU run's outcome.
@@ -328,22 +286,6 @@ fn qemu(
         .map(|(k, v)| (k.to_string(), v.parse().expect("count")))
         .collect();
     Run { status, log, counts }
-}
-
-/// The firmware's defmt log frames, as text.
-fn decode_defmt(elf: &[u8], bytes: &[u8]) -> Vec<String> {
-    let table = defmt_decoder::Table::parse(elf).expect("defmt table").expect("no .defmt section");
-    let mut dec = table.new_stream_decoder();
-    dec.received(bytes);
-    let mut out = Vec::new();
-    loop {
-        match dec.decode() {
-            Ok(frame) => out.push(frame.display_message().to_string()),
-            Err(defmt_decoder::DecodeError::UnexpectedEof) => break,
-            Err(defmt_decoder::DecodeError::Malformed) => panic!("malformed defmt frame"),
-        }
-    }
-    out
 }
 
 /// Per board figures.

@@ -27,11 +27,13 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use o3n_core::TINY;
+mod common;
+
+use common::{decode_defmt, memory, write_if_changed, Memory};
 use o3n_tests::{
     checkpoint_bytes, golden_dir, malformed_manifest, repo_dir, Board, MalformedCase as Case,
     BOARDS,
 };
-use object::{Object as _, ObjectSection as _, ObjectSymbol as _, SectionFlags, SectionKind};
 
 /// The first word of a verdict line of the runner, and of its last line.
 const TAG: &str = "o3n-malformed";
@@ -51,14 +53,6 @@ fn write_bases(dir: &Path) {
     write_if_changed(&dir.join("model-f32.o3n"), &f32);
     write_if_changed(&dir.join("model-int8.o3n"), &int8);
     write_if_changed(&dir.join("calib-default.o3n"), &calib);
-}
-
-/// Writes `bytes` unless the file already holds them (the runner's build script reruns when a
-/// blob's time stamp changes).
-fn write_if_changed(path: &Path, bytes: &[u8]) {
-    if fs::read(path).ok().as_deref() != Some(bytes) {
-        fs::write(path, bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    }
 }
 
 /// Builds the runner for `board`; returns the ELF's path. One cargo run per board, not one
@@ -87,33 +81,6 @@ fn build_runner(board: &Board, bases: &Path) -> PathBuf {
         .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "o3n-malformed")
         .find_map(|m| m["executable"].as_str().map(PathBuf::from))
         .expect("cargo reported no runner executable")
-}
-
-/// Flash and RAM bytes of the ELF (as `firmware.rs` counts them: allocated sections; RAM is
-/// the writable ones and the reserved stack).
-fn sizes(elf: &[u8]) -> (u64, u64) {
-    let f = object::File::parse(elf).expect("runner ELF");
-    let (mut flash, mut ram) = (0, 0);
-    for s in f.sections() {
-        let SectionFlags::Elf { sh_flags } = s.flags() else { panic!("not an ELF") };
-        const SHF_WRITE: u64 = 0x1;
-        const SHF_ALLOC: u64 = 0x2;
-        if sh_flags & SHF_ALLOC == 0 {
-            continue;
-        }
-        if s.kind() == SectionKind::UninitializedData {
-            ram += s.size();
-        } else if sh_flags & SHF_WRITE != 0 {
-            ram += s.size();
-            flash += s.size();
-        } else {
-            flash += s.size();
-        }
-    }
-    let sym = |n: &str| {
-        f.symbols().find(|s| s.name() == Ok(n)).unwrap_or_else(|| panic!("no symbol {n}")).address()
-    };
-    (flash, ram + sym("_stack_start") - sym("_stack_end"))
 }
 
 /// How one QEMU run ended.
@@ -155,22 +122,6 @@ fn qemu(board: &Board, elf: &Path, runs: &Path, first: usize) -> Run {
     };
     let log = decode_defmt(&fs::read(elf).expect("ELF"), &fs::read(&log_path).unwrap_or_default());
     Run { code, log, secs: start.elapsed().as_secs_f64() }
-}
-
-/// The runner's defmt log frames, as text.
-fn decode_defmt(elf: &[u8], bytes: &[u8]) -> Vec<String> {
-    let table = defmt_decoder::Table::parse(elf).expect("defmt table").expect("no .defmt section");
-    let mut dec = table.new_stream_decoder();
-    dec.received(bytes);
-    let mut out = Vec::new();
-    loop {
-        match dec.decode() {
-            Ok(frame) => out.push(frame.display_message().to_string()),
-            Err(defmt_decoder::DecodeError::UnexpectedEof) => break,
-            Err(defmt_decoder::DecodeError::Malformed) => panic!("malformed defmt frame"),
-        }
-    }
-    out
 }
 
 /// A verdict line: `o3n-malformed i=<index> case=<name> verdict=<rest of the line>`.
@@ -264,7 +215,8 @@ fn the_malformed_corpus_gives_its_documented_errors_on_both_boards() {
     for board in &BOARDS {
         let t = Instant::now();
         let elf = build_runner(board, &bases);
-        let (flash, ram) = sizes(&fs::read(&elf).expect("read ELF"));
+        let bytes = fs::read(&elf).expect("read ELF");
+        let Memory { flash, ram, .. } = memory(&object::File::parse(&*bytes).expect("runner ELF"));
         println!(
             "built the {} runner in {:.1} s: flash {flash} bytes, RAM {ram} bytes (test-only \
              layout, memory/malformed-*.x)",
