@@ -332,6 +332,10 @@ def main():
     fq = sub.add_parser("fakequant", help="the int8 scheme simulated on the 2D part: SQNR per block")
     fq.add_argument("--checkpoint", required=True)
     fq.add_argument("--image", required=True)
+    pq = sub.add_parser("psmquant", help="the int8 scheme simulated on P-SMamba: SQNR per block")
+    pq.add_argument("--checkpoint", required=True)
+    pq.add_argument("--image", action="append", required=True, help="a panorama (repeat)")
+    pq.add_argument("--full", action="store_true", help="every variant (docs/QUANTIZATION.md)")
     sc = sub.add_parser("scene", help="render a test scene to a PNG")
     sc.add_argument("--seed", type=int, required=True)
     sc.add_argument("--out", required=True)
@@ -350,6 +354,9 @@ def main():
     elif a.cmd == "fakequant":
         from . import fakequant
         fakequant.report(a.checkpoint, golden.read_image(a.image))
+    elif a.cmd == "psmquant":
+        from . import psmquant
+        psmquant.report(a.checkpoint, a.image, a.full)
     elif a.cmd == "check":
         problems, worst = compare_dirs(a.expected, a.actual)
         print(f"largest float difference: {worst:.3e} of max |x| (tolerance 1e-6)")
