@@ -19,6 +19,10 @@ use std::{env, fs};
 #[path = "../../tests/malformed/recipe.rs"]
 mod recipe;
 
+#[path = "../build_board.rs"]
+mod board;
+use board::blob;
+
 /// The bases a recipe case may name, and their file names in `$O3N_FW_MALFORMED`.
 const BASES: [(&str, &str); 3] = [
     ("model-f32", "model-f32.o3n"),
@@ -29,29 +33,9 @@ const BASES: [(&str, &str); 3] = [
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=O3N_FW_MALFORMED");
-    let target = env::var("TARGET").unwrap_or_default();
-    let board = match target.as_str() {
-        "thumbv7em-none-eabihf" => "an500",
-        "thumbv8m.main-none-eabihf" => "an547",
-        _ => return,
-    };
+    println!("cargo:rerun-if-changed=../build_board.rs");
     let manifest_dir = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").expect("manifest dir"));
-    let memory = manifest_dir.join("../memory");
-    let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
-    for (from, to) in
-        [(format!("malformed-{board}.x"), "memory.x"), ("common.x".into(), "common.x")]
-    {
-        let from = memory.join(from);
-        println!("cargo:rerun-if-changed={}", from.display());
-        fs::copy(&from, out.join(to)).unwrap_or_else(|e| panic!("{}: {e}", from.display()));
-    }
-    println!("cargo:rustc-link-search={}", out.display());
-    for arg in ["--nmagic", "-Tlink.x", "-Tdefmt.x"] {
-        println!("cargo:rustc-link-arg-bins={arg}");
-    }
-    println!("cargo:rustc-cfg=board_{board}");
-    println!("cargo:rustc-check-cfg=cfg(board_an500, board_an547)");
-
+    let Some(out) = board::setup(&manifest_dir.join("../memory"), "malformed-") else { return };
     let Some(bases) = env::var_os("O3N_FW_MALFORMED").map(PathBuf::from) else {
         panic!(
             "O3N_FW_MALFORMED is not set: it names the folder of the three base blobs the \
@@ -61,16 +45,6 @@ fn main() {
     };
     let corpus = manifest_dir.join("../../tests/malformed");
     fs::write(out.join("corpus.rs"), corpus_rs(&corpus, &bases)).expect("write corpus.rs");
-}
-
-/// One static per blob (`memory/common.x` routes every section whose name holds `O3N_BLOB` to
-/// the flash region for blobs); returns its length.
-fn blob(s: &mut String, name: &str, path: &Path) -> usize {
-    println!("cargo:rerun-if-changed={}", path.display());
-    let len = fs::metadata(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).len();
-    let p = path.to_str().expect("blob paths must be UTF-8");
-    writeln!(s, "static {name}: Blob<[u8; {len}]> = Blob(*include_bytes!({p:?}));").unwrap();
-    len as usize
 }
 
 fn corpus_rs(corpus: &Path, bases: &Path) -> String {

@@ -12,5 +12,6 @@
 extern crate std;
 
 pub mod camera;
+pub mod common;
 pub mod frame;
 pub mod report;

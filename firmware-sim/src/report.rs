@@ -14,20 +14,7 @@ pub const LOGITS_BLOCK: &str = "09_occupancy_logits";
 /// The first word of the log line that carries a run's results (see [`ResultLine`]).
 pub const RESULT_TAG: &str = "o3n-result";
 
-/// QEMU exit codes of the firmware (semihosting `SYS_EXIT_EXTENDED`). QEMU itself exits with 1
-/// when it cannot start, and the runner's time-out is its own failure.
-pub mod exit {
-    /// The pass ran and its results were logged.
-    pub const OK: i32 = 0;
-    /// A blob, the frame or the pass returned an error (logged).
-    pub const ERROR: i32 = 2;
-    /// The firmware panicked (logged).
-    pub const PANIC: i32 = 3;
-    /// A HardFault (any fault escalated to it).
-    pub const HARD_FAULT: i32 = 4;
-    /// Any other unexpected exception or interrupt.
-    pub const EXCEPTION: i32 = 5;
-}
+pub use crate::common::exit;
 
 /// SHA-256 of `data`.
 pub fn sha256(data: &[u8]) -> [u8; 32] {
@@ -103,17 +90,7 @@ impl<'a> ResultLine<'a> {
     }
 }
 
-/// A blob in flash, 16-byte aligned as the core's parsers want it (`include_bytes!` gives no
-/// alignment of its own).
-#[repr(C, align(16))]
-pub struct Blob<T: ?Sized>(pub T);
-
-impl Blob<[u8]> {
-    /// The blob's bytes.
-    pub fn bytes(&self) -> &[u8] {
-        &self.0
-    }
-}
+pub use crate::common::Blob;
 
 #[cfg(test)]
 mod tests {

@@ -17,40 +17,22 @@
 #[path = "../../../tests/malformed/recipe.rs"]
 mod recipe;
 
+#[path = "../../src/common.rs"]
+mod common;
+#[path = "../../src/firmware/rt.rs"]
+mod rt;
+
 // cortex-m provides the critical section defmt's logger takes (its
 // `critical-section-single-core` feature); nothing else here names the crate.
 use cortex_m as _;
-use cortex_m_rt::{entry, exception};
+use cortex_m_rt::entry;
 use defmt_semihosting as _;
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Error, Vocab, Weights, TINY};
 use static_cell::ConstStaticCell;
 
-/// The board this build is for.
-#[cfg(board_an500)]
-const BOARD: &str = "mps2-an500 (Cortex-M7)";
-#[cfg(board_an547)]
-const BOARD: &str = "mps3-an547 (Cortex-M55)";
-
-/// QEMU exit codes (semihosting `SYS_EXIT_EXTENDED`), the product firmware's
-/// (`o3n_firmware_sim::report::exit`, which this package does not link: see Cargo.toml).
-mod exit {
-    /// Every case from the first ran and was logged.
-    pub const OK: i32 = 0;
-    /// The semihosting command line is malformed.
-    pub const ERROR: i32 = 2;
-    /// A panic (logged): the case after the last one logged.
-    pub const PANIC: i32 = 3;
-    /// A HardFault (any fault escalated to it).
-    pub const HARD_FAULT: i32 = 4;
-    /// Any other exception or interrupt.
-    pub const EXCEPTION: i32 = 5;
-}
-
-/// A blob in flash or RAM, 16-byte aligned as the core's parsers want it (`include_bytes!`
-/// gives no alignment of its own).
-#[repr(C, align(16))]
-pub struct Blob<T: ?Sized>(pub T);
+use common::{exit, Blob};
+use rt::BOARD;
 
 /// The parser a case is fed to (the manifest's `parser` column).
 pub enum Parser {
@@ -127,9 +109,10 @@ fn main() -> ! {
     let buf: &mut [u8] = &mut BUF.take().0;
     for (i, case) in cases.iter().enumerate().skip(first) {
         let verdict = if case.ops == "-" {
-            Ok(case.parser.parse(&case.blob.0))
+            Ok(case.parser.parse(case.blob.bytes()))
         } else {
-            recipe::apply(case.ops, &case.blob.0, buf).map(|range| case.parser.parse(&buf[range]))
+            recipe::apply(case.ops, case.blob.bytes(), buf)
+                .map(|range| case.parser.parse(&buf[range]))
         };
         match verdict {
             Ok(Ok(())) => {
@@ -160,22 +143,4 @@ fn main() -> ! {
         stack
     );
     semihosting::process::exit(exit::OK)
-}
-
-/// The fault handler, as the product's: memory/common.x points the HardFault vector here.
-#[exception]
-fn UsageFault() -> ! {
-    semihosting::process::exit(exit::HARD_FAULT)
-}
-
-/// Any other exception or interrupt: memory/common.x makes this the default handler.
-#[exception]
-fn SVCall() -> ! {
-    semihosting::process::exit(exit::EXCEPTION)
-}
-
-#[panic_handler]
-fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
-    defmt::error!("panic: {}", defmt::Display2Format(info));
-    semihosting::process::exit(exit::PANIC)
 }

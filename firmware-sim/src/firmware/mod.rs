@@ -8,10 +8,11 @@
 //! ([`o3n_firmware_sim::report::exit`]).
 
 mod file_camera;
+mod rt;
 
 use core::ffi::CStr;
 
-use cortex_m_rt::{entry, exception};
+use cortex_m_rt::entry;
 use defmt_semihosting as _;
 use o3n_core::plan::QARENA_BYTES;
 use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena};
@@ -22,12 +23,7 @@ use o3n_firmware_sim::report::{exit, hex, sha256, Blob, LogitHash, RESULT_TAG};
 use static_cell::ConstStaticCell;
 
 use file_camera::{FileCamera, FileSpiError};
-
-/// The board this build is for.
-#[cfg(board_an500)]
-const BOARD: &str = "mps2-an500 (Cortex-M7)";
-#[cfg(board_an547)]
-const BOARD: &str = "mps3-an547 (Cortex-M55)";
+use rt::BOARD;
 
 /// A golden case the firmware carries: its blobs in flash.
 pub struct Case {
@@ -164,27 +160,4 @@ fn run() -> Result<(), Failure> {
         stack
     );
     Ok(())
-}
-
-/// The fault handler: exit QEMU at once with a code that names it, never loop. cortex-m-rt
-/// wants a handler named `HardFault` to be an `unsafe fn`, but one of the configurable
-/// `UsageFault` may be safe, so this is it and memory/common.x points the HardFault vector here
-/// too. UsageFault, BusFault and MemManage are disabled after reset, so each escalates to
-/// HardFault and ends here as well.
-#[exception]
-fn UsageFault() -> ! {
-    semihosting::process::exit(exit::HARD_FAULT)
-}
-
-/// Any other exception or interrupt (the firmware enables none, and issues no `svc`):
-/// memory/common.x makes this the default handler.
-#[exception]
-fn SVCall() -> ! {
-    semihosting::process::exit(exit::EXCEPTION)
-}
-
-#[panic_handler]
-fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
-    defmt::error!("panic: {}", defmt::Display2Format(info));
-    semihosting::process::exit(exit::PANIC)
 }
