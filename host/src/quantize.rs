@@ -147,21 +147,54 @@ impl Histograms {
     }
 }
 
-/// Calibrate: run the f32 model on every image (default calibration; the vocabulary is the
-/// six QuadOcc names with the model's own prototypes as their texts), record each
-/// activation's range, then in a second pass its histogram, and keep the clipping range that
-/// minimises the squared quantisation error.
+/// The vocabulary the calibration passes score the voxels against. The cost volume and every
+/// OCA activation depend on it, so their ranges are only as representative as it is.
+#[derive(Clone, Copy, Debug)]
+pub enum CalibTexts<'a> {
+    /// The six QuadOcc names with the model's own NMA prototypes as their texts (the default:
+    /// it needs nothing beside the checkpoint). The cost volume against prototypes spreads
+    /// wider than against text embeddings, so OCA's calibrated ranges come out wider than a
+    /// text vocabulary's.
+    Prototypes,
+    /// Text embeddings (`N x 512`) and their names, as `o3n vocab` takes them: the vocabulary
+    /// the firmware will carry, or one like it.
+    Texts {
+        /// One name per row.
+        names: &'a [String],
+        /// The text embeddings.
+        rows: &'a [Vec<f32>],
+    },
+}
+
+/// [`calibrate_with`] against the model's own prototypes ([`CalibTexts::Prototypes`]).
 ///
 /// # Errors
-/// A model that does not parse or a failing pass.
+/// As [`calibrate_with`].
 pub fn calibrate(f32_blob: &[u8], images: &[Vec<u8>]) -> Result<Ranges> {
+    calibrate_with(f32_blob, images, CalibTexts::Prototypes)
+}
+
+/// Calibrate: run the f32 model on every image (default calibration; the vocabulary is
+/// `texts`), record each activation's range, then in a second pass its histogram, and keep the
+/// clipping range that minimises the squared quantisation error.
+///
+/// # Errors
+/// A model that does not parse, a vocabulary that does not compile, or a failing pass.
+pub fn calibrate_with(
+    f32_blob: &[u8],
+    images: &[Vec<u8>],
+    texts: CalibTexts<'_>,
+) -> Result<Ranges> {
     let model = Aligned::from_bytes(f32_blob);
     let weights = Weights::parse(model.bytes()).map_err(|e| anyhow!("f32 model: {e}"))?;
-    let protos = weights.model.prototypes;
-    let names = crate::vocab::PROTOTYPE_ROWS;
-    let rows: Vec<&[f32]> = protos.chunks(TINY.emb).collect();
-    let vocab_blob =
-        Aligned::from_bytes(&crate::vocab::compile(model.bytes(), &names, &rows)?.bytes);
+    let compiled = match texts {
+        CalibTexts::Prototypes => {
+            let rows: Vec<&[f32]> = weights.model.prototypes.chunks(TINY.emb).collect();
+            crate::vocab::compile(model.bytes(), &crate::vocab::PROTOTYPE_ROWS, &rows)?
+        }
+        CalibTexts::Texts { names, rows } => crate::vocab::compile(model.bytes(), names, rows)?,
+    };
+    let vocab_blob = Aligned::from_bytes(&compiled.bytes);
     let vocab = Vocab::parse(vocab_blob.bytes(), &TINY)
         .map_err(|e| anyhow!("calibration vocabulary: {e}"))?;
     let cal_blob = Aligned::from_bytes(&crate::calib::default_blob()?);
@@ -416,12 +449,26 @@ pub fn quantise_with(checkpoint: &[u8], q: Vec<QParams>) -> Result<Vec<u8>> {
     Ok(blob)
 }
 
-/// `o3n convert --int8`: calibrate on the panoramas of `calib_dir`, then quantise.
+/// `o3n convert --int8`: calibrate on the panoramas of `calib_dir` against the model's own
+/// prototypes, then quantise.
 ///
 /// # Errors
-/// As [`read_images`], [`calibrate`] and [`quantise`].
+/// As [`convert_int8_with`].
 pub fn convert_int8(checkpoint: &[u8], calib_dir: &Path) -> Result<Vec<u8>> {
+    convert_int8_with(checkpoint, calib_dir, CalibTexts::Prototypes)
+}
+
+/// `o3n convert --int8 [--calib-texts T]`: calibrate on the panoramas of `calib_dir` against
+/// `texts`, then quantise.
+///
+/// # Errors
+/// As [`read_images`], [`calibrate_with`] and [`quantise`].
+pub fn convert_int8_with(
+    checkpoint: &[u8],
+    calib_dir: &Path,
+    texts: CalibTexts<'_>,
+) -> Result<Vec<u8>> {
     let images = read_images(calib_dir)?;
-    let ranges = calibrate(&convert_f32(checkpoint)?, &images)?;
+    let ranges = calibrate_with(&convert_f32(checkpoint)?, &images, texts)?;
     quantise(checkpoint, &ranges)
 }

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 
 use crate::blob::{write_atomic, Aligned};
+use crate::quantize::CalibTexts;
 
 /// Convert a PyTorch checkpoint into a model blob.
 #[derive(clap::Args)]
@@ -22,6 +23,15 @@ pub struct Args {
     /// on (tests/golden/calib-scenes has 32).
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    /// Text embeddings to calibrate the cost volume and OCA against (a .npy with names.txt
+    /// beside it, or a .safetensors, as `o3n vocab` reads them): the vocabulary the firmware
+    /// will carry, or one like it. Without it the model's own prototypes stand in, and OCA's
+    /// ranges come out wider than a text vocabulary needs (docs/QUANTIZATION.md).
+    #[arg(long, requires = "int8")]
+    pub calib_texts: Option<PathBuf>,
+    /// A names file for a .npy --calib-texts (default: names.txt beside it).
+    #[arg(long, requires = "calib_texts")]
+    pub calib_names: Option<PathBuf>,
 }
 
 /// Run `o3n convert`.
@@ -34,7 +44,16 @@ pub fn run(a: Args) -> Result<()> {
         .with_context(|| format!("cannot read checkpoint {}", a.checkpoint.display()))?;
     let (blob, kind) = match (&a.calib, a.int8) {
         (Some(dir), true) => {
-            let blob = crate::quantize::convert_int8(&bytes, dir)
+            let texts = a
+                .calib_texts
+                .as_deref()
+                .map(|t| super::vocab::read_texts(t, a.calib_names.as_deref()))
+                .transpose()?;
+            let calib_texts = match &texts {
+                Some((names, rows)) => CalibTexts::Texts { names, rows },
+                None => CalibTexts::Prototypes,
+            };
+            let blob = crate::quantize::convert_int8_with(&bytes, dir, calib_texts)
                 .with_context(|| format!("{}: cannot quantise", a.checkpoint.display()))?;
             (blob, "int8")
         }
