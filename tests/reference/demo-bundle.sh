@@ -3,7 +3,8 @@
 # reference's generator by seed:
 #   - o3n-tiny-int8.o3n: `o3n convert --int8` of tests/reference/trained/o3n-tiny.safetensors,
 #     calibrated on the 32 panoramas of the calib split (seeds 700000..700031; made here if
-#     tests/reference/data/calib is missing);
+#     tests/reference/data/calib is missing) against the committed text embeddings of the ten
+#     names in tests/reference/embeddings/ (--calib-texts);
 #   - samples/<seed>-<lighting>/{image.png, labels.npy, frame.json}: the first 8 frames of the
 #     held-out split (seeds 900000..900007, never trained on), o3n eval's layout;
 #   - manifest.json: what each file is, its sha256, and these commands.
@@ -21,6 +22,7 @@ o3n="$root/target/release/o3n"
 bundle="$root/host/demo"
 ckpt="$here/trained/o3n-tiny.safetensors"
 calib="$here/data/calib"
+texts="$here/embeddings/minilm-512.npy"
 count=8
 check=false
 [ "${1:-}" = --check ] && check=true
@@ -33,7 +35,8 @@ trap 'rm -rf "$tmp"' EXIT
 out="$tmp/demo"
 mkdir -p "$out/samples"
 
-"$o3n" convert --checkpoint "$ckpt" --int8 --calib "$calib" --out "$out/o3n-tiny-int8.o3n" >/dev/null
+"$o3n" convert --checkpoint "$ckpt" --int8 --calib "$calib" --calib-texts "$texts" \
+  --out "$out/o3n-tiny-int8.o3n" >/dev/null
 "$here/regen.sh" dataset --split heldout --count "$count" --layout eval --out "$tmp/frames" --jobs 1
 
 samples=()
@@ -52,7 +55,7 @@ sha() { sha256sum "$1" | cut -d' ' -f1; }
   printf ' "checkpoint": {"file": "tests/reference/trained/o3n-tiny.safetensors", "sha256": "%s"},\n' "$(sha "$ckpt")"
   printf ' "int8_model": {"file": "o3n-tiny-int8.o3n", "bytes": %s, "sha256": "%s",\n' \
     "$(stat -c %s "$out/o3n-tiny-int8.o3n")" "$(sha "$out/o3n-tiny-int8.o3n")"
-  printf '  "calibration": "32 panoramas of the calib split, seeds 700000..700031"},\n'
+  printf '  "calibration": "32 panoramas of the calib split, seeds 700000..700031, against the texts of tests/reference/embeddings/minilm-512.npy (all ten names)"},\n'
   printf ' "vocabulary": {"names": ["vehicle", "person", "road", "building", "vegetation", "terrain"], "texts": "tests/reference/embeddings/minilm-512.npy (all-MiniLM-L6-v2, the rows of these names)"},\n'
   printf ' "samples": [\n'
   for i in "${!samples[@]}"; do
@@ -64,7 +67,7 @@ sha() { sha256sum "$1" | cut -d' ' -f1; }
   printf ' ],\n'
   printf ' "commands": [\n'
   printf '  "tests/reference/regen.sh dataset --split calib --count 32 --layout panoramas --out tests/reference/data/calib",\n'
-  printf '  "o3n convert --checkpoint tests/reference/trained/o3n-tiny.safetensors --int8 --calib tests/reference/data/calib --out host/demo/o3n-tiny-int8.o3n",\n'
+  printf '  "o3n convert --checkpoint tests/reference/trained/o3n-tiny.safetensors --int8 --calib tests/reference/data/calib --calib-texts tests/reference/embeddings/minilm-512.npy --out host/demo/o3n-tiny-int8.o3n",\n'
   printf '  "tests/reference/regen.sh dataset --split heldout --count 8 --layout eval --out FRAMES (then FRAMES/heldout-000i/{image.png, labels.npy, frame.json} -> samples/<seed>-<lighting>/)",\n'
   printf '  "tests/reference/demo-bundle.sh (all of the above; --check compares)"\n'
   printf ' ]\n'

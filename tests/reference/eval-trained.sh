@@ -24,7 +24,7 @@ ckpt=$(realpath "$1"); data=$(realpath "$2"); calib=$(realpath "$3"); out=$(real
 what=${5:-all}
 mkdir -p "$out"
 six=vehicle,person,road,building,vegetation,terrain
-if [ "$what" != rust ]; then
+if [ "$what" = all ] || [ "$what" = torch ]; then
   "$here/regen.sh" evaluate --checkpoint "$ckpt" --data "$data" --json "$out/eval-torch-f32.json" \
     > "$out/eval-torch-f32.md"
   "$here/regen.sh" evaluate --checkpoint "$ckpt" --data "$data" --names "$six,box" --extended \
@@ -39,7 +39,10 @@ case "$what" in int8) precisions=int8 ;; *) precisions="f32 int8" ;; esac
 "$here/regen.sh" texts --names "$six,box" --out "$out/texts7"
 
 "$o3n" convert --checkpoint "$ckpt" --out "$out/model-f32.o3n"
-"$o3n" convert --checkpoint "$ckpt" --int8 --calib "$calib" --out "$out/model-int8.o3n"
+# OCA's ranges are calibrated against the committed text embeddings (ten names), not the
+# prototypes (docs/QUANTIZATION.md), as demo-bundle.sh does.
+"$o3n" convert --checkpoint "$ckpt" --int8 --calib "$calib" \
+  --calib-texts "$here/embeddings/minilm-512.npy" --out "$out/model-int8.o3n"
 # The demo bundles this blob: say whether it is the one scored here.
 if cmp -s "$out/model-int8.o3n" "$root/host/demo/o3n-tiny-int8.o3n"; then
   echo "model-int8.o3n is host/demo/o3n-tiny-int8.o3n (o3n demo's)" > "$out/int8-blob.txt"

@@ -27,7 +27,7 @@ py() {
   local args=()
   while [ $# -gt 0 ]; do
     case "$1" in
-      --image|--out|--expected|--actual|--golden|--checkpoint|--cache|--run|--data|--csv|--json|--pred) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
+      --image|--out|--expected|--actual|--golden|--checkpoint|--cache|--run|--data|--csv|--json|--pred|--oca) args+=("$1" "$(realpath -m "$2")"); shift 2 ;;
       *) args+=("$1"); shift ;;
     esac
   done

@@ -336,6 +336,9 @@ def main():
     pq.add_argument("--checkpoint", required=True)
     pq.add_argument("--image", action="append", required=True, help="a panorama (repeat)")
     pq.add_argument("--full", action="store_true", help="every variant (docs/QUANTIZATION.md)")
+    pq.add_argument("--oca", help="instead: OCA's own int8 tensors, against these text "
+                    "embeddings (.npy with names.txt beside it)")
+    pq.add_argument("--oca-rows", type=int, help="with --oca: only the first N names")
     sc = sub.add_parser("scene", help="render a test scene to a PNG")
     sc.add_argument("--seed", type=int, required=True)
     sc.add_argument("--out", required=True)
@@ -356,7 +359,10 @@ def main():
         fakequant.report(a.checkpoint, golden.read_image(a.image))
     elif a.cmd == "psmquant":
         from . import psmquant
-        psmquant.report(a.checkpoint, a.image, a.full)
+        if a.oca:
+            psmquant.oca_report(a.checkpoint, a.image, a.oca, a.oca_rows)
+        else:
+            psmquant.report(a.checkpoint, a.image, a.full)
     elif a.cmd == "check":
         problems, worst = compare_dirs(a.expected, a.actual)
         print(f"largest float difference: {worst:.3e} of max |x| (tolerance 1e-6)")

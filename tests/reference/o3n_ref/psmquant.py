@@ -282,3 +282,92 @@ def report(ckpt, images, full):
             print(f'| {name} | {mode} | ' + ' | '.join(
                 f'{db(*acc[(name, mode, k)]):.1f}' for k in KEYS) + ' |')
 
+
+
+# ---------------------------------------------------------------- OCA (`--oca`)
+# OCA's int8 tensors as the core quantises them (o3n_core::qtensor::oca), in forward order.
+OCA_T = ['GS', 'EMBED', 'FUSE'] + [f'ASPP{d}_{k}' for d in (1, 2, 3)
+                                    for k in ('dw1', 'pw1', 'dw2', 'pw2')] + \
+        ['ASPP_SUM', 'LN1', 'X1', 'LN2', 'FC1', 'FC2', 'X2', 'HEAD']
+
+
+def _oca_aspp(P, name, x, t):
+    y = 0
+    for d in (1, 2, 3):
+        dd, c = (d, d, d), x.shape[0]
+        a = t(f'ASPP{d}_dw1', b12_oca.conv3d(P, f"{name}.{d}.dw1", x, c, dilation=dd, groups=c,
+                                             bn=False))
+        a = t(f'ASPP{d}_pw1', b12_oca.conv1x1_3d(P, f"{name}.{d}.pw1", a, c, relu_out=True))
+        a = t(f'ASPP{d}_dw2', b12_oca.conv3d(P, f"{name}.{d}.dw2", a, c, dilation=dd, groups=c,
+                                             bn=False))
+        y = y + t(f'ASPP{d}_pw2', b12_oca.conv1x1_3d(P, f"{name}.{d}.pw2", a, c))
+    return t('ASPP_SUM', b12_oca.relu(x + y))
+
+
+def oca_forward(P, cost, v3d, T, t):
+    """b12_oca.forward with `t(kind, y)` applied to every tensor the core stores as int8."""
+    nc, spatial, d = cost.shape[0], cost.shape[1:], spec.D_O
+    gs = t('GS', b12_oca.conv1x1_3d(P, "oca.gs", v3d, b12_oca.GUIDE, relu_out=True))
+    xs = []
+    for l in range(nc):
+        x = t('EMBED', b12_oca.conv3d(P, "oca.embed", cost[l:l + 1], d, relu_out=True))
+        x = t('FUSE', b12_oca.conv1x1_3d(P, "oca.fuse", torch.cat([x, gs]), d, relu_out=True))
+        xs.append(_oca_aspp(P, "oca.aspp", x, t))
+    x = torch.stack(xs).reshape(nc, d, -1).permute(2, 0, 1)
+    gt = b12_oca.guidance(P, T)[None].expand(x.shape[0], nc, b12_oca.GUIDE)
+    xn = t('LN1', P.layer_norm("oca.ln1", x, d))
+    qk_in = torch.cat([xn, gt], dim=-1)
+    q = b12_oca.elu1(P.linear("oca.q", qk_in, d + b12_oca.GUIDE, d))
+    k = b12_oca.elu1(P.linear("oca.k", qk_in, d + b12_oca.GUIDE, d))
+    v = P.linear("oca.v", xn, d, d)
+    S = torch.einsum("sma,smb->sab", k, v)
+    z = k.sum(dim=1)
+    o = torch.einsum("sla,sab->slb", q, S) / (torch.einsum("sla,sa->sl", q, z)[..., None] + 1e-6)
+    x = t('X1', x + o)
+    m = t('FC1', b12_oca.relu(P.linear("oca.mlp.fc1", t('LN2', P.layer_norm("oca.ln2", x, d)),
+                                       d, 2 * d, relu_after=True)))
+    x = t('X2', x + t('FC2', P.linear("oca.mlp.fc2", m, 2 * d, d)))
+    x = x.permute(1, 2, 0).reshape((nc, d) + tuple(spatial))
+    logits = t('HEAD', torch.stack([b12_oca.conv3d(P, "oca.head", x[l], 1, bn=False)[0]
+                                    for l in range(nc)]))
+    return torch.softmax(logits + cost, dim=0)
+
+
+def oca_report(ckpt, images, texts, rows=None):
+    """`psmquant --oca`: SQNR of OCA's p against float, everything before OCA exact, with OCA's
+    int8 tensors rounded at each image's own min / max (all, one at a time, all but one), and
+    with white noise on the cost volume at its SQNR in the core's int8 pass instead (no
+    rounding). `texts`: the
+    vocabulary's text embeddings (.npy, names.txt beside it); `rows`: only the first so many."""
+    import numpy as np
+    from .vocab import Vocab
+    P = export.load(ckpt)
+    tabs = tables.all_tables(tables.Calibration())
+    protos = P.get("nma.prototypes", (len(spec.QUADOCC) - 1, spec.EMB))
+    names = [n.strip() for n in open(Path(texts).with_name('names.txt')) if n.strip()][:rows]
+    text = torch.as_tensor(np.load(texts)).double()[:len(names)]
+    T = Vocab.compile(names, text, protos).aligned.to(P.dtype)
+    variants = [('all', set(OCA_T))] + [(f'only {k}', {k}) for k in OCA_T] + \
+        [(f'all but {k}', set(OCA_T) - {k}) for k in OCA_T] + [(f'none; white noise at {COST_NOISE_DB} dB on the cost volume', set())]
+    acc = {}
+    for ip, path in enumerate(images):
+        img = golden.read_image(path)
+        vc1, bp1 = head(P, img, tabs)
+        C.quant, C.noise_db, C.cost_noise, C.record = set(), None, None, None
+        out = tail(P, vc1, bp1, tabs, Vocab.compile(names, text, protos))
+        cost, v3d = out['11_cost'], out['08_unet']
+        ref = oca_forward(P, cost, v3d, T, lambda k, y: y)
+        for name, on in variants:
+            c = cost
+            if name.startswith('none; white noise'):
+                g = torch.Generator().manual_seed(2000 + ip)
+                c = cost + torch.randn(cost.shape, generator=g, dtype=cost.dtype) * \
+                    cost.pow(2).mean().sqrt() / 10 ** (COST_NOISE_DB / 20)
+            p = oca_forward(P, c, v3d, T, lambda k, y: fq(y, 'minmax') if k in on else y)
+            s, n = acc.get(name, (0.0, 0.0))
+            acc[name] = (s + ref.pow(2).sum().item(), n + (ref - p).pow(2).sum().item())
+        print(f'# image {Path(path).name} done', file=sys.stderr, flush=True)
+    print(f'\n## {Path(ckpt).name}, OCA, {len(images)} images\n')
+    print('| OCA tensors rounded (per-image min / max) | 12_oca SQNR (dB) |\n|---|---:|')
+    for name, _ in variants:
+        print(f'| {name} | {db(*acc[name]):.1f} |')
