@@ -531,6 +531,47 @@ fn run_takes_an_int8_model_and_gives_the_int8_pass_labels() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+#[test]
+fn trace_takes_an_int8_model_and_writes_the_int8_pass_dequantised() {
+    let dir = scratch("trace-int8");
+    trained_blobs(&dir);
+    let image = sample("900002-day").join("image.png");
+    let image = image.to_str().unwrap();
+    let trace = |m: &str| {
+        let (model, vocab, out) = (format!("{m}.o3n"), format!("{m}.o3v"), format!("trace-{m}"));
+        let o = ok(o3n(
+            &dir,
+            &["trace", "--model", &model, "--vocab", &vocab, "--image", image, "--out", &out],
+        ));
+        assert!(stdout(&o).contains(&format!("of the {m} pass")), "{}", stdout(&o));
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(&out))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        names
+    };
+    let (n8, n32) = (trace("int8"), trace("f32"));
+    assert_eq!(n8, n32, "the int8 trace names its files as the f32 one");
+    assert_eq!(n8.len(), 20, "{n8:?}");
+    let (shape, labels) = read_u8(&dir.join("trace-int8/13_labels.npy"));
+    assert_eq!(shape, [64, 64, 8]);
+    let want = int8_labels(&dir.join("int8.o3n"), &dir.join("int8.o3v"), Path::new(image));
+    assert!(labels == want, "the int8 trace's labels are not the core's int8 pass");
+    // Dequantised: the int8 logits take at most 256 distinct values, the f32 ones far more.
+    let distinct = |m: &str| {
+        let (_, v) = read_f32(&dir.join(format!("trace-{m}/09_occupancy_logits.npy")));
+        v.iter().map(|x| x.to_bits()).collect::<std::collections::BTreeSet<_>>().len()
+    };
+    assert!(
+        distinct("int8") <= 256 && distinct("f32") > 256,
+        "{} {}",
+        distinct("int8"),
+        distinct("f32")
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
+
 /// The rows of eval's per-class table (`| class | group | IoU | TP | FP | FN |`).
 fn class_rows(text: &str) -> Vec<String> {
     let start = text.lines().position(|l| l.starts_with("| class | group |")).expect("table");

@@ -1,19 +1,22 @@
 //! `o3n trace`: run one image and write every block's output as `.npy`, named as the PyTorch
-//! reference's fixtures (`00_input.npy` .. `13_labels.npy`).
+//! reference's fixtures (`00_input.npy` .. `13_labels.npy`). An int8 model runs the int8 pass
+//! (the firmware's) and its outputs are written dequantised, `s (q - z)` in f32.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
-use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
+use o3n_core::qops::QParams;
+use o3n_core::{Calibration, Observer, Vocab, TINY};
 
+use super::run::{arena_bytes, precision_name, Model};
 use crate::blob::Aligned;
 use crate::npy::{write_f32, write_u8, StagedDir};
 
 /// Run one image and write every block's output as `.npy`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The model blob (from `o3n convert`).
+    /// The model blob (from `o3n convert`; an int8 one runs the int8 pass).
     #[arg(long)]
     pub model: PathBuf,
     /// The vocabulary blob (from `o3n vocab`, compiled against this model).
@@ -36,8 +39,8 @@ struct Writer<'p> {
     count: usize,
 }
 
-impl Observer for Writer<'_> {
-    fn block(&mut self, name: &'static str, shape: &[usize], data: &[f32]) -> ControlFlow<()> {
+impl Writer<'_> {
+    fn write(&mut self, name: &str, shape: &[usize], data: &[f32]) -> ControlFlow<()> {
         match write_f32(&self.dir.join(format!("{name}.npy")), shape, data) {
             Ok(()) => {
                 self.count += 1;
@@ -48,6 +51,23 @@ impl Observer for Writer<'_> {
                 ControlFlow::Break(())
             }
         }
+    }
+}
+
+impl Observer for Writer<'_> {
+    fn block(&mut self, name: &'static str, shape: &[usize], data: &[f32]) -> ControlFlow<()> {
+        self.write(name, shape, data)
+    }
+
+    fn qblock(
+        &mut self,
+        name: &'static str,
+        shape: &[usize],
+        data: &[i8],
+        q: QParams,
+    ) -> ControlFlow<()> {
+        let real: Vec<f32> = data.iter().map(|&v| q.dequantize(v)).collect();
+        self.write(name, shape, &real)
     }
 }
 
@@ -68,7 +88,7 @@ impl Inputs {
     /// An unreadable file, or the core's error for a malformed blob, naming the file.
     pub fn read(model: &Path, vocab: &Path, calib: Option<&Path>) -> Result<Self> {
         let m = Aligned::read(model)?;
-        Weights::parse(m.bytes()).map_err(|e| anyhow!("{}: {e}", model.display()))?;
+        Model::parse(m.bytes()).map_err(|e| anyhow!("{}: {e}", model.display()))?;
         let v = Aligned::read(vocab)?;
         Vocab::parse(v.bytes(), &TINY).map_err(|e| anyhow!("{}: {e}", vocab.display()))?;
         let c = match calib {
@@ -90,23 +110,29 @@ impl Inputs {
 /// Bad inputs (each named), an image of another size, a write failure.
 pub fn run(a: Args) -> Result<()> {
     let inputs = Inputs::read(&a.model, &a.vocab, a.calib.as_deref())?;
-    let weights = Weights::parse(inputs.model.bytes()).map_err(|e| anyhow!("{e}"))?;
+    let model = Model::parse(inputs.model.bytes()).map_err(|e| anyhow!("{e}"))?;
     let vocab = Vocab::parse(inputs.vocab.bytes(), &TINY).map_err(|e| anyhow!("{e}"))?;
     let cal = Calibration::parse(inputs.calib.bytes(), &TINY).map_err(|e| anyhow!("{e}"))?;
     let image = crate::image_io::read_rgb_exact(&a.image, TINY.image)?;
     let stage = StagedDir::new(&a.out)?;
-    let mut arena = vec![0u128; o3n_core::plan::ARENA_BYTES.div_ceil(16)];
+    let mut arena = vec![0u128; arena_bytes(model.precision()).div_ceil(16)];
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
     let mut labels = vec![0u8; TINY.grid_voxels()];
     let mut w = Writer { dir: stage.path(), failure: None, count: 0 };
-    let result = o3n_core::infer_observed(
-        &weights,
-        &image,
-        &cal,
-        &vocab,
-        bytemuck::cast_slice_mut(&mut arena),
-        &mut labels,
-        &mut w,
-    );
+    let result = match &model {
+        Model::F32(m) => {
+            o3n_core::infer_observed(m, &image, &cal, &vocab, arena, &mut labels, &mut w)
+        }
+        Model::Int8(m) => o3n_core::qpipeline::infer_int8_observed(
+            m,
+            &image,
+            &cal,
+            &vocab,
+            arena,
+            &mut labels,
+            &mut w,
+        ),
+    };
     if let Some(e) = w.failure.take() {
         return Err(e);
     }
@@ -115,6 +141,7 @@ pub fn run(a: Args) -> Result<()> {
     write_u8(&stage.path().join("13_labels.npy"), &g, &labels)?;
     let count = w.count + 1;
     stage.commit()?;
-    println!("wrote {count} block outputs to {}", a.out.display());
+    let pass = precision_name(model.precision());
+    println!("wrote {count} block outputs of the {pass} pass to {}", a.out.display());
     Ok(())
 }
