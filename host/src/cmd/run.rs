@@ -18,7 +18,7 @@ use o3n_core::blob::Precision;
 use o3n_core::blocks::merge::{EMPTY, UNNAMED};
 use o3n_core::qops::QParams;
 use o3n_core::qweights::QWeights;
-use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
+use o3n_core::{Calibration, Observer, Summary, Vocab, Weights, TINY};
 
 use crate::blob::Aligned;
 use crate::calib::CalibParams;
@@ -185,6 +185,29 @@ impl<'a> Model<'a> {
         match self {
             Model::F32(_) => Precision::F32,
             Model::Int8(_) => Precision::Int8,
+        }
+    }
+
+    /// One image through the pass of the blob's precision ([`o3n_core::infer_observed`] or
+    /// [`o3n_core::qpipeline::infer_int8_observed`]), `obs` seeing its blocks; `arena` holds at
+    /// least [`arena_bytes`] of that precision.
+    ///
+    /// # Errors
+    /// The core's.
+    pub fn infer_observed<O: Observer>(
+        &self,
+        image: &[u8],
+        cal: &Calibration<'_>,
+        vocab: &Vocab<'_>,
+        arena: &mut [u8],
+        labels: &mut [u8],
+        obs: &mut O,
+    ) -> Result<Summary, o3n_core::Error> {
+        match self {
+            Model::F32(w) => o3n_core::infer_observed(w, image, cal, vocab, arena, labels, obs),
+            Model::Int8(w) => {
+                o3n_core::qpipeline::infer_int8_observed(w, image, cal, vocab, arena, labels, obs)
+            }
         }
     }
 }
@@ -473,27 +496,10 @@ impl Engine<'_> {
         let start = Instant::now();
         let mut t = Timer { last: start, blocks: [Duration::ZERO; 14], logits: Vec::new() };
         let arena = bytemuck::cast_slice_mut(&mut self.arena);
-        let summary = match &self.weights {
-            Model::F32(w) => o3n_core::infer_observed(
-                w,
-                image,
-                &self.cal,
-                &self.vocab,
-                arena,
-                &mut labels,
-                &mut t,
-            ),
-            Model::Int8(w) => o3n_core::qpipeline::infer_int8_observed(
-                w,
-                image,
-                &self.cal,
-                &self.vocab,
-                arena,
-                &mut labels,
-                &mut t,
-            ),
-        }
-        .map_err(|e| anyhow!("inference failed: {e}"))?;
+        let summary = self
+            .weights
+            .infer_observed(image, &self.cal, &self.vocab, arena, &mut labels, &mut t)
+            .map_err(|e| anyhow!("inference failed: {e}"))?;
         let end = Instant::now();
         t.blocks[13] += end - t.last;
         ensure!(

@@ -119,20 +119,7 @@ pub fn run(a: Args) -> Result<()> {
     let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
     let mut labels = vec![0u8; TINY.grid_voxels()];
     let mut w = Writer { dir: stage.path(), failure: None, count: 0 };
-    let result = match &model {
-        Model::F32(m) => {
-            o3n_core::infer_observed(m, &image, &cal, &vocab, arena, &mut labels, &mut w)
-        }
-        Model::Int8(m) => o3n_core::qpipeline::infer_int8_observed(
-            m,
-            &image,
-            &cal,
-            &vocab,
-            arena,
-            &mut labels,
-            &mut w,
-        ),
-    };
+    let result = model.infer_observed(&image, &cal, &vocab, arena, &mut labels, &mut w);
     if let Some(e) = w.failure.take() {
         return Err(e);
     }
