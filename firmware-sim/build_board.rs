@@ -36,10 +36,11 @@ pub fn setup(memory: &Path, map_prefix: &str) -> Option<PathBuf> {
 }
 
 /// Appends one static `name` holding the file at `path` (memory/common.x routes every section
-/// whose name holds `O3N_BLOB` to the flash region for blobs); returns the file's length.
-pub fn blob(s: &mut String, name: &str, path: &Path) -> usize {
+/// whose name holds `O3N_BLOB` to the flash region for blobs); returns the file's length. A
+/// missing file panics with its path, the error and `hint`.
+pub fn blob(s: &mut String, name: &str, path: &Path, hint: &str) -> usize {
     println!("cargo:rerun-if-changed={}", path.display());
-    let len = fs::metadata(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).len();
+    let len = fs::metadata(path).unwrap_or_else(|e| panic!("{}: {e}{hint}", path.display())).len();
     let p = path.to_str().expect("blob paths must be UTF-8");
     writeln!(s, "static {name}: Blob<[u8; {len}]> = Blob(*include_bytes!({p:?}));").unwrap();
     len as usize

@@ -61,7 +61,7 @@ fn corpus_rs(corpus: &Path, bases: &Path) -> String {
     );
     let mut base_len = [0usize; BASES.len()];
     for (i, (_, file)) in BASES.iter().enumerate() {
-        base_len[i] = blob(&mut s, &format!("O3N_BLOB_BASE_{i}"), &bases.join(file));
+        base_len[i] = blob(&mut s, &format!("O3N_BLOB_BASE_{i}"), &bases.join(file), "");
     }
     let (mut table, mut buf_bytes) = (String::new(), 16);
     for (i, line) in lines.enumerate() {
@@ -77,7 +77,7 @@ fn corpus_rs(corpus: &Path, bases: &Path) -> String {
         };
         let (blob_name, len) = if base == "file" {
             let n = format!("O3N_BLOB_CASE_{i}");
-            let len = blob(&mut s, &n, &corpus.join("cases").join(format!("{name}.bin")));
+            let len = blob(&mut s, &n, &corpus.join("cases").join(format!("{name}.bin")), "");
             (n, len)
         } else {
             let b = BASES
