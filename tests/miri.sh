@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Miri over o3n-core's unit tests (issue #8, docs/ROBUSTNESS.md "Miri"): every test that is not
+# Miri over o3n-core's and o3n-capi's unit tests (issue #8, docs/ROBUSTNESS.md "Miri"): every test that is not
 # gated with #[cfg_attr(miri, ignore = "slow under Miri ...")] runs in the interpreter, which
 # fails on undefined behaviour, out-of-bounds or misaligned accesses (the blob views are
 # zero-copy bytemuck casts) and arithmetic overflow.
@@ -18,3 +18,6 @@ if ! cargo +nightly miri --version >/dev/null 2>&1; then
 fi
 cargo +nightly miri setup --target "$target"
 cargo +nightly miri test -p o3n-core --lib --locked --target "$target" "$@"
+# The C API's pointer checks (null, alignment, unopened handles, overlaps), called as C calls
+# them: every unit test of o3n-capi (capi/src/tests.rs).
+cargo +nightly miri test -p o3n-capi --lib --locked --target "$target" "$@"

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (.ci/run calls exactly this). It installs what it needs
-# (the Cortex-M rustup targets; qemu-system-arm and gcc for the firmware) and never needs
-# PyTorch: the golden fixtures are committed.
+# (the Cortex-M rustup targets; qemu-system-arm and gcc for the firmware; cmake,
+# gcc-arm-none-eabi and newlib for the C API's example) and never needs PyTorch: the golden
+# fixtures are committed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -10,16 +11,22 @@ step() { printf '\n==> %s\n' "$*"; }
 step "rustup targets"
 rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf
 
-step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin)"
+step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin), and for the C API: cmake, g++, gcc-arm-none-eabi with newlib"
 missing=()
 command -v qemu-system-arm >/dev/null || missing+=(qemu-system-arm)
 command -v gcc >/dev/null || missing+=(gcc libc6-dev)
+command -v g++ >/dev/null || missing+=(g++)
+command -v cmake >/dev/null || missing+=(cmake)
+command -v arm-none-eabi-gcc >/dev/null || missing+=(gcc-arm-none-eabi)
+[ -e /usr/lib/arm-none-eabi/newlib/librdimon.a ] || missing+=(libnewlib-arm-none-eabi)
 if [ ${#missing[@]} -gt 0 ]; then
   sudo=(); [ "$(id -u)" -eq 0 ] || sudo=(sudo)
   "${sudo[@]}" apt-get update
   DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y --no-install-recommends "${missing[@]}"
 fi
 qemu-system-arm --version | head -1
+arm-none-eabi-gcc --version | head -1
+cmake --version | head -1
 
 step "rustfmt"
 cargo fmt --all --check
@@ -33,8 +40,9 @@ cargo test --workspace --locked
 step "int8 bit-exactness in the release profile (the same committed hashes)"
 cargo test --release --locked -p o3n-tests --test golden_int8
 
-step "o3n-core for Cortex-M7 (thumbv7em-none-eabihf, no alloc)"
+step "o3n-core for Cortex-M7 (thumbv7em-none-eabihf, no alloc); the C API's bare-metal code (its panic handler) through clippy"
 cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf
+cargo clippy -p o3n-capi --release --locked --target thumbv7em-none-eabihf --features panic-handler -- -D warnings
 
 step "rustdoc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
@@ -50,6 +58,9 @@ cargo test --release --locked -p o3n-tests --test firmware -- --ignored --nocapt
 step "malformed-blob corpus on QEMU: every case of tests/malformed/MANIFEST.tsv through the core's parsers on both boards gives its documented error (docs/ROBUSTNESS.md)"
 cargo test --release --locked -p o3n-tests --test firmware_malformed -- --ignored --nocapture
 
+step "the C API from C: capi/examples/golden through capi/CMakeLists.txt, with gcc on the host and gcc-arm-none-eabi + newlib on both QEMU boards; every golden case gives the committed hashes, every bad call its status; flash and RAM within 10 % of the Rust firmware's (docs/C-API.md)"
+cargo test --release --locked -p o3n-tests --test capi_c -- --ignored --nocapture
+
 step "firmware-sim: clippy of the firmware and the corpus runner for both thumb targets (the blobs the steps above wrote)"
 tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
 (cd firmware-sim && for t in thumbv7em-none-eabihf thumbv8m.main-none-eabihf; do
@@ -58,10 +69,10 @@ tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
     -p o3n-firmware-malformed --target "$t" -- -D warnings
 done)
 
-step "no reachable panic on the firmware path: the parsers and the int8 pass link for Cortex-M7 and Cortex-M55 with a panic handler that calls an undefined symbol (docs/ROBUSTNESS.md)"
+step "no reachable panic on the firmware path: the parsers, the int8 pass and the C API's entry points link for Cortex-M7 and Cortex-M55 with a panic handler that calls an undefined symbol (docs/ROBUSTNESS.md)"
 bash tests/panic-sites.sh
 
-step "Miri over o3n-core's unit tests (armv7; the slow ones are gated, docs/ROBUSTNESS.md)"
+step "Miri over o3n-core's and o3n-capi's unit tests (armv7; the slow ones are gated, docs/ROBUSTNESS.md)"
 bash tests/miri.sh
 
 printf '\nall checks passed\n'

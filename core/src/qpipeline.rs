@@ -124,11 +124,21 @@ pub fn infer_int8_observed<O: Observer>(
     let mut a =
         Arena::checked(arena, pl, image, labels, (vocab, weights.checksum, Precision::Int8))?;
     let [frame] = a.bytes([id::FRAME])?;
-    frame.copy_from_slice(image);
+    copy_exact(frame, image)?;
     run(weights, cal, vocab, &mut a, obs)?;
     let [out] = a.bytes([id::LABELS])?;
-    labels.copy_from_slice(out);
+    copy_exact(labels, out)?;
     Ok(Summary { arena_bytes: a.used() })
+}
+
+/// `dst.copy_from_slice(src)` without its panic: the lengths were checked against the plan
+/// (`Arena::checked`), so a mismatch is [`Error::Internal`].
+fn copy_exact(dst: &mut [u8], src: &[u8]) -> Result<(), Error> {
+    if dst.len() != src.len() {
+        return Err(Error::Internal);
+    }
+    dst.copy_from_slice(src);
+    Ok(())
 }
 
 /// The arena bytes where [`infer_int8_in_arena`] reads its frame (`96 x 384 x 3` u8 RGB,
@@ -320,7 +330,7 @@ fn run<O: Observer>(
         ("02_decoder_1_8", id::F8, 8, 2),
     ] {
         let [f] = a.i8s([buf])?;
-        see(obs, name, &[p.f2d, h / s, w / s], f, q.p(qt::HEAD + hi))?;
+        see(obs, name, &[p.f2d, hw(s)[0], hw(s)[1]], f, q.p(qt::HEAD + hi))?;
     }
 
     // Blocks 3 and 4: FLoSP.

@@ -35,10 +35,10 @@ use o3n_firmware_sim::report::{exit, hex, sha256, LogitHash, ResultLine};
 use o3n_host::blob::Aligned;
 mod common;
 
-use common::{decode_defmt, memory, symbol, write_if_changed, Memory};
-use o3n_tests::{
-    case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, repo_dir, Board, BOARDS,
+use common::{
+    build_firmware, decode_defmt, golden_blobs, memory, run_ok, symbol, write_blobs, Memory,
 };
+use o3n_tests::{repo_dir, Board, BOARDS};
 
 /// The RAM budget of the part: arena, statics and stack.
 const RAM_BUDGET: u64 = 1 << 20;
@@ -61,13 +61,9 @@ struct Case {
 fn prepare(work: &Path) -> Vec<Case> {
     let blobs = work.join("blobs");
     let runs = work.join("runs");
-    fs::create_dir_all(blobs.join("cases")).expect("blob folder");
     fs::create_dir_all(&runs).expect("run folder");
-
-    let model =
-        o3n_host::quantize::convert_int8(&checkpoint_bytes(), &golden_dir().join("calib-scenes"))
-            .expect("int8 conversion");
-    write_if_changed(&blobs.join("model.o3n"), &model);
+    let (model, golden) = golden_blobs();
+    write_blobs(&blobs, &model, &golden);
     let model = Aligned::from_bytes(&model);
     let weights = QWeights::parse(model.bytes()).expect("int8 model");
 
@@ -76,21 +72,12 @@ fn prepare(work: &Path) -> Vec<Case> {
     )
     .expect("json");
     let mut cases = Vec::new();
-    for dir in case_dirs() {
-        let name = dir.file_name().and_then(|n| n.to_str()).expect("case name").to_string();
-        let cal = o3n_host::calib::to_blob(&case_calibration(&dir)).expect("calibration");
-        let (names, text) = case_vocab(&dir);
-        let vocab = o3n_host::vocab::compile(model.bytes(), &names, &text).expect("vocab").bytes;
-        let image =
-            o3n_host::image_io::read_rgb_exact(&dir.join("image.png"), TINY.image).expect("image");
-        let out = blobs.join("cases").join(&name);
-        fs::create_dir_all(&out).expect("case folder");
-        write_if_changed(&out.join("calibration.o3n"), &cal);
-        write_if_changed(&out.join("vocab.o3n"), &vocab);
-        fs::write(runs.join(format!("{name}.frame")), frame_bytes(&image)).expect("write frame");
+    for g in golden {
+        fs::write(runs.join(format!("{}.frame", g.name)), frame_bytes(&g.image))
+            .expect("write frame");
 
         // The host's int8 pass on the same blobs.
-        let (cal, vocab) = (Aligned::from_bytes(&cal), Aligned::from_bytes(&vocab));
+        let (cal, vocab) = (Aligned::from_bytes(&g.calibration), Aligned::from_bytes(&g.vocab));
         let cal = Calibration::parse(cal.bytes(), &TINY).expect("calibration blob");
         let vocab = Vocab::parse(vocab.bytes(), &TINY).expect("vocab blob");
         let mut arena = vec![0u32; o3n_core::plan::QARENA_BYTES / 4];
@@ -99,7 +86,7 @@ fn prepare(work: &Path) -> Vec<Case> {
         let mut logits = LogitHash::default();
         o3n_core::qpipeline::infer_int8_observed(
             &weights,
-            &image,
+            &g.image,
             &cal,
             &vocab,
             arena,
@@ -108,23 +95,15 @@ fn prepare(work: &Path) -> Vec<Case> {
         )
         .expect("host int8 pass");
         let case = Case {
-            entries: names.len(),
+            entries: g.entries,
             labels_sha256: hex_str(&sha256(&labels)),
             logits_sha256: hex_str(&logits.digest.expect("logits")),
-            name,
+            name: g.name,
         };
         // The same hashes tests/tests/golden_int8.rs pins.
         assert_eq!(pinned[&case.name]["labels_sha256"], case.labels_sha256.as_str());
         assert_eq!(pinned[&case.name]["logits_sha256"], case.logits_sha256.as_str());
         cases.push(case);
-    }
-
-    // A case folder left from a case since removed would be compiled in too.
-    for e in fs::read_dir(blobs.join("cases")).expect("cases folder") {
-        let path = e.expect("entry").path();
-        if !cases.iter().any(|c| path.file_name() == Some(c.name.as_ref())) {
-            fs::remove_dir_all(&path).expect("remove a stale case folder");
-        }
     }
 
     // Two bad frames for the error paths: one row byte flipped, and a header bit flipped.
@@ -147,19 +126,6 @@ fn frame_bytes(image: &[u8]) -> Vec<u8> {
     v
 }
 
-/// Runs `cmd`, failing the test if it does not succeed.
-fn run_ok(cmd: &mut Command, what: &str) -> std::process::Output {
-    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    assert!(
-        out.status.success(),
-        "{what} failed ({}):\n{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
 fn build_plugin(work: &Path) -> PathBuf {
     let src = repo_dir().join("firmware-sim/plugin");
     let so = work.join("libo3n-icount.so");
@@ -171,30 +137,6 @@ fn build_plugin(work: &Path) -> PathBuf {
         "gcc (the QEMU plugin)",
     );
     so
-}
-
-/// Builds the firmware for `board`; returns the ELF's path.
-fn build_firmware(board: &Board, blobs: &Path) -> PathBuf {
-    let fw = repo_dir().join("firmware-sim");
-    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-    let out = run_ok(
-        Command::new(cargo)
-            .current_dir(&fw)
-            .args(["build", "--release", "--locked", "--bin", "o3n-firmware"])
-            .args(["--message-format", "json-render-diagnostics", "--target", board.target])
-            .arg("--target-dir")
-            .arg(fw.join("target"))
-            .env("O3N_FW_BLOBS", blobs)
-            .env("DEFMT_LOG", "info")
-            .stderr(Stdio::inherit()),
-        &format!("cargo build of the firmware for {}", board.target),
-    );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "o3n-firmware")
-        .find_map(|m| m["executable"].as_str().map(PathBuf::from))
-        .expect("cargo reported no firmware executable")
 }
 
 /// What the ELF says: its memory and the markers' addresses.

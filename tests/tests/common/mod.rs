@@ -90,3 +90,105 @@ pub fn memory(f: &object::File<'_>) -> Memory {
         - symbol(f, &|n| n == "_stack_end", "_stack_end");
     Memory { flash, ram: ram + stack_reserved, stack_reserved, sections }
 }
+
+/// A golden case's blobs and image, as the firmware suites carry them.
+pub struct CaseBlobs {
+    /// The case's name (its folder's).
+    pub name: String,
+    /// Vocabulary entries.
+    pub entries: usize,
+    /// The calibration blob.
+    pub calibration: Vec<u8>,
+    /// The int8 vocabulary blob (compiled against the int8 model).
+    pub vocab: Vec<u8>,
+    /// The case's image, `96 x 384 x 3` RGB.
+    pub image: Vec<u8>,
+}
+
+/// The int8 model of the reference checkpoint (calibrated on the committed scenes) and each
+/// golden case's blobs: what the Rust firmware and the C example carry.
+pub fn golden_blobs() -> (Vec<u8>, Vec<CaseBlobs>) {
+    use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir};
+    let model =
+        o3n_host::quantize::convert_int8(&checkpoint_bytes(), &golden_dir().join("calib-scenes"))
+            .expect("int8 conversion");
+    let cases = case_dirs()
+        .into_iter()
+        .map(|dir| {
+            let name = dir.file_name().and_then(|n| n.to_str()).expect("case name").to_string();
+            let (names, text) = case_vocab(&dir);
+            CaseBlobs {
+                name,
+                entries: names.len(),
+                calibration: o3n_host::calib::to_blob(&case_calibration(&dir))
+                    .expect("calibration"),
+                vocab: o3n_host::vocab::compile(&model, &names, &text).expect("vocab").bytes,
+                image: o3n_host::image_io::read_rgb_exact(
+                    &dir.join("image.png"),
+                    o3n_core::TINY.image,
+                )
+                .expect("image"),
+            }
+        })
+        .collect();
+    (model, cases)
+}
+
+/// Writes `model` and the cases' blobs where the firmware build scripts read them:
+/// `dir/model.o3n`, `dir/cases/<name>/{calibration,vocab}.o3n` (files already holding the same
+/// bytes are left alone); a case folder of a case since removed is deleted (it would be
+/// compiled in too).
+pub fn write_blobs(dir: &Path, model: &[u8], cases: &[CaseBlobs]) {
+    fs::create_dir_all(dir.join("cases")).expect("blob folder");
+    write_if_changed(&dir.join("model.o3n"), model);
+    for c in cases {
+        let out = dir.join("cases").join(&c.name);
+        fs::create_dir_all(&out).expect("case folder");
+        write_if_changed(&out.join("calibration.o3n"), &c.calibration);
+        write_if_changed(&out.join("vocab.o3n"), &c.vocab);
+    }
+    for e in fs::read_dir(dir.join("cases")).expect("cases folder") {
+        let path = e.expect("entry").path();
+        if !cases.iter().any(|c| path.file_name() == Some(c.name.as_ref())) {
+            fs::remove_dir_all(&path).expect("remove a stale case folder");
+        }
+    }
+}
+
+/// Runs `cmd`, failing the test if it does not succeed.
+pub fn run_ok(cmd: &mut std::process::Command, what: &str) -> std::process::Output {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Builds the Rust firmware (`firmware-sim/`) for `board` with the blobs of folder `blobs`;
+/// returns the ELF's path.
+pub fn build_firmware(board: &o3n_tests::Board, blobs: &Path) -> std::path::PathBuf {
+    let fw = o3n_tests::repo_dir().join("firmware-sim");
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = run_ok(
+        std::process::Command::new(cargo)
+            .current_dir(&fw)
+            .args(["build", "--release", "--locked", "--bin", "o3n-firmware"])
+            .args(["--message-format", "json-render-diagnostics", "--target", board.target])
+            .arg("--target-dir")
+            .arg(fw.join("target"))
+            .env("O3N_FW_BLOBS", blobs)
+            .env("DEFMT_LOG", "info")
+            .stderr(std::process::Stdio::inherit()),
+        &format!("cargo build of the firmware for {}", board.target),
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "o3n-firmware")
+        .find_map(|m| m["executable"].as_str().map(std::path::PathBuf::from))
+        .expect("cargo reported no firmware executable")
+}
