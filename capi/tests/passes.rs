@@ -1,7 +1,7 @@
 //! The passes through the C API, called as C calls them, against the core called from Rust on
-//! the same blobs (the reference checkpoint's int8 and f32 models, the first golden case): the
-//! same labels and logits, every block reported once and in order, and each bad buffer of a
-//! real call refused with its status.
+//! the same blobs (the demo's int8 model, the reference checkpoint's f32 model, the first
+//! golden case): the same labels and logits, every block reported once and in order, and each
+//! bad buffer of a real call refused with its status.
 
 #![allow(unsafe_code)] // calls the C entry points as C does (each block says why it is sound)
 #![deny(clippy::undocumented_unsafe_blocks)]
@@ -15,7 +15,7 @@ use o3n_capi::*;
 use o3n_core::qops::QParams;
 use o3n_core::{Calibration, Observer, Vocab, TINY};
 use o3n_host::blob::Aligned;
-use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir};
+use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes};
 
 /// The blobs of the first golden case, made once.
 struct Blobs {
@@ -31,11 +31,9 @@ fn blobs() -> &'static Blobs {
     static B: OnceLock<Blobs> = OnceLock::new();
     B.get_or_init(|| {
         let dir = &case_dirs()[0];
-        let int8 = o3n_host::quantize::convert_int8(
-            &checkpoint_bytes(),
-            &golden_dir().join("calib-scenes"),
-        )
-        .expect("int8 conversion");
+        // The committed demo model (no calibration run here: this suite stays quick).
+        let demo = o3n_tests::repo_dir().join("host/demo/o3n-tiny-int8.o3n");
+        let int8 = std::fs::read(&demo).expect("host/demo/o3n-tiny-int8.o3n");
         let f32 = o3n_host::convert::convert_f32(&checkpoint_bytes()).expect("f32 conversion");
         let (names, text) = case_vocab(dir);
         let vocab = o3n_host::vocab::compile(&int8, &names, &text).expect("vocab").bytes;
