@@ -1,7 +1,7 @@
 //! The C boundary's own checks, called as C calls them (raw pointers): null pointers,
 //! misaligned and unopened handles, handles of another kind, short and overlapping buffers,
 //! blobs the core rejects. None needs a valid model, so Miri runs them all
-//! (`tests/miri.sh`); the passes themselves are tested in `tests/passes.rs`.
+//! (`tests/miri.sh`); the passes themselves are tested in `tests/tests/capi_passes.rs`.
 
 use core::ffi::CStr;
 use core::ptr::{null, null_mut};

@@ -44,7 +44,7 @@ fn prepare(work: &Path) -> (Lines, Lines) {
     write_blobs(&blobs, &model, &golden);
     // The Rust firmware's folder, as tests/tests/firmware.rs writes it (the same bytes): the
     // memory comparison builds the Rust firmware from it.
-    write_blobs(&work.join("../firmware/blobs"), &model, &golden);
+    write_blobs(&rust_blobs(work), &model, &golden);
 
     let pinned: serde_json::Value = serde_json::from_str(
         &fs::read_to_string(repo_dir().join("tests/int8-hashes.json")).expect("int8-hashes.json"),
@@ -146,8 +146,23 @@ fn prepare(work: &Path) -> (Lines, Lines) {
         "o3n-c-status call=block_name_past_end status=0 message=(null)".into(),
     );
     board.insert("o3n-c-done".into(), format!("o3n-c-done cases={} failures=0", golden.len()));
+    // The f32 entry points exist on the host only.
+    for call in ["model_f32_open_null_blob", "run_f32_null_model"] {
+        let s = O3nStatus::NullPointer;
+        let message = s.message().to_str().expect("UTF-8 message");
+        host.insert(
+            format!("o3n-c-status {call}"),
+            format!("o3n-c-status call={call} status={} message={message}", s as i32),
+        );
+    }
     host.extend(board.clone());
     (host, board)
+}
+
+/// The blob folder of the Rust firmware's suite (`tests/tests/firmware.rs`), beside `work`: the
+/// same path, so that its firmware builds are not redone for another `O3N_FW_BLOBS`.
+fn rust_blobs(work: &Path) -> PathBuf {
+    work.parent().expect("work folder").join("firmware").join("blobs")
 }
 
 fn sha256(b: &[u8]) -> [u8; 32] {
@@ -270,20 +285,16 @@ fn the_c_example_gives_the_committed_bits_and_statuses_on_the_host_and_both_boar
     let (host_lines, board_lines) = prepare(&work);
     let runs = work.join("runs");
 
-    let exe = build(&work, "host");
-    let (out, code) = run_timed(Command::new(&exe), &runs, "c-host");
-    assert_eq!(check("host", &out, &host_lines), None, "the host prints no stack line");
-    assert_eq!(code, Some(0), "host exit code\n{out}");
-    println!("host (x86-64 gcc): every line as expected ({:.0} s)", t0.elapsed().as_secs_f64());
-
     let mut md = String::from(concat!(
         "| board | C flash bytes | C RAM bytes | C stack high-water bytes | Rust flash bytes ",
         "| Rust RAM bytes | flash C/Rust | RAM C/Rust |\n|---|---:|---:|---:|---:|---:|---:|---:|\n"
     ));
+    // The boards' programs and the Rust firmware of the same blobs, then both QEMU runs in the
+    // background (one thread each) while the host build builds and runs.
     let elves: Vec<(PathBuf, PathBuf)> = BOARDS
         .iter()
         .zip(["an500", "an547"])
-        .map(|(b, name)| (build(&work, name), build_firmware(b, &work.join("../firmware/blobs"))))
+        .map(|(b, name)| (build(&work, name), build_firmware(b, &rust_blobs(&work))))
         .collect();
     let outs: Vec<(String, Option<i32>)> = std::thread::scope(|s| {
         let jobs: Vec<_> = BOARDS
@@ -294,6 +305,11 @@ fn the_c_example_gives_the_committed_bits_and_statuses_on_the_host_and_both_boar
                 s.spawn(move || qemu(b, c, runs))
             })
             .collect();
+        let exe = build(&work, "host");
+        let (out, code) = run_timed(Command::new(&exe), &runs, "c-host");
+        assert_eq!(check("host", &out, &host_lines), None, "the host prints no stack line");
+        assert_eq!(code, Some(0), "host exit code\n{out}");
+        println!("host (x86-64 gcc): every line as expected ({:.0} s)", t0.elapsed().as_secs_f64());
         jobs.into_iter().map(|j| j.join().expect("QEMU thread")).collect()
     });
     for ((b, (c_elf, rust_elf)), (out, code)) in BOARDS.iter().zip(&elves).zip(outs) {

@@ -323,6 +323,14 @@ static void bad_calls(void)
                 o3n_run_in_arena(&model, &calibration, &vocab, arena, sizeof arena, NULL, NULL));
     /* The null model is reported before any buffer is looked at. */
     status_line("run_null_model", run_with_stack_labels(NULL, slot));
+#ifdef O3N_HOST
+    /* The f32 entry points (hosted targets only). */
+    status_line("model_f32_open_null_blob",
+                o3n_model_f32_open(&model_f32, NULL, blob_len(&blob_model_f32)));
+    status_line("run_f32_null_model",
+                o3n_run_f32(NULL, &calibration, &vocab, slot, O3N_IMAGE_BYTES, arena,
+                            sizeof arena, slot, O3N_LABELS_BYTES, NULL));
+#endif
 
     /* An arena one byte short of the vocabulary's need. */
     status_line("run_in_arena_short_arena",
