@@ -22,14 +22,17 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use o3n_capi::O3nStatus;
 use o3n_core::qweights::QWeights;
 use o3n_host::blob::Aligned;
 mod common;
 
-use common::{build_firmware, golden_blobs, memory, run_ok, write_blobs, write_if_changed, Memory};
+use common::{
+    build_firmware, golden_blobs, memory, qemu_timeout, run_ok, wait_timeout, write_blobs,
+    write_if_changed, Memory,
+};
 use o3n_tests::{case_dirs, case_vocab, checkpoint_bytes, repo_dir, Board, BOARDS};
 
 /// One expected line of the example, by its first word and key (`case=` or `call=`).
@@ -238,9 +241,6 @@ fn build(work: &Path, board: &str) -> PathBuf {
 
 /// Runs `cmd` in `runs` under a time-out; returns its stdout and exit code.
 fn run_timed(mut cmd: Command, runs: &Path, what: &str) -> (String, Option<i32>) {
-    let timeout = Duration::from_secs(
-        std::env::var("O3N_QEMU_TIMEOUT_S").ok().and_then(|s| s.parse().ok()).unwrap_or(600),
-    );
     let out_path = runs.join(format!("{what}.out"));
     let mut child = cmd
         .current_dir(runs)
@@ -248,18 +248,9 @@ fn run_timed(mut cmd: Command, runs: &Path, what: &str) -> (String, Option<i32>)
         .stdout(fs::File::create(&out_path).expect("output file"))
         .spawn()
         .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        if start.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("{what}: still running after {timeout:?}: killed");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let timeout = qemu_timeout(600);
+    let status = wait_timeout(&mut child, timeout)
+        .unwrap_or_else(|| panic!("{what}: still running after {timeout:?}: killed"));
     (fs::read_to_string(&out_path).expect("output"), status.code())
 }
 

@@ -26,7 +26,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Vocab, TINY};
@@ -36,7 +36,8 @@ use o3n_host::blob::Aligned;
 mod common;
 
 use common::{
-    build_firmware, decode_defmt, golden_blobs, memory, run_ok, symbol, write_blobs, Memory,
+    build_firmware, decode_defmt, golden_blobs, memory, qemu_timeout, run_ok, symbol, wait_timeout,
+    write_blobs, Memory,
 };
 use o3n_tests::{repo_dir, Board, BOARDS};
 
@@ -185,9 +186,7 @@ fn qemu(
         assert!(!a.contains(','), "QEMU option values cannot hold commas: {a}");
         write!(sh, ",arg={a}").unwrap();
     }
-    let timeout = Duration::from_secs(
-        std::env::var("O3N_QEMU_TIMEOUT_S").ok().and_then(|s| s.parse().ok()).unwrap_or(300),
-    );
+    let timeout = qemu_timeout(300);
     let mut child = Command::new("qemu-system-arm")
         .current_dir(runs)
         .args(["-machine", board.machine, "-display", "none", "-monitor", "none"])
@@ -207,18 +206,9 @@ fn qemu(
         .stdout(fs::File::create(&log_path).expect("create the log file"))
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start qemu-system-arm: {e}"));
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait for qemu") {
-            break s;
-        }
-        if start.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("{} {tag}: QEMU still running after {timeout:?}: killed", board.machine);
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = wait_timeout(&mut child, timeout).unwrap_or_else(|| {
+        panic!("{} {tag}: QEMU still running after {timeout:?}: killed", board.machine)
+    });
     let elf_bytes = fs::read(elf_path).expect("ELF");
     let log = decode_defmt(&elf_bytes, &fs::read(&log_path).unwrap_or_default());
     let counts = fs::read_to_string(&count_path)

@@ -24,12 +24,12 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use o3n_core::TINY;
 mod common;
 
-use common::{decode_defmt, memory, write_if_changed, Memory};
+use common::{decode_defmt, memory, qemu_timeout, wait_timeout, write_if_changed, Memory};
 use o3n_tests::{
     checkpoint_bytes, golden_dir, malformed_manifest, repo_dir, Board, MalformedCase as Case,
     BOARDS,
@@ -94,9 +94,7 @@ struct Run {
 /// Runs the runner from case `first` under the time-out.
 fn qemu(board: &Board, elf: &Path, runs: &Path, first: usize) -> Run {
     let log_path = runs.join(format!("{}-from-{first}.defmt", board.machine));
-    let timeout = Duration::from_secs(
-        std::env::var("O3N_QEMU_TIMEOUT_S").ok().and_then(|s| s.parse().ok()).unwrap_or(60),
-    );
+    let timeout = qemu_timeout(60);
     let start = Instant::now();
     let mut child = Command::new("qemu-system-arm")
         .args(["-machine", board.machine, "-display", "none", "-monitor", "none"])
@@ -109,17 +107,7 @@ fn qemu(board: &Board, elf: &Path, runs: &Path, first: usize) -> Run {
         .stdout(fs::File::create(&log_path).expect("create the log file"))
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start qemu-system-arm: {e}"));
-    let code = loop {
-        if let Some(s) = child.try_wait().expect("wait for qemu") {
-            break s.code();
-        }
-        if start.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let code = wait_timeout(&mut child, timeout).and_then(|s| s.code());
     let log = decode_defmt(&fs::read(elf).expect("ELF"), &fs::read(&log_path).unwrap_or_default());
     Run { code, log, secs: start.elapsed().as_secs_f64() }
 }

@@ -192,3 +192,28 @@ pub fn build_firmware(board: &o3n_tests::Board, blobs: &Path) -> std::path::Path
         .find_map(|m| m["executable"].as_str().map(std::path::PathBuf::from))
         .expect("cargo reported no firmware executable")
 }
+
+/// The time-out of one QEMU run: `O3N_QEMU_TIMEOUT_S` seconds, else `default_s`.
+pub fn qemu_timeout(default_s: u64) -> std::time::Duration {
+    let s = std::env::var("O3N_QEMU_TIMEOUT_S").ok().and_then(|s| s.parse().ok());
+    std::time::Duration::from_secs(s.unwrap_or(default_s))
+}
+
+/// Waits for `child`; past `timeout` kills it and returns `None` (a hang).
+pub fn wait_timeout(
+    child: &mut std::process::Child,
+    timeout: std::time::Duration,
+) -> Option<std::process::ExitStatus> {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().expect("wait for a child process") {
+            return Some(s);
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
