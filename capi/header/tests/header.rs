@@ -1,13 +1,13 @@
 //! The committed header `include/o3n.h` is what cbindgen makes of this crate with
 //! `cbindgen.toml`: a change to the API that is not in the header (or an edit of the header by
-//! hand) fails here. `O3N_BLESS=1 cargo test -p o3n-tests --test capi_header` rewrites it. The
+//! hand) fails here. `O3N_BLESS=1 cargo test -p o3n-capi-header` rewrites it. The
 //! header compiles without a warning as C99 and as C++11, hosted and bare-metal.
 
 use std::path::Path;
 
 #[test]
 fn the_committed_header_is_cbindgens() {
-    let dir = &o3n_tests::repo_dir().join("capi");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("capi/");
     let config = cbindgen::Config::from_file(dir.join("cbindgen.toml")).expect("cbindgen.toml");
     let mut fresh = Vec::new();
     cbindgen::Builder::new()
@@ -25,7 +25,7 @@ fn the_committed_header_is_cbindgens() {
     assert!(
         committed == fresh,
         "capi/include/o3n.h differs from a fresh cbindgen generation: run \
-         O3N_BLESS=1 cargo test -p o3n-tests --test capi_header, and review the diff"
+         O3N_BLESS=1 cargo test -p o3n-capi-header, and review the diff"
     );
 }
 
@@ -46,7 +46,7 @@ fn compiles(compiler: &str, lang: &str, args: &[&str]) {
          }\n",
     )
     .expect("write");
-    let inc = o3n_tests::repo_dir().join("capi/include");
+    let inc = Path::new(env!("CARGO_MANIFEST_DIR")).join("../include");
     let out = std::process::Command::new(compiler)
         .args(args)
         .args(["-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only", "-I"])
