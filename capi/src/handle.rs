@@ -176,6 +176,17 @@ pub(crate) unsafe fn elems_mut<'a, T: bytemuck::Pod>(
     Ok(unsafe { core::slice::from_raw_parts_mut(p, len) })
 }
 
+/// Checks a pointer the call writes one `T` through: not null, aligned for `T`.
+pub(crate) fn out_ptr<T>(p: *mut T) -> Result<(), O3nStatus> {
+    if p.is_null() {
+        return Err(O3nStatus::NullPointer);
+    }
+    if (p as usize) % align_of::<T>() != 0 {
+        return Err(O3nStatus::MisalignedBuffer);
+    }
+    Ok(())
+}
+
 /// The open view in handle `h`.
 ///
 /// # Safety

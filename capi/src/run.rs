@@ -9,7 +9,7 @@ use o3n_core::qops::QParams;
 use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena, infer_int8_observed};
 use o3n_core::{Observer, Summary};
 
-use crate::handle::{bytes, disjoint, elems_mut, view, Region, Slot};
+use crate::handle::{bytes, disjoint, elems_mut, out_ptr, view, Region, Slot};
 use crate::handle::{Kind, O3nCalibration, O3nModel, O3nVocab};
 use crate::status::{status_of, O3nStatus};
 use crate::O3N_LOGITS_LEN;
@@ -235,7 +235,9 @@ impl Observer for CObserver<'_> {
 /// logits buffer's region (for the overlap checks).
 struct Options<'a> {
     observer: CObserver<'a>,
-    report: Option<&'a mut O3nRunReport>,
+    /// Where the report goes (null: nowhere); written only after the pass, once the overlap
+    /// checks have passed.
+    report: *mut O3nRunReport,
     writes: [Region; 2],
 }
 
@@ -255,7 +257,7 @@ unsafe fn options<'a, T: LogitElem>(
             logits: Logits::None,
             report: O3nRunReport::default(),
         },
-        report: None,
+        report: core::ptr::null_mut(),
         writes: [empty; 2],
     };
     if options.is_null() {
@@ -282,23 +284,20 @@ unsafe fn options<'a, T: LogitElem>(
         o.observer.logits = T::logits(out);
     }
     if !opts.report.is_null() {
-        // SAFETY: the caller's contract: a writable O3nRunReport.
-        let r = unsafe { elems_mut(opts.report.cast::<u64>(), 0) }.map(|_| ());
-        r?;
-        if (opts.report as usize) % core::mem::align_of::<O3nRunReport>() != 0 {
-            return Err(O3nStatus::MisalignedBuffer);
-        }
+        out_ptr(opts.report)?;
         o.writes[1] = Region::of(opts.report, 1);
-        // SAFETY: non-null, aligned (checked) and writable (the caller's contract).
-        o.report = Some(unsafe { &mut *opts.report });
+        o.report = opts.report;
     }
     Ok(o)
 }
 
 impl Options<'_> {
     fn finish(self, s: Summary) {
-        if let Some(r) = self.report {
-            *r = O3nRunReport { arena_bytes: s.arena_bytes, ..self.observer.report };
+        if !self.report.is_null() {
+            let r = O3nRunReport { arena_bytes: s.arena_bytes, ..self.observer.report };
+            // SAFETY: non-null and aligned (out_ptr in `options`), writable (the caller's
+            // contract), and overlapping no other buffer of the call (the pass's checks).
+            unsafe { self.report.write(r) };
         }
     }
 }
@@ -488,8 +487,7 @@ pub unsafe extern "C" fn o3n_frame_slot(
     let found = (|| {
         // SAFETY: the caller's contract on `vocab`.
         let v = unsafe { view(vocab) }?;
-        // SAFETY: the caller's contract on `slot`: one writable pointer.
-        let out = unsafe { elems_mut(slot.cast::<usize>(), 1) }?;
+        out_ptr(slot)?;
         if arena.is_null() {
             return Err(O3nStatus::NullPointer);
         }
@@ -499,10 +497,9 @@ pub unsafe extern "C" fn o3n_frame_slot(
         let arena = unsafe { elems_mut(arena, arena_len) }?;
         let frame = frame_slot(&v.view, arena)?;
         let at = frame.as_mut_ptr();
-        // SAFETY: `out` is one writable pointer-sized, pointer-aligned element (checked by
-        // elems_mut against usize's alignment, which is a pointer's).
+        // SAFETY: `slot` is non-null and aligned (out_ptr) and writable (the caller's
+        // contract), and lies outside the arena (the overlap check).
         unsafe { slot.write(at) };
-        let _ = out;
         Ok(())
     })();
     status_of(found)
@@ -531,8 +528,7 @@ pub unsafe extern "C" fn o3n_run_in_arena(
         let h = unsafe { handles(model, calibration, vocab, empty) }?;
         // SAFETY: the caller's contract on the options.
         let mut o = unsafe { self::options::<i8>(options) }?;
-        // SAFETY: the caller's contract on `labels`: one writable pointer.
-        unsafe { elems_mut(labels.cast::<usize>(), 1) }?;
+        out_ptr(labels)?;
         if arena.is_null() {
             return Err(O3nStatus::NullPointer);
         }
@@ -548,7 +544,8 @@ pub unsafe extern "C" fn o3n_run_in_arena(
             arena,
             &mut o.observer,
         )?;
-        // SAFETY: `labels` is one writable, aligned pointer (checked above).
+        // SAFETY: `labels` is non-null and aligned (out_ptr) and writable (the caller's
+        // contract), and lies outside the arena (the overlap check).
         unsafe { labels.write(out.as_ptr()) };
         o.finish(s);
         Ok(())
