@@ -98,8 +98,8 @@ const _: () = {
     assert!(O3N_OCCUPANCY_CLASSES == TINY.occ_classes);
     assert!(O3N_LOGITS_LEN == TINY.occ_classes * TINY.grid_voxels());
     assert!(O3N_MAX_VOCAB == TINY.max_vocab);
-    assert!(O3N_LABEL_EMPTY == o3n_core::blocks::merge::EMPTY);
-    assert!(O3N_LABEL_UNNAMED == o3n_core::blocks::merge::UNNAMED);
+    assert!(O3N_LABEL_EMPTY == o3n_core::merge::EMPTY);
+    assert!(O3N_LABEL_UNNAMED == o3n_core::merge::UNNAMED);
 };
 
 /// The exact arena bytes the int8 pass needs for a vocabulary of `vocab_entries` entries

@@ -38,6 +38,27 @@ pub struct Calibration<'a> {
     pub p2c_l3_slot: &'a [u8],
 }
 
+/// The polar-to-cube table of one UNet level: per voxel of the level's cube, the polar cell it
+/// reads (`r * P + p`, or -1 for zeros) and the height slot.
+#[derive(Clone, Copy, Debug)]
+pub struct P2c<'a> {
+    /// Polar cell per voxel, or -1.
+    pub cell: &'a [i16],
+    /// Height slot per voxel.
+    pub slot: &'a [u8],
+}
+
+impl<'a> Calibration<'a> {
+    /// The polar-to-cube table of UNet level 2 (from stage 1).
+    pub const fn p2c_l2(&self) -> P2c<'a> {
+        P2c { cell: self.p2c_l2_cell, slot: self.p2c_l2_slot }
+    }
+    /// The polar-to-cube table of UNet level 3 (from stage 2).
+    pub const fn p2c_l3(&self) -> P2c<'a> {
+        P2c { cell: self.p2c_l3_cell, slot: self.p2c_l3_slot }
+    }
+}
+
 /// The `u`, `v` and mask tables of one grid.
 type PixelTables<'a> = (&'a [u16], &'a [u16], &'a [u8]);
 

@@ -4,61 +4,22 @@
 //! image; [`infer_observed`] also hands every block's output to an [`Observer`] (the host's
 //! `o3n trace` and the golden tests use it; `()` observes nothing and costs nothing).
 
-use core::ops::ControlFlow;
-
 use crate::arena::Arena;
 use crate::blocks::flosp::Feats;
-use crate::blocks::{cost, decoder, encoder, flosp, head, merge, oca, psm, unet, voxelise};
+use crate::blocks::voxelise::Voxelise;
+use crate::blocks::{cost, decoder, encoder, flosp, head, oca, psm, unet, voxelise};
 use crate::calib::Calibration;
 use crate::error::Error;
+use crate::merge::merge;
+use crate::observer::{go_on, Observer, Summary};
 use crate::ops::activation::add_inplace;
-use crate::ops::Act;
+use crate::ops::conv2d::{UpConcat, UpConcatConv2dErp};
 use crate::plan::{id, plan};
 use crate::preset::{Preset, TINY};
 use crate::qtensor as qt;
+use crate::schedule::{Volume, DECODER, DECODER_OUTPUTS, ENCODER, UNET_LEVEL1, UNET_LEVEL2};
 use crate::vocab::Vocab;
 use crate::weights::Weights;
-
-/// Sees every block's output as it is produced (names are the SPEC table's rows, as the
-/// reference's fixtures: `00_input` .. `13_labels`).
-pub trait Observer {
-    /// An f32 block output of `shape` (channel-first).
-    fn block(&mut self, _name: &'static str, _shape: &[usize], _data: &[f32]) -> ControlFlow<()> {
-        ControlFlow::Continue(())
-    }
-
-    /// An activation the int8 pass quantises ([`crate::qtensor`] id), at the point of the
-    /// schedule where the int8 pass stores it (the host calibrates ranges with this). For a
-    /// tensor computed per class (OCA) or per position, it is called once per slice.
-    fn tensor(&mut self, _id: u16, _data: &[f32]) {}
-
-    /// An int8 activation of the int8 pass ([`crate::qtensor`] id) with its quantisation, at
-    /// the point where the f32 pass reports the same id to [`Observer::tensor`] (diagnostics:
-    /// `o3n compare --tensors`).
-    fn qtensor(&mut self, _id: u16, _data: &[i8], _q: crate::qops::QParams) {}
-
-    /// An int8 block output of the int8 pass with its quantisation (`real = scale (q - zero)`);
-    /// the same names and shapes as [`Observer::block`].
-    fn qblock(
-        &mut self,
-        _name: &'static str,
-        _shape: &[usize],
-        _data: &[i8],
-        _q: crate::qops::QParams,
-    ) -> ControlFlow<()> {
-        ControlFlow::Continue(())
-    }
-}
-
-/// Observes nothing.
-impl Observer for () {}
-
-/// What a pass reports besides its labels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Summary {
-    /// Arena bytes the plan used for this vocabulary.
-    pub arena_bytes: usize,
-}
 
 fn see<O: Observer>(
     obs: &mut O,
@@ -66,10 +27,7 @@ fn see<O: Observer>(
     shape: &[usize],
     data: &[f32],
 ) -> Result<(), Error> {
-    match obs.block(name, shape, data) {
-        ControlFlow::Continue(()) => Ok(()),
-        ControlFlow::Break(()) => Err(Error::Stopped),
-    }
+    go_on(obs.block(name, shape, data))
 }
 
 /// Run the f32 pass on one image.
@@ -148,52 +106,39 @@ fn run<O: Observer>(
         obs.tensor(qt::INPUT, x0);
         see(obs, "00_input", &[3, h, w], x0)?;
     }
-    let stages = [
-        (id::X0, id::E2A, id::E2),
-        (id::E2, id::E4A, id::E4),
-        (id::E4, id::E8A, id::E8),
-        (id::E8, id::E16A, id::E16),
-    ];
-    let names = ["01_encoder_1_2", "01_encoder_1_4", "01_encoder_1_8", "01_encoder_1_16"];
     let mut cin = 3;
     let mut size = [h, w];
-    for (i, &(src, mid, dst)) in stages.iter().enumerate() {
+    for (i, st) in ENCODER.iter().enumerate() {
         let half = [size[0] / 2, size[1] / 2];
-        let [x, y] = a.f32s([src, mid])?;
+        let [x, y] = a.f32s([st.src, st.mid])?;
         encoder::conv(&m.enc[i][0], cin, e[i], size, 2, x, y);
         obs.tensor(qt::ENC + 2 * i as u16, y);
-        let [y, z] = a.f32s([mid, dst])?;
+        let [y, z] = a.f32s([st.mid, st.dst])?;
         encoder::conv(&m.enc[i][1], e[i], e[i], half, 1, y, z);
         obs.tensor(qt::ENC + 2 * i as u16 + 1, z);
-        see(obs, names[i], &[e[i], half[0], half[1]], z)?;
+        see(obs, st.name, &[e[i], half[0], half[1]], z)?;
         cin = e[i];
         size = half;
     }
 
     // Block 2: decoder steps to 1/8, 1/4, 1/2, each followed by its head.
-    let steps = [
-        (id::E16, id::E8, id::D8A, id::D8, id::F8, 8usize, e[3], e[2], 2usize),
-        (id::D8, id::E4, id::D4A, id::D4, id::F4, 4, e[2], e[1], 1),
-        (id::D4, id::E2, id::D2A, id::D2, id::F2, 2, e[1], e[0], 0),
-    ];
-    for (k, &(deep, skip, mid, dst, head_out, s, c_deep, c, hi)) in steps.iter().enumerate() {
-        let [dp, sk, md, rows] = a.f32s([deep, skip, mid, id::UPROWS])?;
-        decoder::up_conv(&m.dec[k][0], c_deep, c, hw(s), dp, sk, rows, md);
-        obs.tensor(qt::DEC + 2 * k as u16, md);
-        let [md, ds] = a.f32s([mid, dst])?;
-        decoder::conv(&m.dec[k][1], c, hw(s), md, ds);
-        obs.tensor(qt::DEC + 2 * k as u16 + 1, ds);
-        let [ds, ho] = a.f32s([dst, head_out])?;
-        decoder::head(&m.heads[hi], c, p.f2d, ds, ho);
-        obs.tensor(qt::HEAD + hi as u16, ho);
+    for (k, st) in DECODER.iter().enumerate() {
+        let ([c_deep, c], [hs, ws]) = (st.channels(p), hw(st.scale()));
+        let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hs, w: ws };
+        let [deep, skip, mid, rows] = a.f32s([st.deep, st.skip, st.mid, id::UPROWS])?;
+        decoder::up_conv(&m.dec[k][0], shape, UpConcat { deep, skip }, rows, mid);
+        obs.tensor(qt::DEC + 2 * k as u16, mid);
+        let [mid, dst] = a.f32s([st.mid, st.dst])?;
+        decoder::conv(&m.dec[k][1], c, [hs, ws], mid, dst);
+        obs.tensor(qt::DEC + 2 * k as u16 + 1, dst);
+        let [dst, head_out] = a.f32s([st.dst, st.head_out])?;
+        decoder::head(&m.heads[st.level], c, p.f2d, dst, head_out);
+        obs.tensor(qt::HEAD + st.level as u16, head_out);
     }
-    for (name, buf, s) in [
-        ("02_decoder_1_2", id::F2, 2),
-        ("02_decoder_1_4", id::F4, 4),
-        ("02_decoder_1_8", id::F8, 8),
-    ] {
+    for (name, buf, level) in DECODER_OUTPUTS {
         let [f] = a.f32s([buf])?;
-        see(obs, name, &[p.f2d, h / s, w / s], f)?;
+        let [hs, ws] = hw(2 << level);
+        see(obs, name, &[p.f2d, hs, ws], f)?;
     }
 
     // Blocks 3 and 4: FLoSP on the cube and the cylinder (fused with the Z collapse).
@@ -233,7 +178,7 @@ fn run<O: Observer>(
             psm::block(blk, c1, [r1, p1], xp, &mut s, obs, qt::PSM + b as u16 * qt::psm::COUNT);
         }
         see(obs, "05_psm_stage1", &[c1, r1, p1], xp)?;
-        psm::polar_down(&m.pdown, c1, [r1, p1], xp, pd1, pd2, xq, obs);
+        psm::polar_down(&m.pdown, c1, [r1, p1], xp, [pd1, pd2], xq, obs);
         for (b, blk) in m.psm2.iter().enumerate() {
             let base = qt::PSM + (b + m.psm1.len()) as u16 * qt::psm::COUNT;
             psm::block(blk, c2, [r2, p2], xq, &mut s, obs, base);
@@ -245,89 +190,58 @@ fn run<O: Observer>(
     let (l2c, l3c) = (p.cube(4), p.cube(8));
     {
         let [xp, xq, phi2, phi3] = a.f32s([id::XP, id::XQ, id::PHI2, id::PHI3])?;
-        voxelise::voxelise(&m.vox[0], c1, 2 * p.f3d, 2, xp, cal.p2c_l2_cell, cal.p2c_l2_slot, phi2);
+        let shape = Voxelise { cin: c1, f_l: 2 * p.f3d, z_l: 2 };
+        voxelise::voxelise(&m.vox[0], shape, xp, cal.p2c_l2(), phi2);
         obs.tensor(qt::VOX, phi2);
         see(obs, "07_voxelise_l2", &[2 * p.f3d, l2c[0], l2c[1], l2c[2]], phi2)?;
-        voxelise::voxelise(&m.vox[1], c2, 4 * p.f3d, 1, xq, cal.p2c_l3_cell, cal.p2c_l3_slot, phi3);
+        let shape = Voxelise { cin: c2, f_l: 4 * p.f3d, z_l: 1 };
+        voxelise::voxelise(&m.vox[1], shape, xq, cal.p2c_l3(), phi3);
         obs.tensor(qt::VOX + 1, phi3);
         see(obs, "07_voxelise_l3", &[4 * p.f3d, l3c[0], l3c[1], l3c[2]], phi3)?;
     }
 
     // Block 8: the cube UNet, in three phases (the buffers of one phase are alive together).
     let f3 = p.f3d;
-    let bn_ids = id::BN;
+    let (level1, level2) = (Volume { c: f3, size: cube }, Volume { c: 2 * f3, size: l2c });
     {
-        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s([
-            id::VC1,
-            id::UA,
-            id::UB,
-            id::L2,
-            id::PHI2,
-            bn_ids[0],
-            bn_ids[1],
-            bn_ids[2],
-            bn_ids[3],
-            bn_ids[4],
-            bn_ids[5],
-            bn_ids[6],
-            bn_ids[7],
-        ])?;
+        let [vc1, ua, ub, l2, phi2, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s(UNET_LEVEL1)?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
-        unet::process(&m.p1, f3, cube, vc1, ua, ub, &mut bn, obs, qt::BOTTLENECK);
-        unet::down(&m.d1, f3, cube, ua, l2, &mut bn, obs, qt::DOWN);
+        unet::process(&m.p1, level1, vc1, [&mut *ua, ub], &mut bn, obs, qt::BOTTLENECK);
+        unet::down(&m.d1, level1, ua, l2, &mut bn, obs, qt::DOWN);
         add_inplace(l2, phi2);
         obs.tensor(qt::SKIP, l2);
     }
     {
-        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s([
-            id::L2,
-            id::VA,
-            id::VB,
-            id::L3,
-            id::PHI3,
-            bn_ids[0],
-            bn_ids[1],
-            bn_ids[2],
-            bn_ids[3],
-            bn_ids[4],
-            bn_ids[5],
-            bn_ids[6],
-            bn_ids[7],
-        ])?;
+        let [l2, va, vb, l3, phi3, b0, b1, b2, b3, b4, b5, b6, b7] = a.f32s(UNET_LEVEL2)?;
         let mut bn = [b0, b1, b2, b3, b4, b5, b6, b7];
-        let b2 = qt::BOTTLENECK + 3 * qt::BOTTLENECK_COUNT;
-        unet::process(&m.p2, 2 * f3, l2c, l2, va, vb, &mut bn, obs, b2);
-        unet::down(&m.d2, 2 * f3, l2c, va, l3, &mut bn, obs, qt::DOWN + qt::DOWN_COUNT);
+        let q0 = qt::BOTTLENECK + 3 * qt::bottleneck::COUNT;
+        unet::process(&m.p2, level2, l2, [&mut *va, vb], &mut bn, obs, q0);
+        unet::down(&m.d2, level2, va, l3, &mut bn, obs, qt::DOWN + qt::down::COUNT);
         add_inplace(l3, phi3);
         obs.tensor(qt::SKIP + 1, l3);
     }
     {
         let [l3, l2, u2] = a.f32s([id::L3, id::L2, id::U2])?;
         unet::up(&m.up2, 4 * f3, 2 * f3, l3c, l3, u2);
-        obs.tensor(qt::UP, u2);
+        obs.tensor(qt::UP + qt::up::UP2, u2);
         add_inplace(u2, l2);
-        obs.tensor(qt::UP + 1, u2);
+        obs.tensor(qt::UP + qt::up::UP2_SUM, u2);
         let [u2, vc1, v3d] = a.f32s([id::U2, id::VC1, id::V3D])?;
         unet::up(&m.up1, 2 * f3, f3, l2c, u2, v3d);
-        obs.tensor(qt::UP + 2, v3d);
+        obs.tensor(qt::UP + qt::up::UP1, v3d);
         add_inplace(v3d, vc1);
-        obs.tensor(qt::UP + 3, v3d);
+        obs.tensor(qt::V3D, v3d);
         see(obs, "08_unet", &[f3, cube[0], cube[1], cube[2]], v3d)?;
     }
 
     // Block 9: the occupancy head, reduced to an argmax byte per voxel.
     let g = p.grid;
-    let gv = p.grid_voxels();
     {
         let [v3d, hc, hacc, hta, htb, hu, logits] =
             a.f32s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HU, id::LOGITS])?;
-        unet::conv333(&m.head_conv, f3, f3, cube, Act::Relu, v3d, hc);
-        obs.tensor(qt::HEAD_CONV, hc);
-        unet::aspp(&m.head_aspp, f3, cube, hc, hacc, hta, htb, obs, qt::HEAD_ASPP);
-        unet::up(&m.head_up, f3, f3 / 2, cube, hacc, hu);
-        obs.tensor(qt::HEAD_UP, hu);
-        unet::pw(&m.head_cls, f3 / 2, p.occ_classes, gv, Act::Identity, hu, logits);
-        obs.tensor(qt::HEAD_UP + 1, logits);
+        let b = head::Buffers { v3d, conv: hc, aspp: hacc, temps: [hta, htb], up: hu, logits };
+        head::occupancy(m, level1, p.occ_classes, b, obs);
+        let [logits] = a.f32s([id::LOGITS])?;
         see(obs, "09_occupancy_logits", &[p.occ_classes, g[0], g[1], g[2]], logits)?;
         let [y, logits] = a.bytes([id::YARG, id::LOGITS])?;
         let logits: &[f32] = bytemuck::try_cast_slice(logits).map_err(|_| Error::Internal)?;
@@ -339,12 +253,7 @@ fn run<O: Observer>(
     let nc = vocab.len();
     {
         let [v3d, dh1, dh2, hid] = a.f32s([id::V3D, id::DH1, id::DH2, id::HID])?;
-        unet::pw(&m.dist[0], f3, hd, v1, Act::Relu, v3d, dh1);
-        obs.tensor(qt::DIST, dh1);
-        unet::pw(&m.dist[1], hd, hd, v1, Act::Relu, dh1, dh2);
-        obs.tensor(qt::DIST + 1, dh2);
-        unet::pw(&m.dist[2], hd, hd, v1, Act::Relu, dh2, hid);
-        obs.tensor(qt::DIST + 2, hid);
+        cost::distil(&m.dist, [f3, hd], v1, v3d, [dh1, dh2, hid], obs);
         see(obs, "10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], hid)?;
         let [hid, cst] = a.f32s([id::HID, id::COST])?;
         cost::cost(vocab, hd, hid, cst);
@@ -354,10 +263,11 @@ fn run<O: Observer>(
 
     // Block 12: OCA.
     {
-        let [v3d, cst, eg, of, ota, otb, x, pp] =
+        let [v3d, cost, eg, f, ta, tb, x, pp] =
             a.f32s([id::V3D, id::COST, id::EG, id::OF, id::OTA, id::OTB, id::X, id::P])?;
-        let mut s = oca::Scratch { eg, f: of, ta: ota, tb: otb };
-        oca::oca(&m.oca, vocab, f3, p.d_o, cube, v3d, cst, x, pp, &mut s, obs);
+        let b = oca::Buffers { v3d, cost, x, p: pp, eg, f, ta, tb };
+        oca::oca(&m.oca, vocab, [f3, p.d_o], cube, b, obs);
+        let [pp] = a.f32s([id::P])?;
         see(obs, "12_oca", &[nc, cube[0], cube[1], cube[2]], pp)?;
     }
 
@@ -365,6 +275,6 @@ fn run<O: Observer>(
     let [y, cst, pp] = a.bytes([id::YARG, id::COST, id::P])?;
     let cst: &[f32] = bytemuck::try_cast_slice(cst).map_err(|_| Error::Internal)?;
     let pp: &[f32] = bytemuck::try_cast_slice(pp).map_err(|_| Error::Internal)?;
-    merge::merge(vocab, g, y, cst, pp, labels);
+    merge(vocab, g, y, cst, pp, labels);
     Ok(())
 }

@@ -4,7 +4,8 @@
 //! images; the int8 blob then carries one `(scale, zero)` per id.
 //!
 //! Ids are grouped per block; repeated structures (encoder stages, P-SMamba blocks,
-//! bottlenecks, ASPP branches) take a base id plus an index.
+//! bottlenecks, ASPP branches) take a base id plus a named offset of their module
+//! ([`psm`], [`bottleneck`], [`down`], [`aspp`], [`oca`], [`up`]).
 
 /// Normalised input (block 0).
 pub const INPUT: u16 = 0;
@@ -65,29 +66,107 @@ pub mod psm {
 pub const PDOWN: u16 = PSM + 6 * psm::COUNT;
 /// Voxelised stage 1 (l2) and stage 2 (l3): `VOX + k`.
 pub const VOX: u16 = PDOWN + 3;
-/// First UNet bottleneck tensor: bottleneck `b` (0..3 level 1, 3..6 level 2), tensor `k`:
-/// `BOTTLENECK + 8 b + k` (o1, o2, conv_y, o3, conv_x, o4, conv5, out).
+/// First UNet bottleneck tensor: bottleneck `b` (0..3 level 1, 3..6 level 2), tensor `k` of
+/// [`bottleneck`]: `BOTTLENECK + bottleneck::COUNT * b + k`.
 pub const BOTTLENECK: u16 = VOX + 2;
-/// Tensors per bottleneck.
-pub const BOTTLENECK_COUNT: u16 = 8;
-/// First Down tensor: down `d` (0, 1), tensor `k`: `DOWN + 12 d + k` (o1, o2, s2, conv_y,
-/// o3, s3, s4, conv_x, o4, conv5, res, out).
-pub const DOWN: u16 = BOTTLENECK + 6 * BOTTLENECK_COUNT;
-/// Tensors per Down.
-pub const DOWN_COUNT: u16 = 12;
+/// Tensors of one Bottleneck3D (stride 1), in schedule order.
+pub mod bottleneck {
+    /// `R(conv1(x))`.
+    pub const O1: u16 = 0;
+    /// `conv_z(o1)`.
+    pub const O2: u16 = 1;
+    /// `conv_y(R(o2))`.
+    pub const CONV_Y: u16 = 2;
+    /// `conv_y + o2`.
+    pub const O3: u16 = 3;
+    /// `conv_x(R(o3))`.
+    pub const CONV_X: u16 = 4;
+    /// `conv_x + o2 + o3` (the int8 pass stores it with the ReLU that follows).
+    pub const O4: u16 = 5;
+    /// `conv5(R(o4))`.
+    pub const CONV5: u16 = 6;
+    /// The block's output `R(conv5 + x)`.
+    pub const OUT: u16 = 7;
+    /// Tensors per bottleneck.
+    pub const COUNT: u16 = 8;
+}
+/// First Down tensor: down `d` (0, 1), tensor `k` of [`down`]: `DOWN + down::COUNT * d + k`.
+pub const DOWN: u16 = BOTTLENECK + 6 * bottleneck::COUNT;
+/// Tensors of one Down (the strided Bottleneck3D with its pooled shortcuts), in schedule order.
+pub mod down {
+    /// `R(conv1(x))`.
+    pub const O1: u16 = 0;
+    /// `conv_z(o1)`, stride 2 along z.
+    pub const O2: u16 = 1;
+    /// The y-pooled shortcut of `o2`.
+    pub const S2: u16 = 2;
+    /// `conv_y(R(o2))`, stride 2 along y.
+    pub const CONV_Y: u16 = 3;
+    /// `conv_y + s2`.
+    pub const O3: u16 = 4;
+    /// The x-pooled shortcut of `s2`.
+    pub const S3: u16 = 5;
+    /// The x-pooled shortcut of `o3`.
+    pub const S4: u16 = 6;
+    /// `conv_x(R(o3))`, stride 2 along x.
+    pub const CONV_X: u16 = 7;
+    /// `conv_x + s3 + s4` (the int8 pass stores it with the ReLU that follows).
+    pub const O4: u16 = 8;
+    /// `conv5(R(o4))`.
+    pub const CONV5: u16 = 9;
+    /// The residual: `AvgPool3d(2)` of `x`, then its 1x1.
+    pub const RES: u16 = 10;
+    /// The block's output `R(conv5 + res)`.
+    pub const OUT: u16 = 11;
+    /// Tensors per Down.
+    pub const COUNT: u16 = 12;
+}
 /// `l2' = down1 + Phi1`, `l3' = down2 + Phi2`: `SKIP + k`.
-pub const SKIP: u16 = DOWN + 2 * DOWN_COUNT;
-/// `up2(l3')`, `up2(l3') + l2'`, `up1(.)`, `up1(.) + Vc1` (V3D): `UP + k`.
+pub const SKIP: u16 = DOWN + 2 * down::COUNT;
+/// The two up steps of the UNet: `UP + k` for `k` of [`up`].
 pub const UP: u16 = SKIP + 2;
+/// Tensors of the UNet's up path, in schedule order.
+pub mod up {
+    /// `up2(l3')`.
+    pub const UP2: u16 = 0;
+    /// `up2(l3') + l2'`.
+    pub const UP2_SUM: u16 = 1;
+    /// `up1(.)`.
+    pub const UP1: u16 = 2;
+    /// `up1(.) + Vc1`: V3D, block 8's output.
+    pub const V3D: u16 = 3;
+    /// Tensors of the up path.
+    pub const COUNT: u16 = 4;
+}
+/// V3D, the UNet's output (block 8).
+pub const V3D: u16 = UP + up::V3D;
 /// Occupancy head conv3x3x3.
-pub const HEAD_CONV: u16 = UP + 4;
-/// Head ASPP branch `d` (0..3), tensor `k` (dw1, pw1, dw2, pw2): `HEAD_ASPP + 4 d + k`; the
-/// sum `R(x + y)` at `HEAD_ASPP + 12`.
+pub const HEAD_CONV: u16 = UP + up::COUNT;
+/// Head ASPP: `HEAD_ASPP + k` for `k` of [`aspp`].
 pub const HEAD_ASPP: u16 = HEAD_CONV + 1;
-/// Head ConvTranspose output, then the 5 logits: `HEAD_UP`, `HEAD_UP + 1`.
-pub const HEAD_UP: u16 = HEAD_ASPP + 13;
+/// Tensors of one ASPP-dw (the head's and OCA's), in schedule order.
+pub mod aspp {
+    /// Branch `d`'s first tensor is `BRANCH * d` (d = 0, 1, 2 for dilations 1, 2, 3).
+    pub const BRANCH: u16 = 4;
+    /// Depthwise 3x3x3 (in a branch).
+    pub const DW1: u16 = 0;
+    /// `R(pw1(dw1))` (in a branch).
+    pub const PW1: u16 = 1;
+    /// Second depthwise (in a branch).
+    pub const DW2: u16 = 2;
+    /// `pw2(dw2)`: the branch's result.
+    pub const PW2: u16 = 3;
+    /// `R(x + sum of the branches)`: the ASPP's output.
+    pub const SUM: u16 = 3 * BRANCH;
+    /// Tensors per ASPP.
+    pub const COUNT: u16 = SUM + 1;
+}
+/// Head ConvTranspose output.
+pub const HEAD_UP: u16 = HEAD_ASPP + aspp::COUNT;
+/// The 5 occupancy logits (block 9).
+pub const HEAD_LOGITS: u16 = HEAD_UP + 1;
 /// Distiller hidden layers 0, 1, 2 (2 is block 10's output): `DIST + k`.
-pub const DIST: u16 = HEAD_UP + 2;
+pub const DIST: u16 = HEAD_LOGITS + 1;
 /// The cost volume (block 11).
 pub const COST: u16 = DIST + 3;
 /// OCA tensors: `OCA + k`, see [`oca`].
@@ -100,7 +179,7 @@ pub mod oca {
     pub const EMBED: u16 = 1;
     /// `R(fuse([x; gs]))`.
     pub const FUSE: u16 = 2;
-    /// ASPP branch `d`, tensor `k`: `ASPP + 4 d + k`; the sum at `ASPP + 12`.
+    /// OCA's ASPP: `ASPP + k` for `k` of [`super::aspp`].
     pub const ASPP: u16 = 3;
     /// `LN1(x)` per token.
     pub const LN1: u16 = 16;
@@ -123,3 +202,11 @@ pub mod oca {
 }
 /// Number of quantised activation tensors.
 pub const COUNT: u16 = OCA + oca::COUNT;
+
+#[test]
+fn ids_are_dense_and_in_schedule_order() {
+    assert_eq!(PDOWN, PSM + 6 * psm::COUNT);
+    assert_eq!(oca::LN1, oca::ASPP + aspp::COUNT);
+    assert_eq!(DIST, HEAD_UP + 2);
+    assert_eq!(COUNT, 250);
+}

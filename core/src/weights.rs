@@ -525,12 +525,14 @@ impl<'a, F: Family<'a>, S: Source<'a, F>> B<'_, S, F> {
         use Part::{Index as I, Text as T};
         let q = c / 4;
         let p = |leaf: &'static str| [T("unet"), T(lvl), I(i), T(leaf)];
+        use qt::bottleneck as k;
+        let t = |k: u16| q0 + k;
         Ok(BottleneckT {
-            conv1: self.pw3(&p("conv1"), c, q, layer(x, q0))?,
-            conv_z: self.axis(&p("conv_z"), q, 2, layer(q0, q0 + 1))?,
-            conv_y: self.axis(&p("conv_y"), q, 1, layer(q0 + 1, q0 + 2))?,
-            conv_x: self.axis(&p("conv_x"), q, 0, layer(q0 + 3, q0 + 4))?,
-            conv5: self.pw3(&p("conv5"), q, c, layer(q0 + 5, q0 + 6))?,
+            conv1: self.pw3(&p("conv1"), c, q, layer(x, t(k::O1)))?,
+            conv_z: self.axis(&p("conv_z"), q, 2, layer(t(k::O1), t(k::O2)))?,
+            conv_y: self.axis(&p("conv_y"), q, 1, layer(t(k::O2), t(k::CONV_Y)))?,
+            conv_x: self.axis(&p("conv_x"), q, 0, layer(t(k::O3), t(k::CONV_X)))?,
+            conv5: self.pw3(&p("conv5"), q, c, layer(t(k::O4), t(k::CONV5)))?,
         })
     }
 
@@ -538,30 +540,33 @@ impl<'a, F: Family<'a>, S: Source<'a, F>> B<'_, S, F> {
         use Part::Text as T;
         let q = c / 4;
         let p = |leaf: &'static str| [T("unet"), T(lvl), T(leaf)];
+        use qt::down as k;
+        let t = |k: u16| q0 + k;
         Ok(DownT {
-            conv1: self.pw3(&p("conv1"), c, q, layer(x, q0))?,
-            conv_z: self.axis(&p("conv_z"), q, 2, layer(q0, q0 + 1))?,
-            sc2: self.pw3(&p("sc2"), q, q, pooled(q0 + 1, q0 + 2, 2))?,
-            conv_y: self.axis(&p("conv_y"), q, 1, layer(q0 + 1, q0 + 3))?,
-            sc3: self.pw3(&p("sc3"), q, q, pooled(q0 + 2, q0 + 5, 2))?,
-            sc4: self.pw3(&p("sc4"), q, q, pooled(q0 + 4, q0 + 6, 2))?,
-            conv_x: self.axis(&p("conv_x"), q, 0, layer(q0 + 4, q0 + 7))?,
-            sc_res: self.pw3(&p("sc_res"), c, 2 * c, pooled(x, q0 + 10, 8))?,
-            conv5: self.pw3(&p("conv5"), q, 2 * c, layer(q0 + 8, q0 + 9))?,
+            conv1: self.pw3(&p("conv1"), c, q, layer(x, t(k::O1)))?,
+            conv_z: self.axis(&p("conv_z"), q, 2, layer(t(k::O1), t(k::O2)))?,
+            sc2: self.pw3(&p("sc2"), q, q, pooled(t(k::O2), t(k::S2), 2))?,
+            conv_y: self.axis(&p("conv_y"), q, 1, layer(t(k::O2), t(k::CONV_Y)))?,
+            sc3: self.pw3(&p("sc3"), q, q, pooled(t(k::S2), t(k::S3), 2))?,
+            sc4: self.pw3(&p("sc4"), q, q, pooled(t(k::O3), t(k::S4), 2))?,
+            conv_x: self.axis(&p("conv_x"), q, 0, layer(t(k::O3), t(k::CONV_X)))?,
+            sc_res: self.pw3(&p("sc_res"), c, 2 * c, pooled(x, t(k::RES), 8))?,
+            conv5: self.pw3(&p("conv5"), q, 2 * c, layer(t(k::O4), t(k::CONV5)))?,
         })
     }
 
     fn aspp(&mut self, block: &str, c: usize, x: u16, q0: u16) -> Result<AsppT<'a, F>, Error> {
+        use qt::aspp as k;
         use Part::{Index as I, Text as T};
         let mut a = AsppT::default();
         for (bi, br) in a.branch.iter_mut().enumerate() {
             let d = bi + 1;
-            let qb = q0 + 4 * bi as u16;
+            let qb = q0 + k::BRANCH * bi as u16;
             let p = |leaf: &'static str| [T(block), T("aspp"), I(d), T(leaf)];
-            br[0] = self.conv(&p("dw1"), &[c, 1, 3, 3, 3], c, layer(x, qb))?;
-            br[1] = self.pw3(&p("pw1"), c, c, layer(qb, qb + 1))?;
-            br[2] = self.conv(&p("dw2"), &[c, 1, 3, 3, 3], c, layer(qb + 1, qb + 2))?;
-            br[3] = self.pw3(&p("pw2"), c, c, layer(qb + 2, qb + 3))?;
+            br[0] = self.conv(&p("dw1"), &[c, 1, 3, 3, 3], c, layer(x, qb + k::DW1))?;
+            br[1] = self.pw3(&p("pw1"), c, c, layer(qb + k::DW1, qb + k::PW1))?;
+            br[2] = self.conv(&p("dw2"), &[c, 1, 3, 3, 3], c, layer(qb + k::PW1, qb + k::DW2))?;
+            br[3] = self.pw3(&p("pw2"), c, c, layer(qb + k::DW2, qb + k::PW2))?;
         }
         Ok(a)
     }
@@ -643,30 +648,30 @@ impl<'a, F: Family<'a>> ModelT<'a, F> {
         let f = p.f3d;
         m.vox[0] = b.conv(&[T("vox1")], &[4 * f, c1, 1, 1], 4 * f, layer(stage1, qt::VOX))?;
         m.vox[1] = b.conv(&[T("vox2")], &[4 * f, c2, 1, 1], 4 * f, layer(x, qt::VOX + 1))?;
-        let bc = qt::BOTTLENECK_COUNT;
+        let bc = qt::bottleneck::COUNT;
         let mut x = qt::VC1;
         for (i, bn) in m.p1.iter_mut().enumerate() {
             let q0 = qt::BOTTLENECK + bc * i as u16;
             *bn = b.bottleneck("p1", i, f, x, q0)?;
-            x = q0 + 7;
+            x = q0 + qt::bottleneck::OUT;
         }
         m.d1 = b.down("d1", f, x, qt::DOWN)?;
         let mut x = qt::SKIP;
         for (i, bn) in m.p2.iter_mut().enumerate() {
             let q0 = qt::BOTTLENECK + bc * (3 + i as u16);
             *bn = b.bottleneck("p2", i, 2 * f, x, q0)?;
-            x = q0 + 7;
+            x = q0 + qt::bottleneck::OUT;
         }
-        m.d2 = b.down("d2", 2 * f, x, qt::DOWN + qt::DOWN_COUNT)?;
+        m.d2 = b.down("d2", 2 * f, x, qt::DOWN + qt::down::COUNT)?;
         m.up2 = b.conv(
             &[T("unet"), T("up2")],
             &[4 * f, 2 * f, 3, 3, 3],
             2 * f,
-            layer(qt::SKIP + 1, qt::UP),
+            layer(qt::SKIP + 1, qt::UP + qt::up::UP2),
         )?;
-        m.up1 =
-            b.conv(&[T("unet"), T("up1")], &[2 * f, f, 3, 3, 3], f, layer(qt::UP + 1, qt::UP + 2))?;
-        let v3d = qt::UP + 3;
+        let (up2_sum, up1) = (qt::UP + qt::up::UP2_SUM, qt::UP + qt::up::UP1);
+        m.up1 = b.conv(&[T("unet"), T("up1")], &[2 * f, f, 3, 3, 3], f, layer(up2_sum, up1))?;
+        let v3d = qt::V3D;
         m.head_conv =
             b.conv(&[T("head"), T("conv")], &[f, f, 3, 3, 3], f, layer(v3d, qt::HEAD_CONV))?;
         m.head_aspp = b.aspp("head", f, qt::HEAD_CONV, qt::HEAD_ASPP)?;
@@ -674,13 +679,13 @@ impl<'a, F: Family<'a>> ModelT<'a, F> {
             &[T("head"), T("up")],
             &[f, f / 2, 3, 3, 3],
             f / 2,
-            layer(qt::HEAD_ASPP + 12, qt::HEAD_UP),
+            layer(qt::HEAD_ASPP + qt::aspp::SUM, qt::HEAD_UP),
         )?;
         m.head_cls = b.pw3(
             &[T("head"), T("cls")],
             f / 2,
             p.occ_classes,
-            layer(qt::HEAD_UP, qt::HEAD_UP + 1),
+            layer(qt::HEAD_UP, qt::HEAD_LOGITS),
         )?;
         let h = p.dist_hidden;
         m.dist[0] = b.pw3(&[T("dist"), I(0)], f, h, layer(v3d, qt::DIST))?;

@@ -12,7 +12,7 @@
 use std::fmt::Write as _;
 
 use image::{imageops, Rgb, RgbImage};
-use o3n_core::blocks::merge::{EMPTY, UNNAMED};
+use o3n_core::merge::{EMPTY, UNNAMED};
 use o3n_core::TINY;
 
 use crate::calib::{self, CalibParams};

@@ -1,7 +1,9 @@
 //! Block 2: the 2D decoder (up x2 of the deeper map fused into the conv that reads
 //! `[up; skip]`, a second conv, and the linear 1x1 heads to F = 16).
 
-use crate::ops::conv2d::{conv2d_erp, conv2d_erp_up_concat, Conv2dErp, UpConcatConv2dErp};
+use crate::ops::conv2d::{
+    conv2d_erp, conv2d_erp_up_concat, Conv2dErp, UpConcat, UpConcatConv2dErp,
+};
 use crate::ops::pointwise::{pointwise, Pointwise};
 use crate::ops::Act;
 use crate::weights::Conv;
@@ -9,20 +11,17 @@ use crate::weights::Conv;
 /// `out = R(conv([up2(deep); skip]))`.
 ///
 /// # Shapes
-/// `deep`: `c_deep x h/2 x w/2`; `skip`: `c x h x w`; `rows`: `3 w`; `out`: `c x h x w`.
-#[allow(clippy::too_many_arguments)]
+/// `deep`: `c_deep x h/2 x w/2`; `skip`: `c x h x w`; `rows`: at least `3 w`; `out`:
+/// `c x h x w`.
 pub fn up_conv(
     k: &Conv<'_>,
-    c_deep: usize,
-    c: usize,
-    hw: [usize; 2],
-    deep: &[f32],
-    skip: &[f32],
+    shape: UpConcatConv2dErp,
+    input: UpConcat<'_, f32>,
     rows: &mut [f32],
     out: &mut [f32],
 ) {
-    let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hw[0], w: hw[1] };
-    conv2d_erp_up_concat(shape, deep, skip, k.w, Some(k.b), Act::Relu, &mut rows[..3 * hw[1]], out);
+    let rows = &mut rows[..shape.scratch_len()];
+    conv2d_erp_up_concat(shape, input, k.w, Some(k.b), Act::Relu, rows, out);
 }
 
 /// The second conv3x3 R of a decoder step.

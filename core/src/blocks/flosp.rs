@@ -2,9 +2,9 @@
 //! the calibration tables (SPEC section 2), and the cylinder's Z collapse fused into it.
 
 use crate::calib::Calibration;
+use crate::observer::Observer;
 use crate::ops::pointwise::linear;
 use crate::ops::Act;
-use crate::pipeline::Observer;
 use crate::qtensor::CYL_GATHER;
 use crate::weights::Conv;
 
@@ -52,7 +52,6 @@ pub fn cube(f: &Feats<'_>, cal: &Calibration<'_>, out: &mut [f32]) {
 ///
 /// # Shapes
 /// `out`: `cout x (R * P)`; `collapse.w`: `[cout, F * Z]`.
-#[allow(clippy::too_many_arguments)] // features, tables, geometry, weights, output, observer
 pub fn cylinder<O: Observer>(
     f: &Feats<'_>,
     cal: &Calibration<'_>,

@@ -1,4 +1,48 @@
-//! Block 9: the occupancy head, and the argmax the merge reads.
+//! Block 9: the occupancy head (conv3x3x3 R, ASPP-dw, the transposed up conv, the 1x1 to the
+//! occupancy classes) and the argmax the merge reads.
+
+use super::unet::{aspp, conv333, pw, up};
+use crate::observer::Observer;
+use crate::ops::Act;
+use crate::qtensor as qt;
+use crate::schedule::Volume;
+use crate::weights::Model;
+
+/// The head's buffers.
+pub struct Buffers<'b> {
+    /// `F x cube`: V3D, the input.
+    pub v3d: &'b [f32],
+    /// `F x cube`: the conv3x3x3.
+    pub conv: &'b mut [f32],
+    /// `F x cube`: the ASPP's output.
+    pub aspp: &'b mut [f32],
+    /// The ASPP's two temporaries, `F x cube`.
+    pub temps: [&'b mut [f32]; 2],
+    /// `F/2 x grid`: the up conv.
+    pub up: &'b mut [f32],
+    /// `classes x grid`: the logits.
+    pub logits: &'b mut [f32],
+}
+
+/// The occupancy logits of V3D (`level`: F channels over the cube); the grid is the cube
+/// doubled on every axis.
+pub fn occupancy<O: Observer>(
+    m: &Model<'_>,
+    level: Volume,
+    classes: usize,
+    b: Buffers<'_>,
+    obs: &mut O,
+) {
+    let Volume { c, size } = level;
+    let Buffers { v3d, conv, aspp: acc, temps, up: hu, logits } = b;
+    conv333(&m.head_conv, c, c, size, Act::Relu, v3d, conv);
+    obs.tensor(qt::HEAD_CONV, conv);
+    aspp(&m.head_aspp, level, conv, acc, temps, obs, qt::HEAD_ASPP);
+    up(&m.head_up, c, c / 2, size, acc, hu);
+    obs.tensor(qt::HEAD_UP, hu);
+    pw(&m.head_cls, c / 2, classes, 8 * level.voxels(), Act::Identity, hu, logits);
+    obs.tensor(qt::HEAD_LOGITS, logits);
+}
 
 /// Per voxel of `logits` (`k x n`), the first index of the largest value.
 pub fn argmax(logits: &[f32], k: usize, out: &mut [u8]) {

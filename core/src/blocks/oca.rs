@@ -2,12 +2,13 @@
 //! the embedding and the spatial aggregation, then class aggregation in place.
 
 use super::unet::{aspp, conv333, pw};
+use crate::observer::Observer;
 use crate::ops::activation::elu_plus_one;
 use crate::ops::layer_norm::layer_norm_vec;
 use crate::ops::pointwise::linear;
 use crate::ops::Act;
-use crate::pipeline::Observer;
 use crate::qtensor::{oca as q, OCA};
+use crate::schedule::Volume;
 use crate::vocab::Vocab;
 use crate::weights::Oca;
 
@@ -15,10 +16,20 @@ use crate::weights::Oca;
 pub const GUIDE: usize = 8;
 /// Largest d_o this kernel is written for (the tiny preset has 8).
 pub const MAX_D: usize = 8;
-const MAX_NC: usize = 16;
+/// Largest vocabulary this kernel is written for.
+pub const MAX_NC: usize = 16;
 
-/// Scratch of the OCA, each `d_o x n` unless noted.
-pub struct Scratch<'s> {
+/// The OCA's buffers: its inputs, outputs and scratch (the scratch each `d_o x n` unless
+/// noted).
+pub struct Buffers<'s> {
+    /// `F x n`: the UNet's output.
+    pub v3d: &'s [f32],
+    /// `Nc x n`: the cost volume.
+    pub cost: &'s [f32],
+    /// `Nc x d_o x n`: the aggregated cost.
+    pub x: &'s mut [f32],
+    /// `Nc x n`: the output, `p`.
+    pub p: &'s mut [f32],
     /// `(d_o + 8) x n`: the class embedding, then `gs`, so `[x; gs]` is one buffer.
     pub eg: &'s mut [f32],
     /// The fused features.
@@ -29,37 +40,34 @@ pub struct Scratch<'s> {
     pub tb: &'s mut [f32],
 }
 
-/// `p = softmax_l(head(aggregate(cost))_l + cost_l)`.
+/// `p = softmax_l(head(aggregate(cost))_l + cost_l)`, with `d` (d_o) channels per class over
+/// the `size` cube (n voxels) of V3D's `f3d` channels.
 ///
 /// # Shapes
-/// `v3d`: `F x size`; `cost`, `p`: `Nc x n`; `x`: `Nc x d_o x n` (n = voxels of `size`).
-#[allow(clippy::too_many_arguments)]
+/// As [`Buffers`].
 pub fn oca<O: Observer>(
     w: &Oca<'_>,
     v: &Vocab<'_>,
-    f3d: usize,
-    d: usize,
+    [f3d, d]: [usize; 2],
     size: [usize; 3],
-    v3d: &[f32],
-    cost: &[f32],
-    x: &mut [f32],
-    p: &mut [f32],
-    s: &mut Scratch<'_>,
+    b: Buffers<'_>,
     obs: &mut O,
 ) {
+    let Buffers { v3d, cost, x, p, eg, f, ta, tb } = b;
     let n = size[0] * size[1] * size[2];
     let nc = v.len();
     let dn = d * n;
     // gs = R(1x1(V3D -> 8)) into the second part of [x; gs].
-    pw(&w.gs, f3d, GUIDE, n, Act::Relu, v3d, &mut s.eg[dn..]);
-    obs.tensor(OCA + q::GS, &s.eg[dn..]);
+    pw(&w.gs, f3d, GUIDE, n, Act::Relu, v3d, &mut eg[dn..]);
+    obs.tensor(OCA + q::GS, &eg[dn..]);
+    let level = Volume { c: d, size };
     for l in 0..nc {
-        conv333(&w.embed, 1, d, size, Act::Relu, &cost[l * n..(l + 1) * n], &mut s.eg[..dn]);
-        obs.tensor(OCA + q::EMBED, &s.eg[..dn]);
-        pw(&w.fuse, d + GUIDE, d, n, Act::Relu, s.eg, s.f);
-        obs.tensor(OCA + q::FUSE, &s.f[..dn]);
+        conv333(&w.embed, 1, d, size, Act::Relu, &cost[l * n..(l + 1) * n], &mut eg[..dn]);
+        obs.tensor(OCA + q::EMBED, &eg[..dn]);
+        pw(&w.fuse, d + GUIDE, d, n, Act::Relu, eg, f);
+        obs.tensor(OCA + q::FUSE, &f[..dn]);
         let xl = &mut x[l * dn..(l + 1) * dn];
-        aspp(&w.aspp, d, size, &s.f[..dn], xl, s.ta, s.tb, obs, OCA + q::ASPP);
+        aspp(&w.aspp, level, &f[..dn], xl, [&mut *ta, &mut *tb], obs, OCA + q::ASPP);
     }
     aggregate(w, v, d, n, x, obs);
     for l in 0..nc {
@@ -110,30 +118,9 @@ fn aggregate<O: Observer>(
                 k[l][c] = elu_plus_one(k[l][c]);
             }
         }
-        // S = sum_m phi(k_m) v_m^T, z = sum_m phi(k_m).
-        let mut sm = [[0.0f32; MAX_D]; MAX_D];
-        let mut z = [0.0f32; MAX_D];
-        for m in 0..nc {
-            for a in 0..d {
-                z[a] += k[m][a];
-                for b in 0..d {
-                    sm[a][b] += k[m][a] * val[m][b];
-                }
-            }
-        }
+        let sums = KvSums::of(&k[..nc], &val[..nc], d);
         for l in 0..nc {
-            let mut den = 0.0;
-            for a in 0..d {
-                den += q[l][a] * z[a];
-            }
-            den += 1e-6;
-            for b in 0..d {
-                let mut num = 0.0;
-                for a in 0..d {
-                    num += q[l][a] * sm[a][b];
-                }
-                tok[l][b] += num / den;
-            }
+            sums.attend(&q[l], d, &mut tok[l][..d]);
             obs.tensor(OCA + q::X1, &tok[l][..d]);
             // x = x + MLP(LN(x)): d_o -> 2 d_o R -> d_o.
             layer_norm_vec(&tok[l][..d], w.ln2.gamma, w.ln2.beta, &mut xn[..d]);
@@ -153,19 +140,72 @@ fn aggregate<O: Observer>(
 
 /// Softmax over the class axis of `p` (`nc x n`) at every voxel.
 fn softmax_classes(p: &mut [f32], nc: usize, n: usize) {
+    let mut s = [0.0f32; MAX_NC];
+    let s = &mut s[..nc];
     for i in 0..n {
-        let mut mx = f32::NEG_INFINITY;
-        for l in 0..nc {
-            mx = mx.max(p[l * n + i]);
+        for (l, sl) in s.iter_mut().enumerate() {
+            *sl = p[l * n + i];
         }
-        let mut sum = 0.0;
-        for l in 0..nc {
-            let e = libm::expf(p[l * n + i] - mx);
-            p[l * n + i] = e;
-            sum += e;
+        softmax(s);
+        for (l, &sl) in s.iter().enumerate() {
+            p[l * n + i] = sl;
         }
-        for l in 0..nc {
-            p[l * n + i] /= sum;
+    }
+}
+
+/// `s <- softmax(s)`, with the maximum subtracted first (f32, in class order; the int8
+/// pass's island too).
+pub(crate) fn softmax(s: &mut [f32]) {
+    let mut mx = f32::NEG_INFINITY;
+    for &v in s.iter() {
+        mx = mx.max(v);
+    }
+    let mut sum = 0.0;
+    for v in s.iter_mut() {
+        *v = libm::expf(*v - mx);
+        sum += *v;
+    }
+    for v in s.iter_mut() {
+        *v /= sum;
+    }
+}
+
+/// The class sums of linear attention at one voxel: `S = sum_m phi(k_m) v_m^T` and
+/// `z = sum_m phi(k_m)` (the int8 pass's island too).
+pub(crate) struct KvSums {
+    sm: [[f32; MAX_D]; MAX_D],
+    z: [f32; MAX_D],
+}
+
+impl KvSums {
+    /// The sums over the tokens' `phi(k)` and `v` (`d` of each row used), in class order.
+    pub(crate) fn of(k: &[[f32; MAX_D]], v: &[[f32; MAX_D]], d: usize) -> Self {
+        let mut sm = [[0.0f32; MAX_D]; MAX_D];
+        let mut z = [0.0f32; MAX_D];
+        for (k_m, v_m) in k.iter().zip(v) {
+            for ((za, sm_a), &ka) in z.iter_mut().zip(sm.iter_mut()).zip(k_m).take(d) {
+                *za += ka;
+                for (s, &vb) in sm_a.iter_mut().zip(v_m).take(d) {
+                    *s += ka * vb;
+                }
+            }
+        }
+        Self { sm, z }
+    }
+
+    /// `tok += (phi(q)^T S) / (phi(q)^T z + 1e-6)`: one token's attention output, added.
+    pub(crate) fn attend(&self, q: &[f32; MAX_D], d: usize, tok: &mut [f32]) {
+        let mut den = 0.0;
+        for (&qa, &za) in q.iter().zip(&self.z).take(d) {
+            den += qa * za;
+        }
+        den += 1e-6;
+        for (b, tb) in tok.iter_mut().enumerate().take(d) {
+            let mut num = 0.0;
+            for (&qa, sm_a) in q.iter().zip(&self.sm).take(d) {
+                num += qa * sm_a.get(b).copied().unwrap_or(0.0);
+            }
+            *tb += num / den;
         }
     }
 }

@@ -3,12 +3,12 @@
 //! The spiral scan is the raster order of the `R x P` grid with r outer, which is the memory
 //! order of a channel-first `C x R x P` map: position `t = r * P + p`.
 
+use crate::observer::Observer;
 use crate::ops::activation::{add_inplace, gelu_tanh, relu_inplace, silu, softplus};
 use crate::ops::layer_norm::{layer_norm, layer_norm_inplace, layer_norm_vec, LayerNorm};
 use crate::ops::pointwise::{linear, pointwise, Pointwise};
 use crate::ops::polar::{polar_dw3x3, PolarDw3x3};
 use crate::ops::Act;
-use crate::pipeline::Observer;
 use crate::qtensor::psm as q;
 use crate::weights::{Conv, PsmBlock};
 
@@ -167,15 +167,14 @@ fn mlp<O: Observer>(w: &PsmBlock<'_>, c: usize, l: usize, x: &mut [f32], obs: &m
 /// Block 6's polar down: `1x1 C->C R`, depthwise 3x3 stride 2 R, `1x1 C->2C`.
 ///
 /// # Shapes
-/// `x`: `C x R x P`; `t1`: `C x R x P`; `t2`: `C x R/2 x P/2`; `out`: `2C x R/2 x P/2`.
-#[allow(clippy::too_many_arguments)] // weights, geometry, input, two temporaries, output, observer
+/// `x`: `C x R x P`; temporaries `[t1, t2]`: `C x R x P`, `C x R/2 x P/2`; `out`:
+/// `2C x R/2 x P/2`.
 pub fn polar_down<O: Observer>(
     w: &[Conv<'_>; 3],
     c: usize,
     rp: [usize; 2],
     x: &[f32],
-    t1: &mut [f32],
-    t2: &mut [f32],
+    [t1, t2]: [&mut [f32]; 2],
     out: &mut [f32],
     obs: &mut O,
 ) {

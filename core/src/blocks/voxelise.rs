@@ -1,25 +1,29 @@
 //! Block 7: the voxelise 1x1 (channel `c * Z_l + z`), evaluated only at the polar cells the
 //! polar-to-cube table reads, straight into the level's cube (SPEC section 5).
 
+use crate::calib::P2c;
 use crate::weights::Conv;
+
+/// Geometry of a voxelise 1x1.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Voxelise {
+    /// Channels of the polar stage.
+    pub cin: usize,
+    /// Channels of the level's cube.
+    pub f_l: usize,
+    /// Z slots per polar cell (the 1x1 has `f_l * z_l` outputs).
+    pub z_l: usize,
+}
 
 /// `out[c, i] = b[o] + sum_k W[o, k] x[k, cell_i]` with `o = c * z_l + slot_i`, or 0 where the
 /// cell is -1 (r >= 12.8 m).
 ///
 /// # Shapes
-/// `x`: `cin x L` (the polar stage); `cell`, `slot`: the level's voxels; `out`:
+/// `x`: `cin x L` (the polar stage); `table`: the level's voxels; `out`:
 /// `f_l x (level voxels)`; `w.w`: `[f_l * z_l, cin]`.
-#[allow(clippy::too_many_arguments)] // geometry (cin, f_l, z_l) + weights + input + two tables + output
-pub fn voxelise(
-    w: &Conv<'_>,
-    cin: usize,
-    f_l: usize,
-    z_l: usize,
-    x: &[f32],
-    cell: &[i16],
-    slot: &[u8],
-    out: &mut [f32],
-) {
+pub fn voxelise(w: &Conv<'_>, shape: Voxelise, x: &[f32], table: P2c<'_>, out: &mut [f32]) {
+    let Voxelise { cin, f_l, z_l } = shape;
+    let P2c { cell, slot } = table;
     let l = x.len() / cin;
     let n = cell.len();
     for (i, (&ce, &sl)) in cell.iter().zip(slot).enumerate() {

@@ -198,6 +198,16 @@ pub fn upsample_bilinear2x(shape: Upsample2x, input: &[f32], output: &mut [f32])
     }
 }
 
+/// The two inputs of [`conv2d_erp_up_concat`] (and of its int8 twin): the deeper map, upsampled
+/// inside the conv, and the skip map it is concatenated with.
+#[derive(Clone, Copy, Debug)]
+pub struct UpConcat<'a, T> {
+    /// `c_deep x h/2 x w/2`.
+    pub deep: &'a [T],
+    /// `c_skip x h x w`.
+    pub skip: &'a [T],
+}
+
 /// Geometry of [`conv2d_erp_up_concat`]: a stride-1 3x3 ERP conv on `[up2(deep); skip]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct UpConcatConv2dErp {
@@ -257,11 +267,9 @@ impl UpConcatConv2dErp {
 /// Debug builds assert the slice lengths and even `h`, `w` with `w >= 2`; the pipeline
 /// guarantees them from the fixed preset. A release build with a too-short slice panics on an
 /// out-of-bounds index.
-#[allow(clippy::too_many_arguments)] // two inputs, weights, bias, activation, scratch, output
 pub fn conv2d_erp_up_concat(
     shape: UpConcatConv2dErp,
-    deep: &[f32],
-    skip: &[f32],
+    UpConcat { deep, skip }: UpConcat<'_, f32>,
     weight: &[f32],
     bias: Option<&[f32]>,
     act: Act,
@@ -530,7 +538,15 @@ mod tests {
             let b = rng.vec(s.cout, -1.0, 1.0);
             let mut scratch = vec![f32::NAN; s.scratch_len()];
             let mut got = vec![f32::NAN; conv.output_len()];
-            conv2d_erp_up_concat(s, &deep, &skip, &wt, Some(&b), act, &mut scratch, &mut got);
+            conv2d_erp_up_concat(
+                s,
+                UpConcat { deep: &deep, skip: &skip },
+                &wt,
+                Some(&b),
+                act,
+                &mut scratch,
+                &mut got,
+            );
 
             let up_shape = Upsample2x { c: s.c_deep, h: s.h / 2, w: s.w / 2 };
             let mut concat = upsample_oracle(up_shape, &deep);

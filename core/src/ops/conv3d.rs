@@ -33,6 +33,11 @@ impl Conv3d {
     pub const fn dense(cin: usize, cout: usize, size: [usize; 3], kernel: [usize; 3]) -> Self {
         Self { cin, cout, groups: 1, size, kernel, stride: [1; 3], dilation: [1; 3] }
     }
+    /// A depthwise `c -> c` 3x3x3 conv with `dilation` on every axis (the ASPP-dw branches).
+    pub const fn depthwise(c: usize, size: [usize; 3], dilation: usize) -> Self {
+        let (kernel, stride) = ([3; 3], [1; 3]);
+        Self { cin: c, cout: c, groups: c, size, kernel, stride, dilation: [dilation; 3] }
+    }
     /// A `c -> c` conv with kernel 3 along `axis` only (the Bottleneck3D axis convs), with
     /// that axis's dilation and stride.
     pub const fn along(

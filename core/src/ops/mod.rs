@@ -24,7 +24,6 @@ pub mod layer_norm;
 pub mod pointwise;
 pub mod polar;
 pub mod pool_pointwise;
-pub mod scan;
 
 mod row;
 

@@ -6,10 +6,6 @@
 //! wraps, `p -> p mod P`. With stride `s` and dilation `d`, output `(i, j)` reads
 //! `(s*i + d*dr, s*j + d*dp)` for `dr, dp` in {-1, 0, 1}; the output is `ceil(R/s) x ceil(P/s)`
 //! (32 x 90 -> 16 x 45 at stride 2).
-//!
-//! [`polar_dw3x3_window_acc`] evaluates a band of output rings from a ring-buffer window of the
-//! input, so the state fusion `h' = sum_k dw_k(h)` can run on an 11-ring window of `h`
-//! (`SPEC.md` section 4) without storing `h` or `h'` whole.
 
 use super::activation::Act;
 use super::row::axpy_wrap;
@@ -90,95 +86,22 @@ pub fn polar_dw3x3(
     for (c, out_c) in output.chunks_exact_mut(plane).enumerate() {
         out_c.fill(bias.map_or(0.0, |b| b[c]));
     }
-    let rings = OutRings { first: 0, count: shape.out_r() };
-    accumulate(shape, shape.r, rings, input, weight, output);
+    accumulate(shape, input, weight, output);
     act.apply_slice(output);
 }
 
-/// The band of output rings a windowed call computes, and where its input lives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct RingWindow {
-    /// Ring slots of the input buffer (`c x slots x p`): input ring `r` lives at slot
-    /// `r % slots`.
-    pub slots: usize,
-    /// First output ring computed.
-    pub first: usize,
-    /// Number of output rings computed; the output buffer is `c x count x p`.
-    pub count: usize,
-}
-
-/// Stride-1 [`polar_dw3x3`] over output rings `first .. first + count`, read from a ring-buffer
-/// window of the input and **added** to `output` (no bias, no activation: the state-fusion
-/// convs have neither, and summing the three dilations needs accumulation).
-///
-/// The input rings read, `clamp(first - d) ..= clamp(first + count - 1 + d)`, must all be
-/// resident in the window at their slots; with `slots >= count + 2d` (11 for `count = 1`,
-/// `d = 5`) a window filled ring by ring holds them. Per output element the taps add in
-/// [`polar_dw3x3`]'s order, so the result equals the matching rings of the full conv (with
-/// `output` zeroed first) bit for bit.
-///
-/// # Shapes
-/// - `input`: `c x slots x p`
-/// - `weight`: `[c, 1, 3, 3]`
-/// - `output`: `c x count x p`, accumulated into
-///
-/// # Panics
-/// Debug builds assert the slice lengths, `stride == 1`, `1 <= dilation < p`, that the band lies
-/// inside `0..r` and that the rings it reads fit in `slots`; the pipeline guarantees them from
-/// the fixed preset. A release build with a too-short slice panics on an out-of-bounds index.
-pub fn polar_dw3x3_window_acc(
-    shape: PolarDw3x3,
-    window: RingWindow,
-    input: &[f32],
-    weight: &[f32],
-    output: &mut [f32],
-) {
-    check(&shape, weight);
-    debug_assert_eq!(shape.stride, 1, "windowed polar conv is stride 1");
-    debug_assert!(window.first + window.count <= shape.r);
-    debug_assert_eq!(input.len(), shape.c * window.slots * shape.p);
-    debug_assert_eq!(output.len(), shape.c * window.count * shape.p);
-    if window.count > 0 {
-        let lo = window.first.saturating_sub(shape.dilation);
-        let hi = (window.first + window.count - 1 + shape.dilation).min(shape.r - 1);
-        debug_assert!(
-            hi - lo < window.slots,
-            "rings {lo}..={hi} do not fit {} slots",
-            window.slots
-        );
-    }
-    let rings = OutRings { first: window.first, count: window.count };
-    accumulate(shape, window.slots, rings, input, weight, output);
-}
-
-/// Output rings `first .. first + count` of one call.
-#[derive(Clone, Copy)]
-struct OutRings {
-    first: usize,
-    count: usize,
-}
-
-/// Adds the taps of output rings `rings` into `output` (`c x count x out_p`), reading input
-/// ring `q` of channel `c` at `input[(c * slots + q % slots) * p ..]`.
-fn accumulate(
-    shape: PolarDw3x3,
-    slots: usize,
-    rings: OutRings,
-    input: &[f32],
-    weight: &[f32],
-    output: &mut [f32],
-) {
+/// Adds the taps of every output ring into `output` (`c x out_r x out_p`).
+fn accumulate(shape: PolarDw3x3, input: &[f32], weight: &[f32], output: &mut [f32]) {
     let (p, d, s) = (shape.p, shape.dilation, shape.stride);
     let out_p = shape.out_p();
     let last = shape.r as isize - 1;
     for c in 0..shape.c {
         let wk = &weight[c * 9..][..9];
-        let out_c = &mut output[c * rings.count * out_p..][..rings.count * out_p];
-        for (k, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
-            let i = rings.first + k;
+        let out_c = &mut output[c * shape.out_r() * out_p..][..shape.out_r() * out_p];
+        for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
             for dr in 0..3 {
                 let q = ((s * i + d * dr) as isize - d as isize).clamp(0, last) as usize;
-                let in_row = &input[(c * slots + q % slots) * p..][..p];
+                let in_row = &input[(c * shape.r + q) * p..][..p];
                 for dp in 0..3 {
                     let off = (d * dp) as isize - d as isize;
                     axpy_wrap(out_row, in_row, wk[dr * 3 + dp], s, off);
@@ -292,50 +215,5 @@ mod tests {
         w[8] = 1.0;
         polar_dw3x3(s, &x, &w, Some(&[0.5]), Act::Identity, &mut out);
         assert_eq!(out, [11.5, 12.5, 10.5, 11.5, 12.5, 10.5]);
-    }
-
-    #[test]
-    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
-    fn window_band_equals_full_conv_rings() {
-        let mut rng = Rng::new(43);
-        for case in 0..300 {
-            let mut s = random_shape(&mut rng);
-            s.stride = 1;
-            let x = rng.vec(s.input_len(), -1.0, 1.0);
-            let w = rng.vec(s.weight_len(), -1.0, 1.0);
-            let mut full = vec![0.0; s.output_len()];
-            polar_dw3x3(s, &x, &w, None, Act::Identity, &mut full);
-
-            let first = rng.range(0, s.r);
-            let count = rng.range(1, s.r - first + 1);
-            let lo = first.saturating_sub(s.dilation);
-            let hi = (first + count - 1 + s.dilation).min(s.r - 1);
-            let slots = hi - lo + 1 + rng.range(0, 3);
-            // The window holds ring q at slot q % slots, for the rings the band reads.
-            let mut win = vec![f32::NAN; s.c * slots * s.p];
-            for c in 0..s.c {
-                for q in lo..=hi {
-                    let src = &x[(c * s.r + q) * s.p..][..s.p];
-                    win[(c * slots + q % slots) * s.p..][..s.p].copy_from_slice(src);
-                }
-            }
-            let base = rng.vec(s.c * count * s.p, -1.0, 1.0);
-            let mut got = base.clone();
-            let window = RingWindow { slots, first, count };
-            polar_dw3x3_window_acc(s, window, &win, &w, &mut got);
-            for c in 0..s.c {
-                for k in 0..count {
-                    for j in 0..s.p {
-                        let g = got[(c * count + k) * s.p + j];
-                        let want =
-                            base[(c * count + k) * s.p + j] + full[(c * s.r + first + k) * s.p + j];
-                        assert!(
-                            (g - want).abs() <= ATOL + RTOL * want.abs(),
-                            "case {case}: {s:?} {window:?}"
-                        );
-                    }
-                }
-            }
-        }
     }
 }

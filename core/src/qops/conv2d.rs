@@ -13,6 +13,19 @@ use super::requant::{rdbpot_i64, Requant};
 use super::row::{finish, mac_wrap, Stage, TILE};
 use super::{any_zero, check_layer, check_zero};
 
+/// The two inputs of [`conv2d_erp_up_concat_q`], each with its zero point.
+#[derive(Clone, Copy, Debug)]
+pub struct UpConcatQ<'a> {
+    /// `c_deep x h/2 x w/2`, upsampled inside the conv.
+    pub deep: &'a [i8],
+    /// Its zero point.
+    pub z_deep: i32,
+    /// `c_skip x h x w`.
+    pub skip: &'a [i8],
+    /// Its zero point.
+    pub z_skip: i32,
+}
+
 /// Input row read by padded row index `padded` (`s*i + kh`, one above the real row), or
 /// `None` in the zero padding.
 #[inline]
@@ -188,13 +201,9 @@ impl UpConcatConv2dErp {
 /// Debug builds assert the slice lengths, even `h`, `w` with `w >= 2`, int8 zero points and
 /// `9 (c_deep + c_skip) <=` [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed
 /// preset. A release build never panics: a too-short slice leaves outputs unwritten.
-#[allow(clippy::too_many_arguments)] // two inputs with their zero points, weights, bias, output stage, scratch, output
 pub fn conv2d_erp_up_concat_q(
     shape: UpConcatConv2dErp,
-    deep: &[i8],
-    z_deep: i32,
-    skip: &[i8],
-    z_skip: i32,
+    UpConcatQ { deep, z_deep, skip, z_skip }: UpConcatQ<'_>,
     weight: &[i8],
     bias: &[i32],
     rq: Requant<'_>,
@@ -262,7 +271,7 @@ pub fn conv2d_erp_up_concat_q(
 mod tests {
     use super::*;
     use crate::ops::activation::Act;
-    use crate::ops::conv2d::{conv2d_erp, conv2d_erp_up_concat, upsample_bilinear2x};
+    use crate::ops::conv2d::{conv2d_erp, conv2d_erp_up_concat, upsample_bilinear2x, UpConcat};
     use crate::qops::requant::{Multiplier, QParams};
     use crate::qops::testutil::*;
 
@@ -530,10 +539,7 @@ mod tests {
             let mut got = vec![0x55; conv.output_len()];
             conv2d_erp_up_concat_q(
                 s,
-                &deep,
-                case.zx,
-                &skip,
-                z_skip,
+                UpConcatQ { deep: &deep, z_deep: case.zx, skip: &skip, z_skip },
                 &wt,
                 &case.bias,
                 case.rq(),
@@ -601,10 +607,7 @@ mod tests {
             let (zd, zs) = (pd.zero, ps.zero);
             conv2d_erp_up_concat_q(
                 s,
-                &qd,
-                zd,
-                &qs,
-                zs,
+                UpConcatQ { deep: &qd, z_deep: zd, skip: &qs, z_skip: zs },
                 &layer.qw,
                 &layer.qb,
                 rq,
@@ -619,8 +622,7 @@ mod tests {
             let mut fscratch = vec![0.0; s.scratch_len()];
             conv2d_erp_up_concat(
                 s,
-                &d,
-                &k,
+                UpConcat { deep: &d, skip: &k },
                 &layer.w,
                 Some(&layer.b),
                 act,

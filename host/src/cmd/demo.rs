@@ -19,7 +19,7 @@ use std::time::Instant;
 
 use anyhow::{anyhow, ensure, Context, Result};
 use o3n_core::blob::Precision;
-use o3n_core::blocks::merge::EMPTY;
+use o3n_core::merge::EMPTY;
 
 use crate::blob::Aligned;
 use crate::calib::CalibParams;

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
-use o3n_core::blocks::merge::{EMPTY, UNNAMED};
+use o3n_core::merge::{EMPTY, UNNAMED};
 use o3n_core::TINY;
 
 use crate::blob::Aligned;

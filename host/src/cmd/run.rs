@@ -15,7 +15,7 @@ use anyhow::{anyhow, bail, ensure, Context, Result};
 use image::{imageops, DynamicImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use o3n_core::blob::Precision;
-use o3n_core::blocks::merge::{EMPTY, UNNAMED};
+use o3n_core::merge::{EMPTY, UNNAMED};
 use o3n_core::qops::QParams;
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Summary, Vocab, Weights, TINY};

@@ -1,6 +1,9 @@
-//! Block 13: the inference merge (SPEC section 7).
+//! Block 13: the inference merge (SPEC section 7), shared by both passes: the f32 pass scores
+//! novel entries by its `cost + p` ([`merge`]), the int8 pass by its dequantised ones
+//! ([`merge_int8`]); both go through [`merge_by`].
 
-use crate::vocab::Vocab;
+use crate::qops::QParams;
+use crate::vocab::{Role, Vocab};
 
 /// Label of an empty voxel.
 pub const EMPTY: u8 = 255;
@@ -24,9 +27,28 @@ pub fn merge(
     merge_by(v, grid, y, |l, j| cell(cost, half, l, j) + cell(p, half, l, j), labels);
 }
 
+/// [`merge`] on the int8 pass's cost and p, each dequantised with its quantisation (`qc`, `qp`).
+///
+/// # Shapes
+/// As [`merge`].
+pub fn merge_int8(
+    v: &Vocab<'_>,
+    grid: [usize; 3],
+    y: &[u8],
+    (cost, qc): (&[i8], QParams),
+    (p, qp): (&[i8], QParams),
+    labels: &mut [u8],
+) {
+    let half = (grid[0] / 2) * (grid[1] / 2) * (grid[2] / 2);
+    let score = |l: usize, j: usize| {
+        qc.dequantize(cell(cost, half, l, j)) + qp.dequantize(cell(p, half, l, j))
+    };
+    merge_by(v, grid, y, score, labels);
+}
+
 /// Entry `l`'s value at half-resolution cell `j` of an `Nc x half` tensor (the default past
 /// its end, which the plan rules out: no panic on the firmware path).
-pub(crate) fn cell<T: Copy + Default>(t: &[T], half: usize, l: usize, j: usize) -> T {
+fn cell<T: Copy + Default>(t: &[T], half: usize, l: usize, j: usize) -> T {
     t.get(l * half + j).copied().unwrap_or_default()
 }
 
@@ -60,7 +82,7 @@ pub fn merge_by(
                         let mut best = UNNAMED;
                         let mut bv = f32::NEG_INFINITY;
                         for l in 0..v.len() {
-                            if v.role(l) == crate::vocab::Role::Novel {
+                            if v.role(l) == Role::Novel {
                                 let s = score(l, j);
                                 if best == UNNAMED || s > bv {
                                     best = l as u8;
