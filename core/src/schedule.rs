@@ -81,9 +81,11 @@ impl DecoderStep {
     pub const fn scale(&self) -> usize {
         2 << self.level
     }
-    /// `[channels of deep, channels of skip and of the outputs]`.
-    pub const fn channels(&self, p: &Preset) -> [usize; 2] {
-        [p.enc[self.level + 1], p.enc[self.level]]
+    /// `[channels of deep, channels of skip and of the outputs]` (0 for a level past the
+    /// preset's encoder, which the table rules out: no panic on the firmware path).
+    pub fn channels(&self, p: &Preset) -> [usize; 2] {
+        let enc = |i: usize| p.enc.get(i).copied().unwrap_or(0);
+        [enc(self.level + 1), enc(self.level)]
     }
 }
 

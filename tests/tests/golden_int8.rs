@@ -167,3 +167,72 @@ fn the_int8_plan_is_what_the_code_touches_and_fits_1_mib() {
     assert_eq!(report["f32"]["arena_bytes"].as_u64(), Some(o3n_core::plan::ARENA_BYTES as u64));
     assert!(report["int8"]["weight_bytes"].as_u64().unwrap_or(u64::MAX) <= 512 * 1024);
 }
+
+/// The elements each pass reports per quantised-tensor id (the f32 pass to `tensor`, the int8
+/// pass to `qtensor`), in calls.
+#[derive(Default)]
+struct Reported {
+    f32: Vec<Vec<usize>>,
+    int8: Vec<Vec<usize>>,
+}
+
+impl Observer for Reported {
+    fn tensor(&mut self, id: u16, data: &[f32]) {
+        self.f32[usize::from(id)].push(data.len());
+    }
+    fn qtensor(&mut self, id: u16, data: &[i8], _q: QParams) {
+        self.int8[usize::from(id)].push(data.len());
+    }
+}
+
+/// `o3n compare --tensors` pairs the two passes' values of each id element by element: the
+/// int8 pass must report every id the f32 pass reports, in slices of the same lengths.
+#[test]
+fn int8_reports_every_tensor_the_f32_pass_reports() {
+    let case = &case_dirs()[0];
+    let f32_model = Aligned::from_bytes(
+        &o3n_host::convert::convert_f32(&checkpoint_bytes()).expect("f32 conversion"),
+    );
+    let cal_blob = Aligned::from_bytes(
+        &o3n_host::calib::to_blob(&case_calibration(case)).expect("calibration"),
+    );
+    let cal = Calibration::parse(cal_blob.bytes(), &TINY).expect("calibration blob");
+    let (names, text) = case_vocab(case);
+    let vocab_of = |m: &Aligned| {
+        Aligned::from_bytes(
+            &o3n_host::vocab::compile(m.bytes(), &names, &text).expect("vocab").bytes,
+        )
+    };
+    let (f32_vocab, int8_vocab) = (vocab_of(&f32_model), vocab_of(model()));
+    let image =
+        o3n_host::image_io::read_rgb_exact(&case.join("image.png"), TINY.image).expect("image");
+    let n = usize::from(o3n_core::qtensor::COUNT);
+    let mut seen = Reported { f32: vec![Vec::new(); n], int8: vec![Vec::new(); n] };
+    let mut labels = vec![0u8; TINY.grid_voxels()];
+    let mut arena = vec![0u32; o3n_core::plan::ARENA_BYTES / 4];
+    o3n_core::infer_observed(
+        &o3n_core::Weights::parse(f32_model.bytes()).expect("f32 model"),
+        &image,
+        &cal,
+        &Vocab::parse(f32_vocab.bytes(), &TINY).expect("f32 vocabulary"),
+        bytemuck::cast_slice_mut(&mut arena),
+        &mut labels,
+        &mut seen,
+    )
+    .expect("f32 pass");
+    infer_int8_observed(
+        &QWeights::parse(model().bytes()).expect("int8 model"),
+        &image,
+        &cal,
+        &Vocab::parse(int8_vocab.bytes(), &TINY).expect("int8 vocabulary"),
+        bytemuck::cast_slice_mut(&mut arena[..QARENA_BYTES / 4]),
+        &mut labels,
+        &mut seen,
+    )
+    .expect("int8 pass");
+    for id in 0..n {
+        let (f, q) = (&seen.f32[id], &seen.int8[id]);
+        assert!(!f.is_empty(), "tensor {id}: the f32 pass never reports it");
+        assert_eq!(q, f, "tensor {id}: int8 slices (left) differ from the f32 ones (right)");
+    }
+}

@@ -8,18 +8,19 @@ use crate::ops::Act;
 use crate::qtensor::CYL_GATHER;
 use crate::weights::Conv;
 
-/// The three feature maps (1/2, 1/4, 1/8) with their sizes.
+/// The three feature maps (1/2, 1/4, 1/8) with their sizes (f32, or int8 in the int8 pass:
+/// `crate::qblocks::flosp`).
 #[derive(Clone, Copy)]
-pub struct Feats<'a> {
+pub struct Feats<'a, T = f32> {
     /// `F x H/k x W/k` for k = 2, 4, 8.
-    pub maps: [&'a [f32]; 3],
+    pub maps: [&'a [T]; 3],
     /// `[h, w]` of each map.
     pub hw: [[usize; 2]; 3],
     /// Channels F.
     pub f: usize,
 }
 
-impl Feats<'_> {
+impl Feats<'_, f32> {
     /// Sum over scales of channel `c` at full-resolution pixel `(u, v)` (scales in order 2, 4, 8).
     #[inline]
     fn at(&self, c: usize, u: usize, v: usize) -> f32 {

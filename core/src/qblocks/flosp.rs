@@ -2,41 +2,45 @@
 //! cylinder, the cylinder's Z collapse fused into it. The sum over the scales is one integer
 //! sum of the three maps, each rescaled to the output's quantisation, with one rounding.
 
-use super::QContext;
+use super::{QContext, Rescale};
+use crate::blocks::flosp::Feats;
 use crate::calib::Calibration;
 use crate::error::Error;
 use crate::observer::Observer;
 use crate::qops::pointwise::linear_requant_q;
-use crate::qops::{add_ratio, rdbpot_i64};
+use crate::qops::rdbpot_i64;
 use crate::qtensor as qt;
 use crate::span::Span;
 use crate::weights::QConv;
 
-/// The three int8 feature maps (1/2, 1/4, 1/8, as the heads' tensors) with their sizes.
-#[derive(Clone, Copy)]
-pub struct QFeats<'a> {
-    /// `F x H/k x W/k` for k = 2, 4, 8.
-    pub maps: [&'a [i8]; 3],
-    /// `[h, w]` of each map.
-    pub hw: [[usize; 2]; 3],
-    /// Channels F.
-    pub f: usize,
-}
+/// The three int8 feature maps (1/2, 1/4, 1/8, quantised as the heads' tensors).
+pub type QFeats<'a> = Feats<'a, i8>;
 
-impl QFeats<'_> {
-    /// Channel `c` at full-resolution pixel `(u, v)`, summed over the scales and quantised as
-    /// `out`.
-    fn at<O: Observer>(&self, cx: &QContext<'_, '_, O>, out: u16, [c, u, v]: [usize; 3]) -> i8 {
+impl Feats<'_, i8> {
+    /// Channel `c` at full-resolution pixel `(u, v)`: the scales' sum in `out`'s quantisation.
+    fn at(&self, out: &Lift, [c, u, v]: [usize; 3]) -> i8 {
         let mut sum: i64 = 0;
-        for (k, (map, mhw)) in self.maps.iter().zip(&self.hw).enumerate() {
-            let id = qt::HEAD + k as u16;
+        for (k, ((map, mhw), term)) in self.maps.iter().zip(&self.hw).zip(&out.terms).enumerate() {
             let s = 2usize << k;
             let (vs, us) = (v / s, u / s);
             let qv = map.get((c * mhw[0] + vs) * mhw[1] + us).copied().unwrap_or(0);
-            sum += i64::from(i32::from(qv) - cx.zero(id))
-                * i64::from(add_ratio(cx.params(id).scale, cx.params(out).scale));
+            sum += i64::from(i32::from(qv) - term.zero) * i64::from(term.ratio);
         }
-        (i64::from(cx.zero(out)) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
+        (i64::from(out.zero) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
+    }
+}
+
+/// The sum of the three maps (the heads' tensors) quantised as one tensor: each map's term
+/// and the sum's zero point.
+struct Lift {
+    terms: [Rescale; 3],
+    zero: i32,
+}
+
+impl Lift {
+    fn to<O: Observer>(cx: &QContext<'_, '_, O>, out: u16) -> Self {
+        let terms = [0, 1, 2].map(|k| cx.rescale(qt::HEAD + k, out));
+        Self { terms, zero: cx.zero(out) }
     }
 }
 
@@ -53,12 +57,13 @@ pub fn cube<O: Observer>(
 ) {
     let n = cal.cube_mask.len();
     let zc = cx.zero(qt::VC1) as i8;
+    let lift = Lift::to(cx, qt::VC1);
     let voxels = cal.cube_u.iter().zip(cal.cube_v).zip(cal.cube_mask);
     for (i, ((&u, &v), &mask)) in voxels.enumerate() {
         let (u, v) = (usize::from(u), usize::from(v));
         for (c, vc) in out.chunks_exact_mut(n.max(1)).take(f.f).enumerate() {
             if let Some(x) = vc.get_mut(i) {
-                *x = if mask == 1 { f.at(cx, qt::VC1, [c, u, v]) } else { zc };
+                *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zc };
             }
         }
     }
@@ -90,13 +95,14 @@ pub fn cylinder<O: Observer>(
     let (g, o) = (g.head_mut(f.f * z)?, o.head_mut(cout)?);
     let zg = cx.zero(qt::CYL_GATHER) as i8;
     let rq = cx.requant(collapse, qt::CYL, false);
+    let lift = Lift::to(cx, qt::CYL_GATHER);
     for (cell, cm) in cal.cyl_mask.chunks_exact(z).enumerate() {
         let (cu, cv) = (cal.cyl_u.span(cell * z, z)?, cal.cyl_v.span(cell * z, z)?);
         for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
             let (u, v) = (usize::from(u), usize::from(v));
             for (c, gc) in g.chunks_exact_mut(z).enumerate() {
                 if let Some(x) = gc.get_mut(iz) {
-                    *x = if mask == 1 { f.at(cx, qt::CYL_GATHER, [c, u, v]) } else { zg };
+                    *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zg };
                 }
             }
         }

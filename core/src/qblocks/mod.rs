@@ -34,9 +34,20 @@ pub struct QTensor<'a> {
     pub id: u16,
 }
 
-/// `data` quantised as `id`.
-pub const fn qt(data: &[i8], id: u16) -> QTensor<'_> {
-    QTensor { data, id }
+/// A summand's zero point and its scale ratio to the sum ([`add_ratio`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Rescale {
+    /// The summand's zero point.
+    pub zero: i32,
+    /// `round(2^16 s_in / s_out)`.
+    pub ratio: i32,
+}
+
+impl Rescale {
+    /// `q` as a summand.
+    pub fn of(self, q: &[i8]) -> AddInput<'_> {
+        AddInput { q, zero: self.zero, ratio: self.ratio }
+    }
 }
 
 /// What every int8 block runs with: the model's activation table and the pass's observer.
@@ -68,8 +79,16 @@ impl<'t, 'o, O: Observer> QContext<'t, 'o, O> {
 
     /// `x` as one summand of a tensor sum written as `out`.
     pub fn summand<'x>(&self, x: QTensor<'x>, out: u16) -> AddInput<'x> {
-        let ratio = add_ratio(self.params(x.id).scale, self.params(out).scale);
-        AddInput { q: x.data, zero: self.zero(x.id), ratio }
+        self.rescale(x.id, out).of(x.data)
+    }
+
+    /// How a tensor quantised as `id` enters a sum quantised as `out` (computed once, outside
+    /// a loop that sums per position: the ratio is an f64 division).
+    pub fn rescale(&self, id: u16, out: u16) -> Rescale {
+        Rescale {
+            zero: self.zero(id),
+            ratio: add_ratio(self.params(id).scale, self.params(out).scale),
+        }
     }
 
     /// Hands tensor `id`, as stored, to the observer ([`Observer::qtensor`]).

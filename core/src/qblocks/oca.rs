@@ -148,6 +148,7 @@ fn aggregate<O: Observer>(
     let (x1q, x2q) = (x1q.head_mut(d)?, x2q.head_mut(d)?);
     let cin_qk = d + GUIDE;
     let (rq1, rq2) = (cx.requant(&w.fc1, o(k::FC1), true), cx.requant(&w.fc2, o(k::FC2), false));
+    let (x1_in, fc2_in) = (cx.rescale(o(k::X1), o(k::X2)), cx.rescale(o(k::FC2), o(k::X2)));
     for i in 0..n {
         let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv).enumerate().take(nc);
         for (l, (((tok_l, qv_l), kv_l), vv_l)) in rows {
@@ -189,10 +190,7 @@ fn aggregate<O: Observer>(
             cx.report(o(k::FC1), hid);
             linear_requant_q(hid, cx.zero(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
             cx.report(o(k::FC2), f2);
-            let ins = [
-                cx.summand(QTensor { data: x1q, id: o(k::X1) }, o(k::X2)),
-                cx.summand(QTensor { data: f2, id: o(k::FC2) }, o(k::X2)),
-            ];
+            let ins = [x1_in.of(x1q), fc2_in.of(f2)];
             add_q(&ins, qx2.zero, false, x2q);
             cx.report(o(k::X2), x2q);
             for (row, &xq) in x.span_mut(l * dn, dn)?.chunks_exact_mut(n).zip(x2q.iter()) {

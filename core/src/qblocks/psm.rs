@@ -294,6 +294,8 @@ fn mlp<O: Observer>(
     let (out, xq, res) = (out.head_mut(c)?, xq.head_mut(c)?, res.head_mut(c)?);
     let (rq1, rq2) =
         (cx.requant(&w.fc1, base + k::FC1, false), cx.requant(&w.fc2, base + k::FC2, false));
+    let (x3_in, fc2_in) =
+        (cx.rescale(base + k::X3, base + k::X4), cx.rescale(base + k::FC2, base + k::X4));
     for tt in 0..l {
         for ((o, v), row) in xq.iter_mut().zip(xv.iter_mut()).zip(x.chunks_exact(l)) {
             *o = row.get(tt).copied().unwrap_or(0);
@@ -306,10 +308,7 @@ fn mlp<O: Observer>(
         lut_q_inplace(gelu, hid);
         cx.report(base + k::GELU, hid);
         linear_requant_q(hid, cx.zero(base + k::GELU), w.fc2.w, w.fc2.bias, rq2, out);
-        let ins = [
-            cx.summand(QTensor { data: xq, id: base + k::X3 }, base + k::X4),
-            cx.summand(QTensor { data: out, id: base + k::FC2 }, base + k::X4),
-        ];
+        let ins = [x3_in.of(xq), fc2_in.of(out)];
         cx.report(base + k::LN2, xnq);
         cx.report(base + k::FC2, out);
         add_q(&ins, qx4.zero, false, res);
