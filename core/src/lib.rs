@@ -33,6 +33,8 @@ pub mod qtensor;
 pub mod qweights;
 pub mod schedule;
 mod span;
+#[cfg(test)]
+mod testblob;
 pub mod vocab;
 pub mod weights;
 

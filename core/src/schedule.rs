@@ -121,37 +121,113 @@ pub const DECODER: [DecoderStep; 3] = [
 pub const DECODER_OUTPUTS: [(&str, usize, usize); 3] =
     [("02_decoder_1_2", id::F2, 0), ("02_decoder_1_4", id::F4, 1), ("02_decoder_1_8", id::F8, 2)];
 
-/// The UNet's first level (process 1, down 1, the skip sum): its input, ping-pong outputs, the
-/// next level's input, the voxelised skip, and the 8 bottleneck temporaries.
-pub const UNET_LEVEL1: [usize; 13] = [
-    id::VC1,
-    id::UA,
-    id::UB,
-    id::L2,
-    id::PHI2,
-    id::BN[0],
-    id::BN[1],
-    id::BN[2],
-    id::BN[3],
-    id::BN[4],
-    id::BN[5],
-    id::BN[6],
-    id::BN[7],
-];
+/// The buffers one UNet level holds together (process, down, the skip sum): its input, the
+/// ping-pong outputs, the next level's input, the voxelised skip, then the 8 bottleneck
+/// temporaries.
+const fn unet_level([x, ping, pong, next, phi]: [usize; 5]) -> [usize; 13] {
+    let b = id::BN;
+    [x, ping, pong, next, phi, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]
+}
 
-/// [`UNET_LEVEL1`] for the second level.
-pub const UNET_LEVEL2: [usize; 13] = [
-    id::L2,
-    id::VA,
-    id::VB,
-    id::L3,
-    id::PHI3,
-    id::BN[0],
-    id::BN[1],
-    id::BN[2],
-    id::BN[3],
-    id::BN[4],
-    id::BN[5],
-    id::BN[6],
-    id::BN[7],
-];
+/// The UNet's first level, on the cube.
+pub const UNET_LEVEL1: [usize; 13] = unet_level([id::VC1, id::UA, id::UB, id::L2, id::PHI2]);
+
+/// The UNet's second level, on the half cube.
+pub const UNET_LEVEL2: [usize; 13] = unet_level([id::L2, id::VA, id::VB, id::L3, id::PHI3]);
+
+/// The stage tables against the data flow they describe and the `tiny` preset, and the UNet
+/// buffer lists against both memory plans.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::{plan, qplan, Plan};
+    use crate::preset::TINY;
+    use std::format;
+
+    #[test]
+    fn encoder_stages_chain_from_the_input() {
+        let mut src = id::X0;
+        for (i, st) in ENCODER.iter().enumerate() {
+            assert_eq!(st.src, src, "stage {i} reads the previous stage's output");
+            assert!(st.mid != st.src && st.mid != st.dst && st.src != st.dst, "stage {i}");
+            assert_eq!(st.name, format!("01_encoder_1_{}", 2 << i), "stage {i}");
+            src = st.dst;
+        }
+    }
+
+    #[test]
+    fn decoder_steps_chain_from_the_encoder_and_skip_its_stages() {
+        let mut deep = ENCODER[ENCODER.len() - 1].dst;
+        for (k, st) in DECODER.iter().enumerate() {
+            assert_eq!(st.deep, deep, "step {k} reads the previous step's output");
+            assert_eq!(st.level, DECODER.len() - 1 - k, "step {k}: levels 2, 1, 0");
+            assert_eq!(st.skip, ENCODER[st.level].dst, "step {k}: skip of encoder stage level");
+            let ids = [st.deep, st.skip, st.mid, st.dst, st.head_out];
+            for (a, x) in ids.iter().enumerate() {
+                assert!(!ids[a + 1..].contains(x), "step {k}: buffer {x} used twice");
+            }
+            deep = st.dst;
+        }
+    }
+
+    #[test]
+    fn decoder_scales_and_channels_follow_the_preset() {
+        let scales = DECODER.map(|st| st.scale());
+        assert_eq!(scales, [8, 4, 2]);
+        let [e2, e4, e8, e16] = TINY.enc;
+        assert_eq!(DECODER.map(|st| st.channels(&TINY)), [[e16, e8], [e8, e4], [e4, e2]]);
+        for st in DECODER {
+            // The skip (encoder stage `level`) is at 1/2^(level+1) of the image: the scale.
+            assert_eq!(st.scale(), 1 << (st.level + 1));
+        }
+        // A level past the encoder gives 0 channels, no panic.
+        let past = DecoderStep { level: 3, ..DECODER[0] };
+        assert_eq!(past.channels(&TINY), [0, e16]);
+        assert_eq!(DecoderStep { level: 9, ..DECODER[0] }.channels(&TINY), [0, 0]);
+    }
+
+    #[test]
+    fn decoder_outputs_name_their_heads_buffers() {
+        for (name, buf, head) in DECODER_OUTPUTS {
+            let st = DECODER.iter().find(|st| st.level == head).expect("a step writes the head");
+            assert_eq!(buf, st.head_out, "{name}");
+            assert_eq!(name, format!("02_decoder_1_{}", st.scale()), "{name}");
+        }
+        // SPEC order: 1/2, 1/4, 1/8, each head once.
+        assert_eq!(DECODER_OUTPUTS.map(|o| o.2), [0, 1, 2]);
+    }
+
+    #[test]
+    fn unet_levels_are_disjoint_in_both_plans() {
+        // [input, ping, pong, next input, skip, 8 temporaries]; level 2 starts where level 1's
+        // down wrote, and both use the same temporaries.
+        assert_eq!(UNET_LEVEL2[0], UNET_LEVEL1[3]);
+        assert_eq!(UNET_LEVEL1[5..], id::BN);
+        assert_eq!(UNET_LEVEL2[5..], id::BN);
+        // Packed at compile time, as the passes' plans are.
+        const PLANS: [(&str, Plan); 3] =
+            [("f32", plan(16)), ("int8", qplan(16)), ("f32 1", plan(1))];
+        for (name, p) in PLANS {
+            for (l, list) in [UNET_LEVEL1, UNET_LEVEL2].iter().enumerate() {
+                for (a, &x) in list.iter().enumerate() {
+                    assert!(p.bytes[x] > 0, "{name} level {}: buffer {x} empty", l + 1);
+                    for &y in &list[a + 1..] {
+                        assert_ne!(x, y, "{name} level {}", l + 1);
+                        let (xa, ya) = (p.offset[x], p.offset[y]);
+                        let apart = xa + p.bytes[x] <= ya || ya + p.bytes[y] <= xa;
+                        assert!(apart, "{name} level {}: buffers {x} and {y} overlap", l + 1);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn volume_sizes() {
+        let v = Volume { c: 3, size: [2, 4, 5] };
+        assert_eq!((vox(v.size), v.voxels(), v.len(), v.is_empty()), (40, 40, 120, false));
+        assert!(Volume { c: 0, size: [2, 4, 5] }.is_empty());
+        assert!(Volume { c: 3, size: [2, 0, 5] }.is_empty());
+        assert_eq!(Volume { c: 16, size: TINY.cube(2) }.len(), 16 * TINY.cube_voxels());
+    }
+}

@@ -178,7 +178,6 @@ impl<'a> Vocab<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::blob::{checksum, ENTRY_BYTES, HEADER_BYTES};
     use crate::preset::TINY;
     use std::vec;
     use std::vec::Vec;
@@ -187,7 +186,7 @@ mod tests {
     /// `name` is the entry's 32-byte name field, `swap` puts `roles` before `names`.
     fn blob(name: [u8; 32], swap: bool) -> Vec<u32> {
         let f = |n: usize| -> Vec<u8> { vec![0u8; 4 * n] };
-        let mut t: Vec<(&str, u8, Vec<u32>, Vec<u8>)> = vec![
+        let mut t: Vec<crate::testblob::Tensor<'_>> = vec![
             ("names", 3, vec![1, 32], name.to_vec()),
             ("roles", 3, vec![1], vec![0]),
             ("model_checksum", 2, vec![1], f(1)),
@@ -202,33 +201,7 @@ mod tests {
         if swap {
             t.swap(0, 1);
         }
-        let data = (HEADER_BYTES + ENTRY_BYTES * t.len()).div_ceil(16) * 16;
-        let total = data + t.iter().map(|x| x.3.len().div_ceil(16) * 16).sum::<usize>();
-        let mut b = vec![0u8; total];
-        b[..4].copy_from_slice(b"O3NV");
-        b[4] = 1;
-        b[8..12].copy_from_slice(&TINY.id.to_le_bytes());
-        b[12..16].copy_from_slice(&TINY.shape_hash().to_le_bytes());
-        for (at, v) in [(16, t.len()), (20, data), (24, total)] {
-            b[at..at + 4].copy_from_slice(&(v as u32).to_le_bytes());
-        }
-        let mut off = data;
-        for (i, (n, dtype, dims, bytes)) in t.iter().enumerate() {
-            let e = HEADER_BYTES + ENTRY_BYTES * i;
-            b[e..e + n.len()].copy_from_slice(n.as_bytes());
-            b[e + 32] = *dtype;
-            b[e + 33] = dims.len() as u8;
-            for (k, d) in dims.iter().enumerate() {
-                b[e + 36 + 4 * k..e + 40 + 4 * k].copy_from_slice(&d.to_le_bytes());
-            }
-            b[e + 56..e + 60].copy_from_slice(&(off as u32).to_le_bytes());
-            b[e + 60..e + 64].copy_from_slice(&(bytes.len() as u32).to_le_bytes());
-            b[off..off + bytes.len()].copy_from_slice(bytes);
-            off += bytes.len().div_ceil(16) * 16;
-        }
-        let crc = checksum(&b);
-        b[28..32].copy_from_slice(&crc.to_le_bytes());
-        b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect()
+        crate::testblob::words(b"O3NV", &t)
     }
 
     fn parse(words: &[u32]) -> Result<Vocab<'_>, Error> {

@@ -71,3 +71,156 @@ pub(crate) fn cosine(v: &Vocab<'_>, hv: &[f32], mut emit: impl FnMut(usize, f32)
         emit(l, dot / (nv * tn.max(1e-8)));
     }
 }
+
+/// The folded cost against the cosine of the explicit embedding `V = W h + b` (f64), and the
+/// distiller against a naive three-layer 1x1 MLP.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::merge::tests::{parse, VocabData};
+    use crate::qops::testutil::Rng;
+    use std::vec;
+    use std::vec::Vec;
+
+    const HID: usize = 32;
+
+    /// A vocabulary folded from the last layer `W` (`emb x HID`), `b` and the text embeddings
+    /// `t` (`nc x emb`), in f64 (SPEC section 6).
+    fn folded(w: &[f32], b: &[f32], t: &[Vec<f32>]) -> VocabData {
+        let emb = b.len();
+        let mut d = VocabData::new(&vec![0; t.len()]);
+        let wf = |e: usize, k: usize| f64::from(w[e * HID + k]);
+        for (l, tl) in t.iter().enumerate() {
+            for k in 0..HID {
+                d.m[l * HID + k] =
+                    (0..emb).map(|e| wf(e, k) * f64::from(tl[e])).sum::<f64>() as f32;
+            }
+            d.t_b[l] = (0..emb).map(|e| f64::from(tl[e]) * f64::from(b[e])).sum::<f64>() as f32;
+            d.t_norm[l] = libm::sqrt(tl.iter().map(|&x| f64::from(x) * f64::from(x)).sum()) as f32;
+        }
+        for r in 0..HID {
+            for c in 0..HID {
+                d.gram[r * HID + c] = (0..emb).map(|e| wf(e, r) * wf(e, c)).sum::<f64>() as f32;
+            }
+            d.g[r] = (0..emb).map(|e| wf(e, r) * f64::from(b[e])).sum::<f64>() as f32;
+        }
+        d.b_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() as f32;
+        d
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn cost_is_the_cosine_of_the_unfolded_embedding() {
+        let mut rng = Rng::new(1101);
+        for case in 0..20 {
+            let (emb, nc, n) = (rng.range(1, 24), rng.range(1, 17), rng.range(1, 6));
+            let w = rng.vec(emb * HID, -0.3, 0.3);
+            let b = rng.vec(emb, -1.0, 1.0);
+            let t: Vec<Vec<f32>> = (0..nc).map(|_| rng.vec(emb, -1.0, 1.0)).collect();
+            let words = folded(&w, &b, &t).blob();
+            let v = parse(&words);
+            let h = rng.vec(HID * n, 0.0, 1.0);
+            let mut got = vec![f32::NAN; nc * n];
+            cost(&v, HID, &h, &mut got);
+            for i in 0..n {
+                let ve: Vec<f64> = (0..emb)
+                    .map(|e| {
+                        let dot: f64 = (0..HID)
+                            .map(|k| f64::from(w[e * HID + k]) * f64::from(h[k * n + i]))
+                            .sum();
+                        dot + f64::from(b[e])
+                    })
+                    .collect();
+                let nv = libm::sqrt(ve.iter().map(|x| x * x).sum()).max(1e-8);
+                for (l, tl) in t.iter().enumerate() {
+                    let nt = libm::sqrt(tl.iter().map(|&x| f64::from(x).powi(2)).sum());
+                    let dot: f64 = ve.iter().zip(tl).map(|(a, &b)| a * f64::from(b)).sum();
+                    let want = dot / (nv * nt.max(1e-8));
+                    let g = f64::from(got[l * n + i]);
+                    // The fold rounds |V|^2 and V . T to f32 (relative 1e-7 each), then the
+                    // square root and the division: below 1e-5 on a cosine here (8.5e-6 at most).
+                    assert!(
+                        (g - want).abs() <= 2e-5,
+                        "case {case}: voxel {i} entry {l}: {g} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn cost_clamps_only_zero_norms() {
+        // h = 0: V = b. A short text embedding (|T| = 1e-4) is still a unit direction; an
+        // all-zero one clamps |T| at 1e-8 (and V . T = 0).
+        let t = [vec![1e-4, 0.0, 0.0], vec![0.0; 3], vec![0.0, 2.0, 0.0]];
+        let words = folded(&[0.25; 3 * HID], &[1.0, 0.0, 0.0], &t).blob();
+        let mut got = [f32::NAN; 3];
+        cost(&parse(&words), HID, &[0.0; HID], &mut got);
+        assert!((got[0] - 1.0).abs() <= 1e-6 && got[1..] == [0.0, 0.0], "{got:?}");
+        // A short V (|V| = 1e-4) is a unit direction too.
+        let words = folded(&[0.25; 3 * HID], &[1e-4, 0.0, 0.0], &t).blob();
+        cost(&parse(&words), HID, &[0.0; HID], &mut got);
+        assert!((got[0] - 1.0).abs() <= 1e-5 && got[1..] == [0.0, 0.0], "{got:?}");
+        // b = 0 too: V = 0, |V| clamps at 1e-8 and every cost is 0.
+        let words = folded(&[0.25; 3 * HID], &[0.0; 3], &t).blob();
+        cost(&parse(&words), HID, &[0.0; HID], &mut got);
+        assert_eq!(got, [0.0; 3]);
+    }
+
+    #[derive(Default)]
+    struct Tensors(Vec<(u16, Vec<f32>)>);
+
+    impl Observer for Tensors {
+        fn tensor(&mut self, id: u16, data: &[f32]) {
+            self.0.push((id, data.to_vec()));
+        }
+    }
+
+    #[test]
+    fn distil_is_three_relu_1x1s_reported_as_dist() {
+        let mut rng = Rng::new(1102);
+        let (f3d, hid, n) = (5, 4, 3);
+        let ws = [
+            rng.vec(hid * f3d, -1.0, 1.0),
+            rng.vec(hid * hid, -1.0, 1.0),
+            rng.vec(hid * hid, -1.0, 1.0),
+        ];
+        let bs = [rng.vec(hid, -0.5, 0.5), rng.vec(hid, -0.5, 0.5), rng.vec(hid, -0.5, 0.5)];
+        let convs = [0, 1, 2].map(|k| Conv { w: &ws[k], b: &bs[k] });
+        let x = rng.vec(f3d * n, -1.0, 1.0);
+        let (mut h1, mut h2, mut out) =
+            (vec![0.0; hid * n], vec![0.0; hid * n], vec![0.0; hid * n]);
+        let mut obs = Tensors::default();
+        distil(&convs, [f3d, hid], n, &x, [&mut h1, &mut h2, &mut out], &mut obs);
+        // Naive: per voxel, relu(W x + b) three times, in f64.
+        let mut want = [Vec::new(), Vec::new(), Vec::new()];
+        for i in 0..n {
+            let mut a: Vec<f64> = (0..f3d).map(|c| f64::from(x[c * n + i])).collect();
+            for k in 0..3 {
+                a = (0..hid)
+                    .map(|o| {
+                        let s: f64 = a
+                            .iter()
+                            .enumerate()
+                            .map(|(c, &v)| f64::from(ws[k][o * a.len() + c]) * v)
+                            .sum();
+                        (s + f64::from(bs[k][o])).max(0.0)
+                    })
+                    .collect();
+                want[k].push(a.clone());
+            }
+        }
+        for (k, got) in [&h1, &h2, &out].into_iter().enumerate() {
+            for i in 0..n {
+                for o in 0..hid {
+                    let (g, w) = (f64::from(got[o * n + i]), want[k][i][o]);
+                    assert!((g - w).abs() <= 1e-5, "layer {k} voxel {i} channel {o}: {g} vs {w}");
+                }
+            }
+        }
+        let ids: Vec<u16> = obs.0.iter().map(|t| t.0).collect();
+        assert_eq!(ids, [DIST, DIST + 1, DIST + 2]);
+        assert_eq!((&obs.0[0].1, &obs.0[1].1, &obs.0[2].1), (&h1, &h2, &out));
+    }
+}

@@ -60,3 +60,46 @@ pub fn argmax(logits: &[f32], k: usize, out: &mut [u8]) {
         *o = best as u8;
     }
 }
+
+/// The argmax against a naive first-maximum loop.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qops::testutil::Rng;
+    use std::vec;
+    use std::vec::Vec;
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn argmax_takes_the_first_maximum() {
+        let mut rng = Rng::new(901);
+        for case in 0..300 {
+            let (k, n) = (rng.range(1, 7), rng.range(1, 40));
+            // Few distinct values: many ties.
+            let logits: Vec<f32> = (0..k * n).map(|_| rng.int(-2, 1) as f32 * 0.5).collect();
+            let mut got = vec![0xFFu8; n];
+            argmax(&logits, k, &mut got);
+            for (i, &g) in got.iter().enumerate() {
+                let mut first = 0;
+                for c in 0..k {
+                    if logits[c * n + i] > logits[first * n + i] {
+                        first = c;
+                    }
+                }
+                assert_eq!(usize::from(g), first, "case {case} voxel {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn argmax_by_hand() {
+        // Three classes over two voxels (class-major): voxel 0 ties classes 1 and 2, voxel 1
+        // has its maximum in class 0.
+        let logits = [0.0, 5.0, 3.0, -1.0, 3.0, 2.0];
+        let mut out = [9u8; 2];
+        argmax(&logits, 3, &mut out);
+        assert_eq!(out, [1, 0]);
+        argmax(&[f32::NEG_INFINITY, -1e30], 2, &mut out[..1]);
+        assert_eq!(out[0], 1);
+    }
+}

@@ -209,3 +209,128 @@ impl KvSums {
         }
     }
 }
+
+/// The softmax against a naive f64 softmax, and the linear-attention sums against the naive
+/// formula `tok += (q^T S) / (q^T z + 1e-6)` with `S = sum_m k_m v_m^T`, `z = sum_m k_m` (f64).
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qops::testutil::Rng;
+    use std::vec::Vec;
+
+    fn naive_softmax(s: &[f32]) -> Vec<f64> {
+        let e: Vec<f64> = s.iter().map(|&v| libm::exp(f64::from(v))).collect();
+        let sum: f64 = e.iter().sum();
+        e.iter().map(|v| v / sum).collect()
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn softmax_matches_naive_f64_and_ignores_a_constant() {
+        let mut rng = Rng::new(1201);
+        for case in 0..200 {
+            // On a 1/256 grid, so that adding an integer is exact in f32.
+            let nc = rng.range(1, MAX_NC + 1);
+            let s: Vec<f32> =
+                (0..nc).map(|_| rng.int(-20 * 256, 20 * 256) as f32 / 256.0).collect();
+            let mut got = s.clone();
+            softmax(&mut got);
+            let want = naive_softmax(&s);
+            let sum: f64 = got.iter().map(|&v| f64::from(v)).sum();
+            assert!((sum - 1.0).abs() <= 1e-6, "case {case}: sum {sum}");
+            for (l, (&g, w)) in got.iter().zip(&want).enumerate() {
+                assert!((f64::from(g) - w).abs() <= 1e-6, "case {case} entry {l}: {g} vs {w}");
+            }
+            // The maximum is subtracted first, so an exact shift gives the same bits.
+            let c = rng.int(-50, 50) as f32;
+            let mut shifted: Vec<f32> = s.iter().map(|&v| v + c).collect();
+            softmax(&mut shifted);
+            assert_eq!(shifted, got, "case {case}: shifted by {c}");
+        }
+    }
+
+    #[test]
+    fn softmax_subtracts_the_maximum_first() {
+        // exp(1000) overflows f32: without the maximum subtracted this is NaN.
+        let mut s = [1000.0, 999.0, -1000.0];
+        softmax(&mut s);
+        let e = libm::exp(-1.0);
+        let want = [1.0 / (1.0 + e), e / (1.0 + e), 0.0];
+        for (&g, w) in s.iter().zip(want) {
+            assert!((f64::from(g) - w).abs() <= 1e-6, "{s:?}");
+        }
+        let mut one = [-3.5];
+        softmax(&mut one);
+        assert_eq!(one, [1.0]);
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn softmax_classes_normalises_each_voxel_over_the_classes() {
+        let mut rng = Rng::new(1202);
+        let (nc, n) = (5, 7);
+        let p = rng.vec(nc * n, -8.0, 8.0);
+        let mut got = p.clone();
+        softmax_classes(&mut got, nc, n);
+        for i in 0..n {
+            let col: Vec<f32> = (0..nc).map(|l| p[l * n + i]).collect();
+            for (l, w) in naive_softmax(&col).into_iter().enumerate() {
+                let g = f64::from(got[l * n + i]);
+                assert!((g - w).abs() <= 1e-6, "voxel {i} class {l}: {g} vs {w}");
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn attention_sums_match_the_naive_formula() {
+        let mut rng = Rng::new(1203);
+        for case in 0..200 {
+            let (nc, d) = (rng.range(1, MAX_NC + 1), rng.range(1, MAX_D + 1));
+            // phi = elu + 1 > 0 for q and k. Columns past d hold garbage, which must not count.
+            let mut row = |lo: f32, hi: f32| {
+                let mut r = [1e6f32; MAX_D];
+                for x in &mut r[..d] {
+                    *x = rng.uniform(lo, hi);
+                }
+                r
+            };
+            let k: Vec<[f32; MAX_D]> = (0..nc).map(|_| row(0.01, 2.0)).collect();
+            let v: Vec<[f32; MAX_D]> = (0..nc).map(|_| row(-1.0, 1.0)).collect();
+            let q = row(0.01, 2.0);
+            let tok0 = row(-1.0, 1.0);
+            let sums = KvSums::of(&k, &v, d);
+            let mut tok = tok0;
+            sums.attend(&q, d, &mut tok[..d]);
+            let f = |x: f32| f64::from(x);
+            let den: f64 =
+                (0..d).map(|a| f(q[a]) * (0..nc).map(|m| f(k[m][a])).sum::<f64>()).sum::<f64>()
+                    + 1e-6;
+            for b in 0..d {
+                let num: f64 = (0..d)
+                    .map(|a| f(q[a]) * (0..nc).map(|m| f(k[m][a]) * f(v[m][b])).sum::<f64>())
+                    .sum();
+                let want = f(tok0[b]) + num / den;
+                // f32 sums of at most 16 x 8 positive-weighted terms: relative 1e-6 or so.
+                let g = f(tok[b]);
+                assert!(
+                    (g - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "case {case} b {b}: {g} vs {want}"
+                );
+            }
+            assert_eq!(tok[d..], tok0[d..], "case {case}: attend wrote past d");
+        }
+    }
+
+    #[test]
+    fn attention_of_one_token_returns_its_value() {
+        // One token: (q . k) v / (q . k + 1e-6) = v up to 1e-6 relative.
+        let (k, v, q) =
+            ([[0.5; MAX_D]], [[-0.25, 0.75, 0.0, 1.0, 2.0, -1.0, 0.5, 0.125]], [2.0; MAX_D]);
+        let mut tok = [0.0f32; MAX_D];
+        KvSums::of(&k, &v, MAX_D).attend(&q, MAX_D, &mut tok);
+        for (&t, &w) in tok.iter().zip(&v[0]) {
+            assert!((t - w).abs() <= 1e-6, "{tok:?}");
+        }
+    }
+}

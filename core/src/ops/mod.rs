@@ -28,6 +28,6 @@ pub mod pool_pointwise;
 mod row;
 
 #[cfg(test)]
-mod testutil;
+pub(crate) mod testutil;
 
 pub use activation::Act;

@@ -321,3 +321,144 @@ pub fn aspp<O: Observer>(
     cx.report(q0 + ka::SUM, out);
     Ok(())
 }
+
+/// The residual sum against its one-rounding formula and the f32 sum of the dequantised
+/// tensors, `relu_copy` against `max`, and the 1x1 against a naive one.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qblocks::tests::{biases, multipliers, pairs, ratio, ref_output, Record, Table};
+    use crate::qops::testutil::Rng;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// `x / 2^16` rounded to nearest, ties away from zero.
+    fn round16(x: i64) -> i64 {
+        let q = (x.abs() + (1 << 15)) >> 16;
+        if x < 0 {
+            -q
+        } else {
+            q
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn residual_is_one_rounding_of_the_sum() {
+        let mut rng = Rng::new(801);
+        let mut informative = 0;
+        for case in 0..200 {
+            // Ids 0 (x), 1 (t), 2 (the sum); the sum's range covers about both summands'.
+            let (sx, st) = (rng.uniform(0.005, 0.05), rng.uniform(0.005, 0.05));
+            let so = (sx + st) * rng.uniform(0.6, 1.2);
+            let table = Table::new(&[(sx, rng.zero()), (st, rng.zero()), (so, rng.zero())]);
+            let relu = rng.range(0, 2) == 0;
+            let n = rng.range(1, 100);
+            let (x0, t) = (rng.i8s(n), rng.i8s(n));
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let (px, pt, po) = (cx.params(0), cx.params(1), cx.params(2));
+            let mut x = x0.clone();
+            residual(&mut cx, (&mut x, 0), QTensor { data: &t, id: 1 }, (2, relu));
+            let (ax, at) = (ratio(sx, so), ratio(st, so));
+            let lo = if relu { i64::from(po.zero) } else { -128 };
+            let mut seen = [false; 256];
+            for i in 0..n {
+                let dx = i64::from(x0[i]) - i64::from(px.zero);
+                let dt = i64::from(t[i]) - i64::from(pt.zero);
+                let want = (i64::from(po.zero) + round16(dx * ax + dt * at)).clamp(lo, 127);
+                assert_eq!(i64::from(x[i]), want, "case {case}: index {i}");
+                // Within one step of the f32 sum of the dequantised values, quantised.
+                let mut r = px.dequantize(x0[i]) + pt.dequantize(t[i]);
+                if relu {
+                    r = r.max(0.0);
+                }
+                let f = po.quantize(r);
+                assert!(
+                    (i32::from(x[i]) - i32::from(f)).abs() <= 1,
+                    "case {case}: {} vs {f}",
+                    x[i]
+                );
+                seen[(i32::from(x[i]) + 128) as usize] = true;
+            }
+            informative += usize::from(seen.iter().filter(|&&s| s).count() >= 16);
+            assert_eq!(obs.tensors, [(2, x.clone(), po)], "case {case}: reported as the sum");
+        }
+        assert!(informative >= 50, "{informative}");
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn relu_copy_is_the_max_with_the_zero_point() {
+        let mut rng = Rng::new(802);
+        for case in 0..100 {
+            let n = rng.range(0, 50);
+            let x = rng.i8s(n);
+            let z = rng.zero();
+            let mut got = vec![0x55; n];
+            relu_copy(&x, z, &mut got);
+            let want: Vec<i8> = x.iter().map(|&v| i32::from(v).max(z) as i8).collect();
+            assert_eq!(got, want, "case {case}: zero point {z}");
+        }
+        // A zero point past int8 (never in a parsed table) clamps instead of wrapping.
+        let mut out = [0i8; 3];
+        relu_copy(&[-128, 0, 127], 300, &mut out);
+        assert_eq!(out, [127; 3]);
+        relu_copy(&[-128, 0, 127], -300, &mut out);
+        assert_eq!(out, [-128, 0, 127]);
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn pw_matches_a_naive_1x1_on_the_tables_zero_points() {
+        let mut rng = Rng::new(803);
+        for case in 0..100 {
+            let shape =
+                Pointwise { cin: rng.range(1, 9), cout: rng.range(1, 6), n: rng.range(1, 30) };
+            let Pointwise { cin, cout, n } = shape;
+            let table = Table::random(&mut rng, 2);
+            let relu = rng.range(0, 2) == 0;
+            let k = rng.i8s(cout * cin);
+            let bias = biases(&mut rng, cout, cin);
+            let mult = multipliers(&mut rng, cout, cin);
+            let rq = pairs(&mult);
+            // Buffers longer than the shape: only the head is read and written.
+            let x = rng.i8s(cin * n + 3);
+            let mut got = vec![0x55; cout * n + 3];
+            let mut obs = Record::default();
+            let cx = QContext::new(table.view(), &mut obs);
+            let (zx, zy) = (cx.zero(0), cx.zero(1));
+            let layer = QConv { w: &k, bias: &bias, rq: &rq };
+            pw(&cx, &layer, (shape, relu), QTensor { data: &x, id: 0 }, (&mut got, 1)).unwrap();
+            for o in 0..cout {
+                for j in 0..n {
+                    let sum: i64 = (0..cin)
+                        .map(|c| {
+                            (i64::from(x[c * n + j]) - i64::from(zx)) * i64::from(k[o * cin + c])
+                        })
+                        .sum();
+                    let want = ref_output(sum, bias[o], mult[o], zy, relu);
+                    assert_eq!(got[o * n + j], want, "case {case}: {shape:?} o {o} j {j}");
+                }
+            }
+            assert_eq!(got[cout * n..], [0x55; 3], "case {case}: wrote past the shape");
+            // Buffers shorter than the shape are an error, not a panic.
+            let short = pw(
+                &cx,
+                &layer,
+                (shape, relu),
+                QTensor { data: &x[..cin * n - 1], id: 0 },
+                (&mut got, 1),
+            );
+            assert_eq!(short, Err(Error::Internal));
+            let short = pw(
+                &cx,
+                &layer,
+                (shape, relu),
+                QTensor { data: &x, id: 0 },
+                (&mut got[..cout * n - 1], 1),
+            );
+            assert_eq!(short, Err(Error::Internal));
+        }
+    }
+}

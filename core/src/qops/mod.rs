@@ -41,7 +41,7 @@ pub mod requant;
 mod row;
 
 #[cfg(test)]
-mod testutil;
+pub(crate) mod testutil;
 
 pub use requant::{add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Multiplier, QParams, Requant};
 
