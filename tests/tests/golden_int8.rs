@@ -188,6 +188,10 @@ impl Observer for Reported {
 /// `o3n compare --tensors` pairs the two passes' values of each id element by element: the
 /// int8 pass must report every id the f32 pass reports, in slices of the same lengths.
 #[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "the f32 pass is slow unoptimised: tests/run-all.sh runs it in release"
+)]
 fn int8_reports_every_tensor_the_f32_pass_reports() {
     let case = &case_dirs()[0];
     let f32_model = Aligned::from_bytes(
