@@ -611,7 +611,7 @@ fn eval_scores_an_int8_model_with_the_int8_pass() {
     let rows = class_rows(&text);
     for (k, r) in rows.iter().take(6).enumerate() {
         let c: Vec<&str> = r.split('|').map(str::trim).collect();
-        let n = |x: u64| o3n_host::cmd::run::thousands(x as usize);
+        let n = |x: u64| o3n_host::console::thousands(x as usize);
         let k = k + 1;
         assert_eq!(c[4..7], [n(want.tp[k]), n(want.fp[k]), n(want.fn_[k])], "{r}");
     }

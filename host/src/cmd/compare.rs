@@ -57,7 +57,7 @@ pub fn run(a: Args) -> Result<()> {
         None => Aligned::from_bytes(&crate::calib::default_blob()?),
     };
     let mut images = Vec::new();
-    for p in crate::cmd::run::images_in(&a.images)? {
+    for p in crate::panorama::images_in(&a.images)? {
         images.push(crate::image_io::read_rgb_exact(&p, o3n_core::TINY.image)?);
     }
     let pair = Pair {

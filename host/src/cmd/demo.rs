@@ -26,11 +26,13 @@ use crate::calib::CalibParams;
 use crate::cmd::eval::{
     parse_ground_truth, pct, quadocc_map, Confusion, BASE, CLASSES, IGNORED, NOVEL,
 };
-use crate::cmd::run::{
-    check_replaceable, panorama, precision_name, say, write_outputs, Blobs, Engine, Report,
-};
+use crate::console::say;
+use crate::model::{precision_name, Blobs, Engine};
 use crate::npy::StagedDir;
+use crate::output::{check_replaceable, write_outputs};
+use crate::panorama;
 use crate::render;
+use crate::summary::Report;
 
 macro_rules! repo {
     ($path:literal) => {
@@ -260,7 +262,7 @@ pub fn run(a: Args) -> Result<()> {
     for s in &SAMPLES {
         let img =
             image::load_from_memory(s.png).with_context(|| format!("bundled sample {}", s.name))?;
-        let pano = panorama(img, s.name, &engine.params)?;
+        let pano = panorama::from_image(img, s.name, &engine.params)?;
         let gt = parse_ground_truth(s.labels, &format!("bundled sample {}", s.name))?;
         let frame = engine.run(&pano.rgb).with_context(|| format!("sample {}", s.name))?;
         let dir = stage.path().join(s.name);

@@ -10,7 +10,9 @@ use o3n_core::TINY;
 
 use crate::blob::Aligned;
 use crate::calib::{self, CalibParams};
-use crate::cmd::run::{load_panorama, precision_name, progress, say, thousands, Blobs};
+use crate::console::{progress, say, thousands};
+use crate::model::{precision_name, Blobs};
+use crate::panorama;
 
 /// The long help: the data layout and how the scores are counted.
 pub const AFTER_HELP: &str = "\
@@ -309,7 +311,7 @@ pub fn evaluate(
     for (name, image, gt_path) in &frames {
         pb.set_message(name.clone());
         let gt = read_ground_truth(gt_path)?;
-        let mut pano = load_panorama(image, &params)?;
+        let mut pano = panorama::load(image, &params)?;
         let w = params.width;
         for row in pano.rgb.chunks_exact_mut(3 * w) {
             for &u in &blank {

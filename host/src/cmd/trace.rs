@@ -9,8 +9,8 @@ use anyhow::{anyhow, Context, Result};
 use o3n_core::qops::QParams;
 use o3n_core::{Calibration, Observer, Vocab, TINY};
 
-use super::run::{arena_bytes, precision_name, Model};
 use crate::blob::Aligned;
+use crate::model::{arena_bytes, precision_name, Model};
 use crate::npy::{write_f32, write_u8, StagedDir};
 
 /// Run one image and write every block's output as `.npy`.
