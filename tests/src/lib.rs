@@ -63,11 +63,16 @@ pub fn read_npy(path: &Path) -> Array {
     Array { shape, dtype: dtype.trim_matches('\'').to_string(), data }
 }
 
+/// Lower-case hex of bytes (a digest).
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Hex SHA-256 of a file.
 pub fn sha256_hex(path: &Path) -> String {
     use sha2::{Digest, Sha256};
     let bytes = fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect()
+    hex(&Sha256::digest(&bytes))
 }
 
 /// A case's `calibration.json` as host calibration parameters.

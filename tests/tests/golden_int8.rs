@@ -6,17 +6,15 @@
 //! behaviour, they do not prove it right (`o3n compare` measures int8 against f32). Regenerate
 //! them after an intended change with `O3N_BLESS=1 cargo test -p o3n-tests --test golden_int8`.
 
-use std::ops::ControlFlow;
 use std::sync::OnceLock;
 
 use o3n_core::plan::{qplan, QARENA_BYTES};
-use o3n_core::qops::QParams;
 use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena, infer_int8_observed};
 use o3n_core::qweights::QWeights;
-use o3n_core::{Calibration, Observer, Vocab, TINY};
+use o3n_core::{Calibration, Vocab, TINY};
+use o3n_firmware_sim::report::{sha256, LogitHash};
 use o3n_host::blob::Aligned;
-use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir};
-use sha2::{Digest, Sha256};
+use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, hex};
 
 /// The int8 model of the reference checkpoint, calibrated on the committed scenes (once).
 fn model() -> &'static Aligned {
@@ -29,30 +27,6 @@ fn model() -> &'static Aligned {
         .expect("int8 conversion");
         Aligned::from_bytes(&blob)
     })
-}
-
-/// Hashes the int8 logits as they stream past.
-#[derive(Default)]
-struct LogitHash(Option<String>);
-
-impl Observer for LogitHash {
-    fn qblock(
-        &mut self,
-        name: &'static str,
-        _shape: &[usize],
-        data: &[i8],
-        _q: QParams,
-    ) -> ControlFlow<()> {
-        if name == "09_occupancy_logits" {
-            let bytes: Vec<u8> = data.iter().map(|&v| v as u8).collect();
-            self.0 = Some(hex(&Sha256::digest(&bytes)));
-        }
-        ControlFlow::Continue(())
-    }
-}
-
-fn hex(b: &[u8]) -> String {
-    b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
 struct Out {
@@ -103,21 +77,22 @@ fn run_with(case: &std::path::Path, extra: usize) -> Out {
     let (s2, in_arena) =
         infer_int8_in_arena(&weights, &cal, &vocab, again, &mut h2).expect("in-arena pass");
     assert_eq!(in_arena, &labels[..], "in-arena labels differ");
-    assert_eq!(h2.0, h.0, "in-arena logits differ");
+    assert_eq!(h2.digest, h.digest, "in-arena logits differ");
     assert_eq!(s2.arena_bytes, s.arena_bytes);
-    Out { labels, logits_sha: h.0.expect("no logits"), highest, arena_bytes: s.arena_bytes }
+    let logits_sha = hex(&h.digest.expect("no logits"));
+    Out { labels, logits_sha, highest, arena_bytes: s.arena_bytes }
 }
 
 #[test]
 fn int8_outputs_match_the_committed_hashes() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("int8-hashes.json");
     let mut got = serde_json::Map::new();
-    got.insert("model_sha256".into(), hex(&Sha256::digest(model().bytes())).into());
+    got.insert("model_sha256".into(), hex(&sha256(model().bytes())).into());
     for case in case_dirs() {
         let name = case.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
         let out = run(&case);
         let mut entry = serde_json::Map::new();
-        entry.insert("labels_sha256".into(), hex(&Sha256::digest(&out.labels)).into());
+        entry.insert("labels_sha256".into(), hex(&sha256(&out.labels)).into());
         entry.insert("logits_sha256".into(), out.logits_sha.into());
         got.insert(name, entry.into());
     }
