@@ -33,7 +33,8 @@ use common::{
     build_firmware, golden_blobs, memory, qemu_timeout, run_ok, wait_timeout, write_blobs,
     write_if_changed, Memory,
 };
-use o3n_tests::{case_dirs, case_vocab, checkpoint_bytes, repo_dir, Board, BOARDS};
+use o3n_firmware_sim::report::sha256;
+use o3n_tests::{case_dirs, case_vocab, checkpoint_bytes, hex, repo_dir, Board, BOARDS};
 
 /// One expected line of the example, by its first word and key (`case=` or `call=`).
 type Lines = BTreeMap<String, String>;
@@ -166,15 +167,6 @@ fn prepare(work: &Path) -> (Lines, Lines) {
 /// same path, so that its firmware builds are not redone for another `O3N_FW_BLOBS`.
 fn rust_blobs(work: &Path) -> PathBuf {
     work.parent().expect("work folder").join("firmware").join("blobs")
-}
-
-fn sha256(b: &[u8]) -> [u8; 32] {
-    use sha2::Digest;
-    sha2::Sha256::digest(b).into()
-}
-
-fn hex(b: &[u8]) -> String {
-    b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
 /// The key of a line the example printed (its first word, and its `case=` or `call=` value).

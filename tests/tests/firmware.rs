@@ -31,7 +31,7 @@ use std::time::Instant;
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Vocab, TINY};
 use o3n_firmware_sim::frame::Header;
-use o3n_firmware_sim::report::{exit, hex, sha256, LogitHash, ResultLine};
+use o3n_firmware_sim::report::{exit, sha256, LogitHash, ResultLine};
 use o3n_host::blob::Aligned;
 mod common;
 
@@ -39,16 +39,12 @@ use common::{
     build_firmware, decode_defmt, golden_blobs, memory, qemu_timeout, run_ok, symbol, wait_timeout,
     write_blobs, Memory,
 };
-use o3n_tests::{repo_dir, Board, BOARDS};
+use o3n_tests::{hex, repo_dir, Board, BOARDS};
 
 /// The RAM budget of the part: arena, statics and stack.
 const RAM_BUDGET: u64 = 1 << 20;
 /// The stack budget.
 const STACK_BUDGET: u64 = 64 << 10;
-
-fn hex_str(d: &[u8; 32]) -> String {
-    String::from_utf8(hex(d).to_vec()).expect("hex is ASCII")
-}
 
 /// A golden case as the host sees it.
 struct Case {
@@ -97,8 +93,8 @@ fn prepare(work: &Path) -> Vec<Case> {
         .expect("host int8 pass");
         let case = Case {
             entries: g.entries,
-            labels_sha256: hex_str(&sha256(&labels)),
-            logits_sha256: hex_str(&logits.digest.expect("logits")),
+            labels_sha256: hex(&sha256(&labels)),
+            logits_sha256: hex(&logits.digest.expect("logits")),
             name: g.name,
         };
         // The same hashes tests/tests/golden_int8.rs pins.
