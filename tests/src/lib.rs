@@ -122,10 +122,49 @@ pub fn checkpoint_bytes() -> Vec<u8> {
     fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// Tolerance of the f32 golden comparisons: per block, max |rust - ref| <= RTOL x max |ref|.
-pub const RTOL: f64 = 1e-4;
-/// Labels may differ only where the reference's top-two scores are closer than this.
-pub const TIE: f64 = 1e-4;
+/// A case's tolerance for the f32 pass, as its manifest's `tolerance` names it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tolerance {
+    /// Per block, max |rust - ref| <= `rtol` x max |ref| (`tolerance.float32.rtol_of_max_abs`,
+    /// class `close`).
+    pub rtol: f64,
+    /// Labels may differ only where the reference's top-two scores are closer than this
+    /// (`tolerance.uint8.near_tie_gap`, the gap below which the manifest's `near_ties` are
+    /// counted; its `except` says the same in words).
+    pub tie: f64,
+}
+
+/// A case's [`Tolerance`], read from its `manifest.json`.
+///
+/// # Errors
+/// A manifest without `tolerance.float32.rtol_of_max_abs` or `tolerance.uint8.near_tie_gap`,
+/// or with one that is not a finite number >= 0, or a float32 class other than `close`: the
+/// message names the manifest and the key.
+pub fn case_tolerance(case: &Path) -> Result<Tolerance, String> {
+    let m = manifest(case);
+    let path = case.join("manifest.json");
+    let t = &m["tolerance"];
+    let class = &t["float32"]["class"];
+    if class != "close" {
+        return Err(format!(
+            "{}: tolerance.float32.class is {class}; the f32 runner compares class \"close\" \
+             (rtol_of_max_abs)",
+            path.display()
+        ));
+    }
+    let number = |section: &str, key: &str| match t[section][key].as_f64() {
+        Some(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!(
+            "{}: no tolerance.{section}.{key} (a finite number >= 0), found {}",
+            path.display(),
+            t[section][key]
+        )),
+    };
+    Ok(Tolerance {
+        rtol: number("float32", "rtol_of_max_abs")?,
+        tie: number("uint8", "near_tie_gap")?,
+    })
+}
 
 /// `max |want - got| / max |want|` (the absolute difference when `want` is all zero).
 pub fn relative_diff(want: &[f64], got: &[f32]) -> f64 {
@@ -155,9 +194,14 @@ fn gap(a: &Array, i: usize, rows: &[usize]) -> f64 {
 
 /// Compare labels with a case's `13_labels.npy`: `Ok((differing, near_ties))` when every
 /// difference is at a voxel whose reference top-two occupancy logits, or (for unknown voxels)
-/// top-two novel scores `cost + p` at its half-resolution cell, are within [`TIE`];
-/// `Err(message)` for the first that is not.
-pub fn compare_labels(case: &Path, roles: &[u64], labels: &[u8]) -> Result<(usize, usize), String> {
+/// top-two novel scores `cost + p` at its half-resolution cell, are closer than `tie`
+/// ([`Tolerance::tie`]); `Err(message)` for the first that is not.
+pub fn compare_labels(
+    case: &Path,
+    roles: &[u64],
+    labels: &[u8],
+    tie: f64,
+) -> Result<(usize, usize), String> {
     let want = read_npy(&case.join("blocks/13_labels.npy"));
     let logits = read_npy(&case.join("blocks/09_occupancy_logits.npy"));
     let cost = read_npy(&case.join("blocks/11_cost.npy"));
@@ -180,11 +224,11 @@ pub fn compare_labels(case: &Path, roles: &[u64], labels: &[u8]) -> Result<(usiz
         differ += 1;
         let (ix, iy, iz) = (i / 512, (i / 8) % 64, i % 8);
         let half = ((ix / 2) * 32 + iy / 2) * 4 + iz / 2;
-        if gap(&logits, i, &[0, 1, 2, 3, 4]) < TIE || gap(&score, half, &novel) < TIE {
+        if gap(&logits, i, &[0, 1, 2, 3, 4]) < tie || gap(&score, half, &novel) < tie {
             ties += 1;
         } else {
             return Err(format!(
-                "voxel {i}: label {got}, reference {}, not a near tie",
+                "voxel {i}: label {got}, reference {}, not a near tie (gap < {tie})",
                 want.data[i]
             ));
         }

@@ -1,8 +1,9 @@
 //! The committed fixtures are whole and consistent: every file a manifest lists exists with
-//! its sha256, dtype and shape; block shapes follow the SPEC table; tables index in range.
-//! (These run without PyTorch; `tests/reference/regen.sh --check` regenerates them.)
+//! its sha256, dtype and shape; block shapes follow the SPEC table; tables index in range;
+//! every case names the tolerance its f32 runner reads. (These run without PyTorch;
+//! `tests/reference/regen.sh --check` regenerates them.)
 
-use o3n_tests::{case_dirs, golden_dir, manifest, read_npy, sha256_hex};
+use o3n_tests::{case_dirs, case_tolerance, golden_dir, manifest, read_npy, sha256_hex, Tolerance};
 
 /// The SPEC section-3 table for Nc vocabulary entries (mirrors tests/reference/o3n_ref/spec.py).
 fn spec_shape(name: &str, nc: usize) -> Option<Vec<usize>> {
@@ -34,6 +35,28 @@ fn at_least_three_cases_and_one_full_trace() {
     assert!(cases.len() >= 3, "only {} golden cases", cases.len());
     let full = cases.iter().filter(|c| manifest(c)["trace"] == "full").count();
     assert!(full >= 1, "no case keeps a full trace");
+}
+
+#[test]
+fn every_case_names_its_f32_tolerance_and_a_manifest_without_one_is_refused() {
+    for case in case_dirs() {
+        // Today every case is `close` at 1e-4, ties below 1e-4 (the `except` text's figure).
+        let t = case_tolerance(&case).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(t, Tolerance { rtol: 1e-4, tie: 1e-4 }, "{}", case.display());
+    }
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("tolerance-missing");
+    std::fs::create_dir_all(&dir).expect("temporary case folder");
+    let write = |tolerance: &str| {
+        let text = format!("{{\"tolerance\": {tolerance}}}");
+        std::fs::write(dir.join("manifest.json"), text).expect("manifest");
+        case_tolerance(&dir).expect_err("a tolerance without its figure")
+    };
+    let e = write(r#"{"float32": {"class": "close"}, "uint8": {"near_tie_gap": 1e-4}}"#);
+    assert!(e.contains("manifest.json: no tolerance.float32.rtol_of_max_abs"), "{e}");
+    let e = write(r#"{"float32": {"class": "close", "rtol_of_max_abs": 1e-4}, "uint8": {}}"#);
+    assert!(e.contains("manifest.json: no tolerance.uint8.near_tie_gap"), "{e}");
+    let e = write(r#"{"float32": {"class": "exact"}, "uint8": {"near_tie_gap": 1e-4}}"#);
+    assert!(e.contains("tolerance.float32.class is \"exact\""), "{e}");
 }
 
 #[test]

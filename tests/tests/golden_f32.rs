@@ -1,7 +1,9 @@
 //! The f32 core against the PyTorch reference, block by block, on every committed case:
 //! `o3n convert` + `o3n calib` + `o3n vocab` on the host, `o3n_core::infer_observed` on the
-//! core. Tolerance (the manifest's `close` class): per block, max |rust - ref| <= 1e-4 x
-//! max |ref|; labels identical except voxels whose reference top-two scores are within 1e-4.
+//! core. Tolerance: each case's manifest's (`o3n_tests::case_tolerance`), today the `close`
+//! class of every case: per block, max |rust - ref| <= 1e-4 x max |ref|
+//! (`float32.rtol_of_max_abs`); labels identical except voxels whose reference top-two scores
+//! are closer than 1e-4 (`uint8.near_tie_gap`).
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
@@ -10,8 +12,8 @@ use std::path::Path;
 use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 use o3n_host::blob::Aligned;
 use o3n_tests::{
-    case_calibration, case_dirs, case_roles, case_vocab, checkpoint_bytes, compare_labels,
-    read_npy, relative_diff, RTOL, TIE,
+    case_calibration, case_dirs, case_roles, case_tolerance, case_vocab, checkpoint_bytes,
+    compare_labels, read_npy, relative_diff, Tolerance,
 };
 
 /// Keeps every block output.
@@ -62,12 +64,20 @@ fn model() -> Aligned {
     Aligned::from_bytes(&o3n_host::convert::convert_f32(&checkpoint_bytes()).expect("convert"))
 }
 
+/// A case's name and its manifest's tolerance (the test fails, naming the key, without one).
+fn name_and_tolerance(case: &Path) -> (String, Tolerance) {
+    let name = case.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
+    let tol = case_tolerance(case).unwrap_or_else(|e| panic!("{name}: {e}"));
+    (name, tol)
+}
+
 #[test]
 fn every_block_of_every_case_matches_the_reference() {
     let model = model();
-    let mut worst_all = 0.0f64;
+    // The largest difference over all cases, with its case's tolerance.
+    let mut worst_all = (0.0f64, 0.0f64);
     for case in case_dirs() {
-        let name = case.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
+        let (name, tol) = name_and_tolerance(&case);
         let run = run_case(&case, &model);
         let mut compared = 0;
         for entry in std::fs::read_dir(case.join("blocks")).expect("blocks") {
@@ -85,24 +95,30 @@ fn every_block_of_every_case_matches_the_reference() {
             assert_eq!(shape, &want.shape, "{name}/{block}: shape");
             let rel = relative_diff(&want.data, got);
             println!("{name:16} {block:22} {rel:.3e} of max|ref|");
-            assert!(rel <= RTOL, "{name}/{block}: {rel:.3e} of max |ref| > {RTOL}");
-            worst_all = worst_all.max(rel);
+            assert!(rel <= tol.rtol, "{name}/{block}: {rel:.3e} of max |ref| > {}", tol.rtol);
+            if rel > worst_all.0 {
+                worst_all = (rel, tol.rtol);
+            }
             compared += 1;
         }
         assert!(compared >= 6, "{name}: only {compared} blocks compared");
     }
-    println!("largest relative block difference: {worst_all:.3e} (tolerance {RTOL})");
+    let (worst, rtol) = worst_all;
+    println!("largest relative block difference: {worst:.3e} (tolerance {rtol})");
 }
 
 #[test]
 fn labels_match_except_near_ties() {
     let model = model();
     for case in case_dirs() {
-        let name = case.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
+        let (name, tol) = name_and_tolerance(&case);
         let run = run_case(&case, &model);
-        match compare_labels(&case, &case_roles(&case), &run.labels) {
+        match compare_labels(&case, &case_roles(&case), &run.labels, tol.tie) {
             Ok((differ, ties)) => {
-                println!("{name}: {differ} labels differ, all {ties} at near ties (gap < {TIE})")
+                println!(
+                    "{name}: {differ} labels differ, all {ties} at near ties (gap < {})",
+                    tol.tie
+                )
             }
             Err(e) => panic!("{name}: {e}"),
         }

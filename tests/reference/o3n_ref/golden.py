@@ -25,10 +25,14 @@ BLOCK_INPUT = {
 # Blocks kept for a case whose trace is not full: the 3D part and the outputs.
 FINAL_BLOCKS = ("03_flosp_cube", "08_unet", "09_occupancy_logits", "10_distiller_hidden",
                 "11_cost", "12_oca", "13_labels")
+# A label may differ from the reference's only at a voxel whose top-two scores are closer than
+# this (the manifest's near_ties count them; the Rust runners read it from the tolerance).
+NEAR_TIE_GAP = 1e-4
 TOLERANCE = {
     "float32": {"class": "close", "rtol_of_max_abs": 1e-4,
                 "meaning": "max |rust - ref| <= 1e-4 * max |ref| per block"},
-    "uint8": {"class": "exact", "except": "voxels whose top-two scores are within 1e-4"},
+    "uint8": {"class": "exact", "except": "voxels whose top-two scores are within 1e-4",
+              "near_tie_gap": NEAR_TIE_GAP},
     "tables": {"class": "exact"},
     "regen": {"class": "close", "rtol_of_max_abs": 1e-6,
               "meaning": "regen.sh --check: float fixtures against a fresh regeneration"},
@@ -42,16 +46,16 @@ def std_ratios(trace):
 
 
 def near_ties(trace, vocab):
-    """Voxels whose label rests on a top-two gap below 1e-4 (occupancy logits, or the novel
-    scores cos + p at their half-resolution cell)."""
+    """Voxels whose label rests on a top-two gap below NEAR_TIE_GAP (occupancy logits, or the
+    novel scores cos + p at their half-resolution cell)."""
     lg = trace["09_occupancy_logits"].double()
     top2 = torch.topk(lg, 2, dim=0).values
-    ties = (top2[0] - top2[1]) < 1e-4
+    ties = (top2[0] - top2[1]) < NEAR_TIE_GAP
     novel = vocab.novel_entries()
     if len(novel) >= 2:
         s = (trace["11_cost"] + trace["12_oca"])[novel].double()
         t2 = torch.topk(s, 2, dim=0).values
-        half = (t2[0] - t2[1]) < 1e-4
+        half = (t2[0] - t2[1]) < NEAR_TIE_GAP
         up = half.repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)
         ties = ties | (up & (torch.argmax(lg, dim=0) == 4))
     return int(ties.sum())
