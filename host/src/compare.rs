@@ -10,6 +10,7 @@ use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::Aligned;
+use crate::console::progress;
 
 /// One pass's values of a quantised activation over the images (int8 ones dequantised), and
 /// the int8 pass's quantisation of it (`None` in the f32 pass).
@@ -111,7 +112,7 @@ pub struct Pair<'a> {
     pub calib: &'a Aligned,
 }
 
-/// Run both passes on every image and compare.
+/// Run both passes on every image and compare, with a progress bar on stderr ([`progress`]).
 ///
 /// # Errors
 /// A blob the core refuses, or a failing pass.
@@ -128,6 +129,7 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>], tensors: bool) -> Result<Rep
     let mut lf = vec![0u8; TINY.grid_voxels()];
     let mut lq = vec![0u8; TINY.grid_voxels()];
     let mut report = Report::default();
+    let pb = progress(images.len());
     for img in images {
         let mut bf = Blocks(BTreeMap::new(), tensors.then(BTreeMap::new));
         o3n_core::infer_observed(
@@ -171,7 +173,9 @@ pub fn compare(pair: &Pair<'_>, images: &[Vec<u8>], tensors: bool) -> Result<Rep
         }
         report.agree += lf.iter().zip(&lq).filter(|(a, b)| a == b).count();
         report.voxels += lf.len();
+        pb.inc(1);
     }
+    pb.finish_and_clear();
     Ok(report)
 }
 

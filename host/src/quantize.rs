@@ -14,6 +14,7 @@ use o3n_core::weights::{Int8, Layer, LutFn, ModelT, QConv, QLin, Source};
 use o3n_core::{Calibration, Observer, Vocab, Weights, TINY};
 
 use crate::blob::{Aligned, BlobWriter};
+use crate::console::progress;
 use crate::convert::{convert_f32, read_checkpoint, Tensors};
 
 /// Fewest calibration panoramas accepted.
@@ -176,7 +177,8 @@ pub fn calibrate(f32_blob: &[u8], images: &[Vec<u8>]) -> Result<Ranges> {
 
 /// Calibrate: run the f32 model on every image (default calibration; the vocabulary is
 /// `texts`), record each activation's range, then in a second pass its histogram, and keep the
-/// clipping range that minimises the squared quantisation error.
+/// clipping range that minimises the squared quantisation error. Both passes show one
+/// progress bar on stderr ([`progress`]).
 ///
 /// # Errors
 /// A model that does not parse, a vocabulary that does not compile, or a failing pass.
@@ -203,20 +205,26 @@ pub fn calibrate_with(
     let mut arena = vec![0u128; o3n_core::plan::ARENA_BYTES.div_ceil(16)];
     let mut labels = vec![0u8; TINY.grid_voxels()];
     let mut ranges = Ranges::default();
+    let pb = progress(2 * images.len());
+    pb.set_message("calibration: ranges");
     for img in images {
         let arena = bytemuck::cast_slice_mut(&mut arena);
         o3n_core::infer_observed(&weights, img, &cal, &vocab, arena, &mut labels, &mut ranges)
             .map_err(|e| anyhow!("calibration pass: {e}"))?;
+        pb.inc(1);
     }
     // Second pass: histograms over the observed ranges, then the squared-error-optimal clip.
     let n = usize::from(qt::COUNT);
     let counts = vec![0; n * BINS];
     let mut hist = Histograms { lo: ranges.lo.clone(), hi: ranges.hi.clone(), counts };
+    pb.set_message("calibration: histograms");
     for img in images {
         let arena = bytemuck::cast_slice_mut(&mut arena);
         o3n_core::infer_observed(&weights, img, &cal, &vocab, arena, &mut labels, &mut hist)
             .map_err(|e| anyhow!("calibration pass: {e}"))?;
+        pb.inc(1);
     }
+    pb.finish_and_clear();
     for i in 0..n {
         let (lo, hi) = hist.best_range(i);
         ranges.lo[i] = lo;
