@@ -130,38 +130,18 @@ fn u32_at(b: &[u8], at: usize) -> Result<u32, Error> {
     }
 }
 
-/// CRC-32 (IEEE 802.3, reflected, as zlib's `crc32`) continuing from `crc`; start with 0.
-pub const fn crc32_update(crc: u32, data: &[u8]) -> u32 {
-    let mut c = !crc;
-    let mut i = 0;
-    while i < data.len() {
-        c = CRC_TABLE[((c ^ data[i] as u32) & 0xff) as usize] ^ (c >> 8);
-        i += 1;
-    }
-    !c
-}
-
-const CRC_TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut n = 0;
-    while n < 256 {
-        let mut c = n as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
-            k += 1;
-        }
-        t[n] = c;
-        n += 1;
-    }
-    t
-};
+/// CRC-32 as zlib's `crc32` (IEEE 802.3, reflected; `crc` crate's `CRC_32_ISO_HDLC`), its
+/// 1 KiB table built at compile time.
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// The checksum a blob of these bytes must carry (CRC-32 of `0..28` then `32..`).
 pub fn checksum(blob: &[u8]) -> u32 {
     let head = blob.get(..28).unwrap_or(&[]);
     let body = blob.get(HEADER_BYTES..).unwrap_or(&[]);
-    crc32_update(crc32_update(0, head), body)
+    let mut crc = CRC32.digest();
+    crc.update(head);
+    crc.update(body);
+    crc.finalize()
 }
 
 /// A tensor-table entry, validated.
@@ -557,5 +537,23 @@ impl<'a> Cursor<'a> {
     /// True when every entry has been taken.
     pub fn at_end(&self) -> bool {
         self.next == self.blob.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checksum_is_zlibs_crc32_without_the_checksum_field() {
+        assert_eq!(CRC32.checksum(b"123456789"), 0xCBF4_3926);
+        let mut b = [0u8; 40];
+        for (i, x) in b.iter_mut().enumerate() {
+            *x = i as u8;
+        }
+        // zlib.crc32(bytes(range(28)) + bytes(range(32, 40))).
+        assert_eq!(checksum(&b), 0x64D3_7D87);
+        b[28..32].fill(0xFF);
+        assert_eq!(checksum(&b), 0x64D3_7D87);
     }
 }

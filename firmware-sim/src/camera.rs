@@ -7,7 +7,7 @@ use core::fmt;
 use embedded_hal::spi::{Operation, SpiDevice};
 
 use crate::frame::{
-    Crc32, Header, HeaderError, BYTES_PER_PIXEL, CMD_CAPTURE, CMD_ROW, HEADER_BYTES,
+    Header, HeaderError, BYTES_PER_PIXEL, CMD_CAPTURE, CMD_ROW, CRC32, HEADER_BYTES,
 };
 
 /// What went wrong reading a frame.
@@ -94,7 +94,7 @@ impl<SPI: SpiDevice> Camera<SPI> {
         if (header.width, header.height) != (self.width, self.height) {
             return Err(CameraError::WrongFrameSize { width: header.width, height: header.height });
         }
-        let mut crc = Crc32::default();
+        let mut crc = CRC32.digest();
         for (r, row) in (0u16..).zip(dst.chunks_exact_mut(header.row_bytes())) {
             let [lo, hi] = r.to_le_bytes();
             self.spi
@@ -102,7 +102,7 @@ impl<SPI: SpiDevice> Camera<SPI> {
                 .map_err(CameraError::Spi)?;
             crc.update(row);
         }
-        if crc.finish() != header.payload_crc {
+        if crc.finalize() != header.payload_crc {
             return Err(CameraError::PayloadChecksum);
         }
         Ok(header)

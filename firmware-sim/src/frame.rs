@@ -157,54 +157,13 @@ impl Header {
     }
 }
 
-/// The CRC-32 table (reflected `0xEDB88320`), built at compile time: 1 KiB of flash.
-const TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-};
-
-/// A running CRC-32 (IEEE 802.3), fed in pieces.
-#[derive(Clone, Copy, Debug)]
-pub struct Crc32(u32);
-
-impl Default for Crc32 {
-    fn default() -> Self {
-        Crc32(0xFFFF_FFFF)
-    }
-}
-
-impl Crc32 {
-    /// Feed `data`.
-    pub fn update(&mut self, data: &[u8]) {
-        let mut c = self.0;
-        for &b in data {
-            c = TABLE[((c ^ u32::from(b)) & 0xFF) as usize] ^ (c >> 8);
-        }
-        self.0 = c;
-    }
-
-    /// The checksum of everything fed.
-    pub const fn finish(self) -> u32 {
-        self.0 ^ 0xFFFF_FFFF
-    }
-}
+/// CRC-32 as zlib's (the `crc` crate's `CRC_32_ISO_HDLC`), its table built at compile time:
+/// 1 KiB of flash.
+pub(crate) const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// CRC-32 (IEEE 802.3) of `data`.
 pub fn crc32(data: &[u8]) -> u32 {
-    let mut c = Crc32::default();
-    c.update(data);
-    c.finish()
+    CRC32.checksum(data)
 }
 
 #[cfg(test)]
@@ -215,10 +174,10 @@ mod tests {
     fn crc32_check_value() {
         assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
         assert_eq!(crc32(b""), 0);
-        let mut c = Crc32::default();
+        let mut c = CRC32.digest();
         c.update(b"1234");
         c.update(b"56789");
-        assert_eq!(c.finish(), 0xCBF4_3926);
+        assert_eq!(c.finalize(), 0xCBF4_3926);
     }
 
     #[test]
