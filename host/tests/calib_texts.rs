@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use o3n_core::qtensor as qt;
-use o3n_host::cmd::vocab::read_texts;
 use o3n_host::quantize::{calibrate_with, CalibTexts};
+use o3n_host::texts::read_texts;
 
 #[test]
 fn calibration_texts_move_the_cost_and_oca_ranges_only() {

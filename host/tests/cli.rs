@@ -10,7 +10,7 @@ use o3n_core::blob::{checksum, Kind, Precision, ENTRY_BYTES, HEADER_BYTES};
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Vocab, TINY};
 use o3n_host::blob::{Aligned, BlobWriter};
-use o3n_host::cmd::eval::{pct, quadocc_map, Confusion};
+use o3n_host::eval::{pct, quadocc_map, Confusion};
 
 const EXE: &str = env!("CARGO_BIN_EXE_o3n");
 
@@ -377,7 +377,7 @@ fn eval_folder(case_name: &str, data: &Path) {
     std::fs::copy(c.join("image.png"), frame.join("image.png")).unwrap();
     let names = std::fs::read_to_string(c.join("vocab/names.txt")).unwrap();
     let names: Vec<&str> = names.lines().filter(|l| !l.is_empty()).collect();
-    let classes = o3n_host::cmd::eval::CLASSES;
+    let classes = o3n_host::eval::CLASSES;
     let (_, labels) = read_u8(&c.join("blocks/13_labels.npy"));
     let gt: Vec<u8> = labels
         .iter()
@@ -584,7 +584,7 @@ fn eval_scores_an_int8_model_with_the_int8_pass() {
     trained_blobs(&dir);
     let data = dir.join("data");
     let frames = ["900005-night"];
-    let map = quadocc_map(&o3n_host::cmd::eval::CLASSES);
+    let map = quadocc_map(&o3n_host::eval::CLASSES);
     let mut want = Confusion::default();
     for f in frames {
         let d = data.join(f);
@@ -592,7 +592,7 @@ fn eval_scores_an_int8_model_with_the_int8_pass() {
         for file in ["image.png", "labels.npy"] {
             std::fs::copy(sample(f).join(file), d.join(file)).unwrap();
         }
-        let gt = o3n_host::cmd::eval::read_ground_truth(&d.join("labels.npy")).unwrap();
+        let gt = o3n_host::eval::read_ground_truth(&d.join("labels.npy")).unwrap();
         let labels =
             int8_labels(&dir.join("int8.o3n"), &dir.join("int8.o3v"), &d.join("image.png"));
         want.add_frame(&gt, &labels, &map);
@@ -606,8 +606,8 @@ fn eval_scores_an_int8_model_with_the_int8_pass() {
     let row = text.lines().find(|l| l.starts_with("| o3n-tiny int8 (int8.o3n) |")).expect("row");
     let cells: Vec<&str> = row.split('|').map(str::trim).collect();
     assert_eq!(cells[3], pct(want.miou_all()), "{row}");
-    assert_eq!(cells[7], pct(want.miou(&o3n_host::cmd::eval::NOVEL)), "{row}");
-    assert_eq!(cells[11], pct(want.miou(&o3n_host::cmd::eval::BASE)), "{row}");
+    assert_eq!(cells[7], pct(want.miou(&o3n_host::eval::NOVEL)), "{row}");
+    assert_eq!(cells[11], pct(want.miou(&o3n_host::eval::BASE)), "{row}");
     let rows = class_rows(&text);
     for (k, r) in rows.iter().take(6).enumerate() {
         let c: Vec<&str> = r.split('|').map(str::trim).collect();

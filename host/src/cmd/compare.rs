@@ -44,7 +44,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let f32_model = Aligned::read(&a.f32_model)?;
     let int8_model = Aligned::read(&a.int8_model)?;
-    let (names, rows) = crate::cmd::vocab::read_texts(&a.vocab, a.names.as_deref())?;
+    let (names, rows) = crate::texts::read_texts(&a.vocab, a.names.as_deref())?;
     let compile = |m: &Aligned, what: &str| -> Result<Aligned> {
         let c =
             crate::vocab::compile(m.bytes(), &names, &rows).map_err(|e| anyhow!("{what}: {e}"))?;

@@ -47,7 +47,7 @@ pub fn run(a: Args) -> Result<()> {
             let texts = a
                 .calib_texts
                 .as_deref()
-                .map(|t| super::vocab::read_texts(t, a.calib_names.as_deref()))
+                .map(|t| crate::texts::read_texts(t, a.calib_names.as_deref()))
                 .transpose()?;
             let calib_texts = match &texts {
                 Some((names, rows)) => CalibTexts::Texts { names, rows },

@@ -23,10 +23,8 @@ use o3n_core::blocks::merge::EMPTY;
 
 use crate::blob::Aligned;
 use crate::calib::CalibParams;
-use crate::cmd::eval::{
-    parse_ground_truth, pct, quadocc_map, Confusion, BASE, CLASSES, IGNORED, NOVEL,
-};
 use crate::console::say;
+use crate::eval::{parse_ground_truth, pct, quadocc_map, Confusion, BASE, CLASSES, IGNORED, NOVEL};
 use crate::model::{precision_name, Blobs, Engine};
 use crate::npy::StagedDir;
 use crate::output::{check_replaceable, write_outputs};
