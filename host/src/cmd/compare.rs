@@ -44,7 +44,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let f32_model = Aligned::read(&a.f32_model)?;
     let int8_model = Aligned::read(&a.int8_model)?;
-    let (names, rows) = crate::cmd::vocab::read_texts(&a.vocab, a.names.as_deref())?;
+    let (names, rows) = crate::texts::read_texts(&a.vocab, a.names.as_deref())?;
     let compile = |m: &Aligned, what: &str| -> Result<Aligned> {
         let c =
             crate::vocab::compile(m.bytes(), &names, &rows).map_err(|e| anyhow!("{what}: {e}"))?;
@@ -57,7 +57,7 @@ pub fn run(a: Args) -> Result<()> {
         None => Aligned::from_bytes(&crate::calib::default_blob()?),
     };
     let mut images = Vec::new();
-    for p in crate::cmd::run::images_in(&a.images)? {
+    for p in crate::panorama::images_in(&a.images)? {
         images.push(crate::image_io::read_rgb_exact(&p, o3n_core::TINY.image)?);
     }
     let pair = Pair {
