@@ -1,6 +1,6 @@
 //! Block 12 in int8: OCA (SPEC section 6), streamed one class at a time through the embedding
 //! and the spatial aggregation; the class aggregation's attention and the softmax are f32
-//! islands (the f32 block's [`KvSums`] and [`softmax`]).
+//! islands (the f32 block's `KvSums` and `softmax`).
 //!
 //! Tensors are `OCA + k` for `k` of [`crate::qtensor::oca`], one quantisation for all classes.
 
