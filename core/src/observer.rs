@@ -24,9 +24,10 @@ pub trait Observer {
 
     /// An int8 activation of the int8 pass ([`crate::qtensor`] id) with its quantisation, where
     /// the int8 pass stores it; every id the f32 pass gives [`Observer::tensor`] comes here
-    /// too, in slices of the same lengths and in the same order (diagnostics: `o3n compare
-    /// --tensors`). Where the int8 pass fuses a ReLU into the op that writes a tensor, the
-    /// values are those after the ReLU.
+    /// too, in slices of the same lengths, in the same order for each id (diagnostics: `o3n
+    /// compare --tensors` pairs them element by element). Ids may interleave differently:
+    /// the int8 pass computes OCA's `gs` before the cost. Where the int8 pass fuses a ReLU into
+    /// the op that writes a tensor, the values are those after the ReLU.
     fn qtensor(&mut self, _id: u16, _data: &[i8], _q: QParams) {}
 
     /// An int8 block output of the int8 pass with its quantisation (`real = scale (q - zero)`);

@@ -67,3 +67,149 @@ pub fn cost<O: Observer>(
     cx.report(qt::COST, out);
     Ok(())
 }
+
+/// The int8 cost against the f32 block's on the dequantised hidden (the same f32 island, so
+/// exactly) and, within one step, against the naive f64 cosine of the unfolded embedding; the
+/// distiller against three naive 1x1 R with the reference output stage.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::cost as f32_cost;
+    use crate::merge::tests::{parse, VocabData};
+    use crate::qblocks::decoder::tests::Layer;
+    use crate::qblocks::tests::{Record, Table};
+    use crate::qops::testutil::{assert_lsb, Rng};
+    use crate::qops::QParams;
+    use std::format;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// The hidden width of the vocabulary blobs of the tests (the tiny preset's).
+    const HID: usize = 32;
+
+    /// The vocabulary of the last layer `V = h + b` (`W = I`) and text embeddings `t`, folded:
+    /// `m_l = t_l`, `t_b_l = t_l . b`, `|t_l|`, `G = I`, `g = b`, `|b|^2`.
+    fn identity_fold(b: &[f32], t: &[Vec<f32>]) -> VocabData {
+        let dot = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(&p, &q)| p * q).sum::<f32>();
+        let mut d = VocabData::new(&vec![0; t.len()]);
+        for (l, tl) in t.iter().enumerate() {
+            d.m[l * HID..(l + 1) * HID].copy_from_slice(tl);
+            d.t_b[l] = dot(tl, b);
+            d.t_norm[l] = libm::sqrtf(dot(tl, tl));
+        }
+        for k in 0..HID {
+            d.gram[k * HID + k] = 1.0;
+        }
+        d.g.copy_from_slice(b);
+        d.b_sq = dot(b, b);
+        d
+    }
+
+    /// A table for ids `0..=COST` with the hidden's and the cost's quantisations.
+    fn table(qh: QParams, qc: QParams) -> Table {
+        let mut q = vec![(1.0, 0); usize::from(qt::COST) + 1];
+        q[usize::from(qt::DIST + 2)] = (qh.scale, qh.zero);
+        q[usize::from(qt::COST)] = (qc.scale, qc.zero);
+        Table::new(&q)
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn cost_quantises_the_f32_cost_of_the_dequantised_hidden() {
+        let mut rng = Rng::new(1111);
+        let mut informative = 0;
+        for case in 0..30 {
+            let (nc, n) = (rng.range(1, 17), rng.range(1, 8));
+            let b = rng.vec(HID, -0.5, 0.5);
+            let t: Vec<Vec<f32>> = (0..nc).map(|_| rng.vec(HID, -1.0, 1.0)).collect();
+            let words = identity_fold(&b, &t).blob();
+            let v = parse(&words);
+            // The hidden is a ReLU's output; the cost's range is sometimes narrower than the
+            // cosine's (saturating).
+            let qh = QParams::from_range(0.0, rng.uniform(0.5, 4.0));
+            let qc = QParams::from_range(rng.uniform(-1.0, -0.4), rng.uniform(0.4, 1.0));
+            let table = table(qh, qc);
+            let h = rng.i8s(HID * n);
+            let mut got = vec![0x55; nc * n];
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            cost(&mut cx, &v, HID, &h, &mut got).expect("a hidden of 32");
+            let hf: Vec<f32> = h.iter().map(|&q| qh.dequantize(q)).collect();
+            let mut real = vec![f32::NAN; nc * n];
+            f32_cost::cost(&v, HID, &hf, &mut real);
+            let want: Vec<i8> = real.iter().map(|&r| qc.quantize(r)).collect();
+            assert_eq!(got, want, "case {case}: nc {nc} n {n}");
+            let mut naive = vec![0.0f32; nc * n];
+            for i in 0..n {
+                let ve: Vec<f64> =
+                    (0..HID).map(|k| f64::from(hf[k * n + i]) + f64::from(b[k])).collect();
+                let nv = libm::sqrt(ve.iter().map(|x| x * x).sum());
+                for (l, tl) in t.iter().enumerate() {
+                    let nt = libm::sqrt(tl.iter().map(|&x| f64::from(x) * f64::from(x)).sum());
+                    let dot: f64 = ve.iter().zip(tl).map(|(x, &y)| x * f64::from(y)).sum();
+                    naive[l * n + i] = (dot / (nv * nt)) as f32;
+                }
+            }
+            let what = format!("case {case}: against the f64 cosine");
+            informative += usize::from(assert_lsb(&got, &naive, &qc, 1, &what));
+            assert_eq!(obs.tensors, [(qt::COST, got, qc)], "case {case}: reported as COST");
+        }
+        assert!(informative >= 10, "{informative}");
+    }
+
+    #[test]
+    fn cost_rejects_widths_the_plan_rules_out() {
+        let words = VocabData::new(&[0, 1]).blob();
+        let v = parse(&words);
+        let table = table(QParams::new(0.1, 0), QParams::new(0.01, 0));
+        let mut obs = Record::default();
+        let mut cx = QContext::new(table.view(), &mut obs);
+        let mut out = [0x55i8; 8];
+        // No hidden width, fewer values than one voxel's, a width past the island's 64.
+        assert_eq!(cost(&mut cx, &v, 0, &[0; 32], &mut out), Err(Error::Internal));
+        assert_eq!(cost(&mut cx, &v, HID, &[0; 31], &mut out), Err(Error::Internal));
+        assert_eq!(cost(&mut cx, &v, 65, &[0; 65], &mut out), Err(Error::Internal));
+        assert_eq!(out, [0x55; 8]);
+        assert!(obs.tensors.is_empty());
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn distil_is_three_naive_relu_1x1s_reported_as_dist() {
+        let mut rng = Rng::new(1112);
+        for case in 0..40 {
+            let (f3d, hid, n) = (rng.range(1, 9), rng.range(1, 9), rng.range(1, 20));
+            let w = [
+                Layer::random(&mut rng, hid, f3d),
+                Layer::random(&mut rng, hid, hid),
+                Layer::random(&mut rng, hid, hid),
+            ];
+            let table = Table::random(&mut rng, usize::from(qt::DIST) + 3);
+            let x = rng.i8s(f3d * n);
+            let [mut h1, mut h2, mut out] = [0, 1, 2].map(|_| vec![0x55; hid * n]);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let p = [qt::V3D, qt::DIST, qt::DIST + 1, qt::DIST + 2].map(|id| cx.params(id));
+            let v3d = QTensor { data: &x, id: qt::V3D };
+            let convs = [0, 1, 2].map(|k| w[k].conv());
+            distil(&mut cx, &convs, [f3d, hid], (n, v3d), [&mut h1, &mut h2, &mut out])
+                .expect("buffers of the shapes");
+            let mut want = x.clone();
+            let mut reports = Vec::new();
+            for (k, got) in [&h1, &h2, &out].into_iter().enumerate() {
+                want = w[k].pw(&want, p[k].zero, n, (p[k + 1].zero, true));
+                assert_eq!(*got, want, "case {case}: layer {k}");
+                reports.push((qt::DIST + k as u16, want.clone(), p[k + 1]));
+            }
+            assert_eq!(obs.tensors, reports, "case {case}");
+            // Buffers shorter than the shapes are an error, not a panic.
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let short = [&mut h1[..hid * n - 1], &mut h2, &mut out];
+            let r = distil(&mut cx, &convs, [f3d, hid], (n, v3d), short);
+            assert_eq!(r, Err(Error::Internal), "case {case}");
+            let short = QTensor { data: &x[..f3d * n - 1], id: qt::V3D };
+            let r = distil(&mut cx, &convs, [f3d, hid], (n, short), [&mut h1, &mut h2, &mut out]);
+            assert_eq!(r, Err(Error::Internal), "case {case}");
+        }
+    }
+}

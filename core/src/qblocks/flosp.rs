@@ -117,3 +117,214 @@ pub fn cylinder<O: Observer>(
     cx.report(qt::CYL, out);
     Ok(())
 }
+
+/// The lift against a naive per-voxel sum of the three maps in the output's quantisation (one
+/// rounding of `sum_k (q_k - z_k) A_k / 2^16`) and, within one step, against the f32 block on
+/// the dequantised maps; the cylinder against a naive gather and 1x1, on hand-made
+/// calibration tables.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::flosp as f32_flosp;
+    use crate::qblocks::decoder::tests::Layer;
+    use crate::qblocks::tests::{ratio, Record, Table};
+    use crate::qops::testutil::{assert_lsb, ref_rdbpot, Rng};
+    use crate::qops::QParams;
+    use std::format;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// Three random maps of an `h x w` image (multiples of 8) and `f` channels.
+    struct Maps {
+        maps: [Vec<i8>; 3],
+        hw: [[usize; 2]; 3],
+        f: usize,
+    }
+
+    impl Maps {
+        fn random(rng: &mut Rng, [h, w]: [usize; 2], f: usize) -> Self {
+            let hw = [1, 2, 3].map(|k| [h >> k, w >> k]);
+            let maps = hw.map(|[mh, mw]| rng.i8s(f * mh * mw));
+            Self { maps, hw, f }
+        }
+
+        fn feats(&self) -> QFeats<'_> {
+            Feats { maps: [&self.maps[0], &self.maps[1], &self.maps[2]], hw: self.hw, f: self.f }
+        }
+
+        /// Channel `c` at pixel `(u, v)`: the three maps (nearest, `k`-th at `2^(k+1)`) in
+        /// `to`'s quantisation, one rounding.
+        fn lift(&self, heads: &[QParams; 3], to: QParams, [c, u, v]: [usize; 3]) -> i8 {
+            let mut sum = 0i128;
+            for (k, (map, [mh, mw])) in self.maps.iter().zip(self.hw).enumerate() {
+                let s = 2 << k;
+                let q = map[(c * mh + v / s) * mw + u / s];
+                let d = i128::from(i32::from(q) - heads[k].zero);
+                sum += d * i128::from(ratio(heads[k].scale, to.scale));
+            }
+            (i128::from(to.zero) + ref_rdbpot(sum, 16)).clamp(-128, 127) as i8
+        }
+
+        fn dequantised(&self, heads: &[QParams; 3]) -> [Vec<f32>; 3] {
+            [0, 1, 2].map(|k| self.maps[k].iter().map(|&q| heads[k].dequantize(q)).collect())
+        }
+    }
+
+    /// Pixel tables of `n` entries inside an `h x w` image, three in four in view.
+    fn pixels(rng: &mut Rng, n: usize, [h, w]: [usize; 2]) -> (Vec<u16>, Vec<u16>, Vec<u8>) {
+        let u = (0..n).map(|_| rng.range(0, w) as u16).collect();
+        let v = (0..n).map(|_| rng.range(0, h) as u16).collect();
+        let m = (0..n).map(|_| u8::from(rng.range(0, 4) > 0)).collect();
+        (u, v, m)
+    }
+
+    fn calibration<'a>(
+        cube: &'a (Vec<u16>, Vec<u16>, Vec<u8>),
+        cyl: &'a (Vec<u16>, Vec<u16>, Vec<u8>),
+    ) -> Calibration<'a> {
+        Calibration {
+            params: &[],
+            cube_u: &cube.0,
+            cube_v: &cube.1,
+            cube_mask: &cube.2,
+            cyl_u: &cyl.0,
+            cyl_v: &cyl.1,
+            cyl_mask: &cyl.2,
+            p2c_l2_cell: &[],
+            p2c_l2_slot: &[],
+            p2c_l3_cell: &[],
+            p2c_l3_slot: &[],
+        }
+    }
+
+    /// A table for ids `0..=CYL`: the heads' scales random, the sums' about the heads' sum
+    /// (so that the lift spreads over the int8 range), every zero point random.
+    fn table(rng: &mut Rng) -> Table {
+        let mut q = vec![(1.0, 0); usize::from(qt::CYL) + 1];
+        let mut total = 0.0;
+        for k in 0..3 {
+            let s = rng.uniform(0.01, 0.05);
+            total += s;
+            q[usize::from(qt::HEAD) + k] = (s, rng.zero());
+        }
+        for id in [qt::VC1, qt::CYL_GATHER, qt::CYL] {
+            q[usize::from(id)] = (total * rng.uniform(0.4, 1.2), rng.zero());
+        }
+        Table::new(&q)
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn cube_is_one_rounding_of_the_three_maps_and_within_a_step_of_f32() {
+        let mut rng = Rng::new(301);
+        let mut informative = 0;
+        for case in 0..60 {
+            let hw = [8 * rng.range(1, 3), 8 * rng.range(1, 4)];
+            let ch = rng.range(1, 5);
+            let maps = Maps::random(&mut rng, hw, ch);
+            let n = rng.range(1, 40);
+            let (tables, cyl) = (pixels(&mut rng, n, hw), pixels(&mut rng, 0, hw));
+            let cal = calibration(&tables, &cyl);
+            let table = table(&mut rng);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let heads = [0, 1, 2].map(|k| cx.params(qt::HEAD + k));
+            let q = cx.params(qt::VC1);
+            let mut got = vec![0x55; maps.f * n];
+            cube(&mut cx, &maps.feats(), &cal, &mut got);
+            let deq = maps.dequantised(&heads);
+            let f = Feats { maps: [&deq[0], &deq[1], &deq[2]], hw: maps.hw, f: maps.f };
+            let mut real = vec![f32::NAN; got.len()];
+            f32_flosp::cube(&f, &cal, &mut real);
+            for c in 0..maps.f {
+                for i in 0..n {
+                    let (u, v) = (usize::from(tables.0[i]), usize::from(tables.1[i]));
+                    let want = if tables.2[i] == 1 {
+                        maps.lift(&heads, q, [c, u, v])
+                    } else {
+                        q.zero as i8
+                    };
+                    assert_eq!(got[c * n + i], want, "case {case}: channel {c} voxel {i}");
+                }
+            }
+            let what = format!("case {case}: against f32");
+            informative += usize::from(assert_lsb(&got, &real, &q, 1, &what));
+            assert_eq!(obs.tensors, [(qt::VC1, got, q)], "case {case}: reported as VC1");
+        }
+        assert!(informative >= 20, "{informative}");
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn cylinder_is_a_naive_gather_then_the_collapse_1x1() {
+        let mut rng = Rng::new(302);
+        for case in 0..60 {
+            let hw = [8 * rng.range(1, 3), 8 * rng.range(1, 4)];
+            let ch = rng.range(1, 5);
+            let maps = Maps::random(&mut rng, hw, ch);
+            let (z, cells, cout) = (rng.range(1, 5), rng.range(1, 10), rng.range(1, 6));
+            let (cube, cyl) = (pixels(&mut rng, 0, hw), pixels(&mut rng, cells * z, hw));
+            let cal = calibration(&cube, &cyl);
+            let table = table(&mut rng);
+            let collapse = Layer::random(&mut rng, cout, maps.f * z);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let heads = [0, 1, 2].map(|k| cx.params(qt::HEAD + k));
+            let (qg, qc) = (cx.params(qt::CYL_GATHER), cx.params(qt::CYL));
+            let mut got = vec![0x55; cout * cells];
+            let shape = (z, &collapse.conv());
+            cylinder(&mut cx, &maps.feats(), &cal, shape, cout, &mut got).expect("in the plan");
+            let mut want = vec![0i8; cout * cells];
+            let mut gathers = Vec::new();
+            for cell in 0..cells {
+                // Channel c * Z + iz of the gather.
+                let mut g = vec![0i8; maps.f * z];
+                for c in 0..maps.f {
+                    for iz in 0..z {
+                        let t = cell * z + iz;
+                        let (u, v) = (usize::from(cyl.0[t]), usize::from(cyl.1[t]));
+                        g[c * z + iz] = if cyl.2[t] == 1 {
+                            maps.lift(&heads, qg, [c, u, v])
+                        } else {
+                            qg.zero as i8
+                        };
+                    }
+                }
+                for (o, &y) in collapse.pw(&g, qg.zero, 1, (qc.zero, false)).iter().enumerate() {
+                    want[o * cells + cell] = y;
+                }
+                gathers.push((qt::CYL_GATHER, g, qg));
+            }
+            assert_eq!(got, want, "case {case}: z {z} cells {cells} cout {cout}");
+            gathers.push((qt::CYL, want, qc));
+            assert_eq!(obs.tensors, gathers, "case {case}: each gather, then the collapse");
+        }
+    }
+
+    #[test]
+    fn cylinder_rejects_widths_the_plan_rules_out() {
+        let mut rng = Rng::new(303);
+        let hw = [8, 16];
+        let maps = Maps::random(&mut rng, hw, 2);
+        let (cube, cyl) = (pixels(&mut rng, 0, hw), pixels(&mut rng, 6, hw));
+        let cal = calibration(&cube, &cyl);
+        let table = table(&mut rng);
+        let mut obs = Record::default();
+        let mut cx = QContext::new(table.view(), &mut obs);
+        let mut out = vec![0x55; 64 * 6];
+        let mut run = |z: usize, cout: usize| {
+            let collapse = Layer::random(&mut rng, cout, 2 * z.max(1));
+            let shape = (z, &collapse.conv());
+            cylinder(&mut cx, &maps.feats(), &cal, shape, cout, &mut out[..cout * 6 / z.max(1)])
+        };
+        assert_eq!(run(3, 2), Ok(()));
+        // No height, fewer tables than one cell's, a gather past 256 or a collapse past 64.
+        assert_eq!(run(0, 2), Err(Error::Internal));
+        assert_eq!(run(7, 2), Err(Error::Internal));
+        assert_eq!(run(3, 65), Err(Error::Internal));
+        let wide = Maps::random(&mut rng, hw, 129);
+        let collapse = Layer::random(&mut rng, 1, 129 * 2);
+        let r = cylinder(&mut cx, &wide.feats(), &cal, (2, &collapse.conv()), 1, &mut out[..3]);
+        assert_eq!(r, Err(Error::Internal));
+    }
+}

@@ -162,11 +162,13 @@ fn aggregate<O: Observer>(
             for (lin, bias, out) in [(&w.q, &v.q_bias, qv_l), (&w.k, &v.k_bias, kv_l)] {
                 let lanes = out.iter_mut().zip(lin.w.chunks_exact(cin_qk)).zip(lin.deq);
                 for (((y, w_row), &deq), &b) in lanes.zip(bias.span(l * d, d)?) {
-                    let mut a = b;
+                    // The taps cannot overflow (d + 8 of them); the vocabulary's bias can,
+                    // so it is added with saturation, as the kernels add theirs.
+                    let mut a: i32 = 0;
                     for (&xq, &wq) in xnq.iter().zip(w_row) {
                         a += (i32::from(xq) - qln1.zero) * i32::from(wq);
                     }
-                    *y = elu_plus_one(a as f32 * deq);
+                    *y = elu_plus_one(a.saturating_add(b) as f32 * deq);
                 }
             }
             linear_q(xnq, qln1.zero, w.v.w, w.v.bias, acc);
@@ -201,4 +203,340 @@ fn aggregate<O: Observer>(
         }
     }
     Ok(())
+}
+
+/// The guidance against a naive 1x1 R; the OCA on a tiny cube: its embedding, fusion and head
+/// against naive convs of what it reported, its softmax stage within one step of a naive f64
+/// softmax of the dequantised head and cost, and its reports (guidance first) against the f32
+/// block's, id by id and length by length.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::oca as f32_oca;
+    use crate::merge::tests::{parse, VocabData};
+    use crate::qblocks::decoder::tests::Layer;
+    use crate::qblocks::head::tests::conv333;
+    use crate::qblocks::tests::{Record, Table};
+    use crate::qops::testutil::{assert_lsb, Rng};
+    use crate::qops::QParams;
+    use crate::weights::{AsppT, Conv, Norm, Oca as F32Oca, QLin};
+    use std::format;
+    use std::vec;
+    use std::vec::Vec;
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn guidance_is_a_relu_1x1_into_the_second_part_of_eg() {
+        let mut rng = Rng::new(1301);
+        for case in 0..40 {
+            let (f3d, d, n) = (rng.range(1, 9), rng.range(1, 9), rng.range(1, 20));
+            let gs = Layer::random(&mut rng, GUIDE, f3d);
+            let w = Oca { gs: gs.conv(), ..Oca::default() };
+            let table = Table::random(&mut rng, usize::from(qt::OCA) + 1);
+            let x = rng.i8s(f3d * n);
+            let mut eg = vec![0x55; (d + GUIDE) * n];
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let (zx, q) = (cx.zero(qt::V3D), cx.params(qt::OCA + k::GS));
+            let v3d = QTensor { data: &x, id: qt::V3D };
+            guidance(&mut cx, &w, (f3d, d, n), v3d, &mut eg).expect("eg of (d + 8) n");
+            let want = gs.pw(&x, zx, n, (q.zero, true));
+            assert_eq!(eg[..d * n], vec![0x55; d * n], "case {case}: the embedding's part");
+            assert_eq!(eg[d * n..], want, "case {case}");
+            assert_eq!(obs.tensors, [(qt::OCA + k::GS, want, q)], "case {case}");
+            let mut cx = QContext::new(table.view(), &mut obs);
+            for len in [d * n - 1, (d + GUIDE) * n - 1] {
+                let r = guidance(&mut cx, &w, (f3d, d, n), v3d, &mut eg[..len]);
+                assert_eq!(r, Err(Error::Internal), "case {case}: eg of {len}");
+            }
+        }
+    }
+
+    /// The int8 OCA's layers for `d` channels, and an f32 OCA of the same shapes (random
+    /// values: only its reports are compared).
+    struct Layers {
+        convs: Vec<Layer>,
+        lins: [(Vec<i8>, Vec<i32>, Vec<f32>); 3],
+        norms: [Vec<f32>; 4],
+        f32s: Vec<(Vec<f32>, Vec<f32>)>,
+    }
+
+    // Indices into `Layers::convs`: embed, fuse, the ASPP's twelve, fc1, fc2, head.
+    const EMBED: usize = 0;
+    const FUSE: usize = 1;
+    const ASPP: usize = 2;
+    const FC1: usize = 14;
+    const FC2: usize = 15;
+    const HEAD: usize = 16;
+
+    impl Layers {
+        fn random(rng: &mut Rng, d: usize, f3d: usize) -> Self {
+            let mut shapes = vec![(d, 27), (d, d + GUIDE)];
+            for _ in 0..3 {
+                shapes.extend([(d, 27), (d, d), (d, 27), (d, d)]);
+            }
+            shapes.extend([(2 * d, d), (d, 2 * d), (1, 27 * d)]);
+            let convs = shapes.iter().map(|&(cout, taps)| Layer::random(rng, cout, taps)).collect();
+            // q and k (d + 8 columns, the first d act on the token) and v; accumulators of
+            // about 1e5 dequantise to a few units.
+            let mut lin = |cin: usize| {
+                let bias = (0..d).map(|_| rng.int(-5000, 5000) as i32).collect();
+                (rng.i8s(d * cin), bias, rng.vec(d, 1e-5, 5e-5))
+            };
+            let lins = [lin(d + GUIDE), lin(d + GUIDE), lin(d)];
+            let norms = [
+                rng.vec(d, 0.5, 1.5),
+                rng.vec(d, -0.5, 0.5),
+                rng.vec(d, 0.5, 1.5),
+                rng.vec(d, -0.5, 0.5),
+            ];
+            // f32: gs, the 17 convs above, then q, k, v.
+            let mut f = vec![(GUIDE, f3d)];
+            f.extend(&shapes);
+            f.extend([(d, d + GUIDE), (d, d + GUIDE), (d, d)]);
+            let f32s = f
+                .iter()
+                .map(|&(cout, taps)| (rng.vec(cout * taps, -0.3, 0.3), rng.vec(cout, -0.1, 0.1)))
+                .collect();
+            Self { convs, lins, norms, f32s }
+        }
+
+        fn int8(&self) -> Oca<'_> {
+            let c = |i: usize| self.convs[i].conv();
+            let lin = |i: usize| {
+                let (w, bias, deq) = &self.lins[i];
+                QLin { w, bias, deq }
+            };
+            Oca {
+                embed: c(EMBED),
+                fuse: c(FUSE),
+                aspp: AsppT {
+                    branch: core::array::from_fn(|b| core::array::from_fn(|j| c(ASPP + 4 * b + j))),
+                },
+                ln1: Norm { gamma: &self.norms[0], beta: &self.norms[1] },
+                q: lin(0),
+                k: lin(1),
+                v: lin(2),
+                ln2: Norm { gamma: &self.norms[2], beta: &self.norms[3] },
+                fc1: c(FC1),
+                fc2: c(FC2),
+                head: c(HEAD),
+                ..Oca::default()
+            }
+        }
+
+        fn f32(&self) -> F32Oca<'_> {
+            let c = |i: usize| Conv { w: &self.f32s[i].0, b: &self.f32s[i].1 };
+            F32Oca {
+                gs: c(0),
+                embed: c(1 + EMBED),
+                fuse: c(1 + FUSE),
+                aspp: AsppT {
+                    branch: core::array::from_fn(|b| {
+                        core::array::from_fn(|j| c(1 + ASPP + 4 * b + j))
+                    }),
+                },
+                guidance: Conv::default(),
+                ln1: Norm { gamma: &self.norms[0], beta: &self.norms[1] },
+                q: c(18),
+                k: c(19),
+                v: c(20),
+                ln2: Norm { gamma: &self.norms[2], beta: &self.norms[3] },
+                fc1: c(1 + FC1),
+                fc2: c(1 + FC2),
+                head: c(1 + HEAD),
+            }
+        }
+    }
+
+    /// A table for ids `0..=OCA + P`: random, but `[x; gs]` tied (as the converter ties
+    /// them), the head and the cost at scales whose sums spread the softmax, `p` on `[0, 1]`.
+    fn table(rng: &mut Rng) -> Table {
+        let o = |kk: u16| usize::from(qt::OCA + kk);
+        let mut q: Vec<(f32, i32)> =
+            (0..=o(k::P)).map(|_| (rng.uniform(0.002, 0.2), rng.zero())).collect();
+        q[o(k::GS)] = q[o(k::EMBED)];
+        for id in [o(k::HEAD), usize::from(qt::COST)] {
+            q[id] = (rng.uniform(0.005, 0.015), rng.zero());
+        }
+        let p = QParams::from_range(0.0, 1.0);
+        q[o(k::P)] = (p.scale, p.zero);
+        Table::new(&q)
+    }
+
+    /// The slices reported as `id`, in order.
+    fn slices(obs: &Record, id: u16) -> Vec<&Vec<i8>> {
+        obs.tensors.iter().filter(|t| t.0 == id).map(|t| &t.1).collect()
+    }
+
+    /// The OCA's buffers for `nc` classes over `level` (filled with 0x55).
+    struct OcaBuffers {
+        eg: Vec<i8>,
+        f: Vec<i8>,
+        temps: [Vec<i8>; 3],
+        x: Vec<i8>,
+        p: Vec<i8>,
+    }
+
+    impl OcaBuffers {
+        fn new(level: Volume, nc: usize) -> Self {
+            let (dn, n) = (level.len(), level.voxels());
+            Self {
+                eg: vec![0x55; dn + GUIDE * n],
+                f: vec![0x55; dn],
+                temps: [0; 3].map(|_| vec![0x55; dn]),
+                x: vec![0x55; nc * dn],
+                p: vec![0x55; nc * n],
+            }
+        }
+
+        fn run(
+            &mut self,
+            cx: &mut QContext<'_, '_, Record>,
+            (w, v): (&Oca<'_>, &Vocab<'_>),
+            level: Volume,
+            cost: &[i8],
+        ) -> Result<(), Error> {
+            let [ta, tb, tc] = &mut self.temps;
+            let b = Buffers {
+                cost,
+                eg: &mut self.eg,
+                f: &mut self.f,
+                temps: [ta, tb, tc],
+                x: &mut self.x,
+                p: &mut self.p,
+            };
+            oca(cx, w, v, level, b)
+        }
+    }
+
+    #[derive(Default)]
+    struct Lengths(Vec<(u16, usize)>);
+
+    impl crate::observer::Observer for Lengths {
+        fn tensor(&mut self, id: u16, data: &[f32]) {
+            self.0.push((id, data.len()));
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn oca_embeds_fuses_and_softmaxes_each_voxel_over_the_classes() {
+        let mut rng = Rng::new(1302);
+        let mut informative = 0;
+        for case in 0..8 {
+            let (d, nc, f3d) = (rng.range(1, MAX_D + 1), rng.range(2, 6), 3);
+            let size = [2, rng.range(1, 3), 2];
+            let (n, level) = (vox(size), Volume { c: d, size });
+            let dn = d * n;
+            let layers = Layers::random(&mut rng, d, f3d);
+            let w = layers.int8();
+            let words = VocabData::new(&vec![0; nc]).blob();
+            let mut v = parse(&words);
+            let qk: [Vec<i32>; 2] =
+                [0, 1].map(|_| (0..nc * d).map(|_| rng.int(-20_000, 20_000) as i32).collect());
+            (v.q_bias, v.k_bias) = (&qk[0], &qk[1]);
+            let table = table(&mut rng);
+            let gs = Layer::random(&mut rng, GUIDE, f3d);
+            let w = Oca { gs: gs.conv(), ..w };
+            let (x3d, cost) = (rng.i8s(f3d * n), rng.i8s(nc * n));
+            let mut b = OcaBuffers::new(level, nc);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let q = |id: u16| cx.params(id);
+            let (qc, qe, qf, qx2, qh, qp) = (
+                q(qt::COST),
+                q(qt::OCA + k::EMBED),
+                q(qt::OCA + k::FUSE),
+                q(qt::OCA + k::X2),
+                q(qt::OCA + k::HEAD),
+                q(qt::OCA + k::P),
+            );
+            let v3d = QTensor { data: &x3d, id: qt::V3D };
+            guidance(&mut cx, &w, (f3d, d, n), v3d, &mut b.eg).expect("eg of (d + 8) n");
+            let gsq = b.eg[dn..].to_vec();
+            b.run(&mut cx, (&w, &v), level, &cost).expect("a level the kernel is written for");
+            let (x, p) = (&b.x, &b.p);
+            let (embeds, fused, heads) = (
+                slices(&obs, qt::OCA + k::EMBED),
+                slices(&obs, qt::OCA + k::FUSE),
+                slices(&obs, qt::OCA + k::HEAD),
+            );
+            assert_eq!((embeds.len(), fused.len(), heads.len()), (nc, nc, nc), "case {case}");
+            for l in 0..nc {
+                let c_l = &cost[l * n..(l + 1) * n];
+                let want = conv333(&layers.convs[EMBED], c_l, qc.zero, (1, size), (qe.zero, true));
+                assert_eq!(*embeds[l], want, "case {case}: class {l}'s embedding");
+                let cat: Vec<i8> = want.iter().chain(&gsq).copied().collect();
+                let want = layers.convs[FUSE].pw(&cat, qe.zero, n, (qf.zero, true));
+                assert_eq!(*fused[l], want, "case {case}: class {l}'s [x; gs] fusion");
+                let x_l = &x[l * dn..(l + 1) * dn];
+                let want = conv333(&layers.convs[HEAD], x_l, qx2.zero, (d, size), (qh.zero, false));
+                assert_eq!(*heads[l], want, "case {case}: class {l}'s head");
+            }
+            let mut naive = vec![0.0f32; nc * n];
+            for i in 0..n {
+                let s: Vec<f64> = (0..nc)
+                    .map(|l| f64::from(qh.dequantize(heads[l][i]) + qc.dequantize(cost[l * n + i])))
+                    .collect();
+                let mx = s.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+                let sum: f64 = s.iter().map(|&v| libm::exp(v - mx)).sum();
+                for l in 0..nc {
+                    naive[l * n + i] = (libm::exp(s[l] - mx) / sum) as f32;
+                }
+            }
+            let what = format!("case {case}: against the f64 softmax");
+            informative += usize::from(assert_lsb(p, &naive, &qp, 1, &what));
+            assert_eq!(obs.tensors.last(), Some(&(qt::OCA + k::P, p.clone(), qp)), "case {case}");
+            // The f32 block reports the same ids with the same lengths, in the same order.
+            let fw = layers.f32();
+            let (v3d, costf) = (vec![0.5f32; f3d * n], vec![0.1f32; nc * n]);
+            let [mut xf, mut pf, mut egf, mut ff, mut taf, mut tbf] =
+                [nc * dn, nc * n, (d + GUIDE) * n, dn, dn, dn].map(|len| vec![0.0f32; len]);
+            let fb = f32_oca::Buffers {
+                v3d: &v3d,
+                cost: &costf,
+                x: &mut xf,
+                p: &mut pf,
+                eg: &mut egf,
+                f: &mut ff,
+                ta: &mut taf,
+                tb: &mut tbf,
+            };
+            let mut lens = Lengths::default();
+            f32_oca::oca(&fw, &v, [f3d, d], size, fb, &mut lens);
+            let got: Vec<(u16, usize)> = obs.tensors.iter().map(|t| (t.0, t.1.len())).collect();
+            assert_eq!(got, lens.0, "case {case}: the reports against the f32 pass's");
+        }
+        assert!(informative >= 4, "{informative}");
+    }
+
+    #[test]
+    fn oca_rejects_levels_and_vocabularies_the_kernel_is_not_written_for() {
+        let mut rng = Rng::new(1303);
+        let (nc, size) = (2, [1, 1, 2]);
+        let n = vox(size);
+        let table = table(&mut rng);
+        let words = VocabData::new(&vec![0; nc]).blob();
+        let f32_vocab = parse(&words);
+        for (case, d) in [(0, MAX_D), (1, MAX_D + 1), (2, 2)] {
+            let layers = Layers::random(&mut rng, d, 1);
+            let w = layers.int8();
+            let qk = vec![0i32; nc * d];
+            let mut v = f32_vocab;
+            if case != 2 {
+                (v.q_bias, v.k_bias) = (&qk, &qk);
+            }
+            let (cost, level) = (rng.i8s(nc * n), Volume { c: d, size });
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            // d = MAX_D runs; past it, or without the int8 vocabulary's q and k biases, an
+            // error and no panic; so does a cost shorter than the classes'.
+            let want = if case == 0 { Ok(()) } else { Err(Error::Internal) };
+            let got = OcaBuffers::new(level, nc).run(&mut cx, (&w, &v), level, &cost);
+            assert_eq!(got, want, "d {d}");
+            let short = OcaBuffers::new(level, nc).run(&mut cx, (&w, &v), level, &cost[1..]);
+            assert_eq!(short, Err(Error::Internal), "d {d}: a short cost");
+        }
+    }
 }

@@ -303,13 +303,13 @@ fn mlp<O: Observer>(
         }
         layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
         qln.quantize_slice(xn, xnq);
+        cx.report(base + k::LN2, xnq);
         linear_requant_q(xnq, qln.zero, w.fc1.w, w.fc1.bias, rq1, hid);
         cx.report(base + k::FC1, hid);
         lut_q_inplace(gelu, hid);
         cx.report(base + k::GELU, hid);
         linear_requant_q(hid, cx.zero(base + k::GELU), w.fc2.w, w.fc2.bias, rq2, out);
         let ins = [x3_in.of(xq), fc2_in.of(out)];
-        cx.report(base + k::LN2, xnq);
         cx.report(base + k::FC2, out);
         add_q(&ins, qx4.zero, false, res);
         for (row, &v) in x.chunks_exact_mut(l).zip(res.iter()) {
@@ -380,4 +380,466 @@ pub fn polar_down<O: Observer>(
     let rq2 = cx.requant(w2, q2, false);
     pointwise_q(Pointwise { cin: c, cout: 2 * c, n: n2 }, t2, cx.zero(q1), w2.w, w2.bias, rq2, out);
     cx.report(q2, out);
+}
+
+/// The int8 LayerNorm against a naive f64 LayerNorm of the dequantised input, the polar down
+/// against naive 1x1s and a naive clamped-ring, wrapped-azimuth depthwise 3x3, and one
+/// P-SMamba block against the f32 block on the dequantised input with the weights quantised
+/// from f32 ones (calibrated on that block's tensors).
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blocks::psm as f32_psm;
+    use crate::ops::activation::gelu_tanh;
+    use crate::qblocks::decoder::tests::Layer;
+    use crate::qblocks::tests::{Record, Table};
+    use crate::qops::elementwise::lut_from_fn;
+    use crate::qops::testutil::{assert_lsb, quantised_input, range_of, QLayer, Rng};
+    use crate::weights::{Conv, PsmBlock as F32Block, QLin, SsmT};
+    use std::format;
+    use std::vec;
+    use std::vec::Vec;
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn layer_norm_q_is_within_a_step_of_a_naive_f64_layer_norm() {
+        let mut rng = Rng::new(501);
+        let mut informative = 0;
+        for case in 0..100 {
+            let (c, l) = (rng.range(1, 65), rng.range(1, 8));
+            let qx = QParams::new(rng.uniform(0.002, 0.2), rng.zero());
+            let qy = QParams::from_range(rng.uniform(-4.0, -1.0), rng.uniform(1.0, 4.0));
+            let x = rng.i8s(c * l);
+            let (gamma, beta) = (rng.vec(c, 0.5, 1.5), rng.vec(c, -0.5, 0.5));
+            let norm = Norm { gamma: &gamma, beta: &beta };
+            let mut got = vec![0x55; c * l];
+            layer_norm_q((&x, qx), &norm, LayerNorm { c, n: l }, &mut got, qy);
+            let mut naive = vec![0.0f32; c * l];
+            for t in 0..l {
+                let v: Vec<f64> = (0..c).map(|k| f64::from(qx.dequantize(x[k * l + t]))).collect();
+                let mean = v.iter().sum::<f64>() / c as f64;
+                let var = v.iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / c as f64;
+                for k in 0..c {
+                    let y = (v[k] - mean) / libm::sqrt(var + 1e-5) * f64::from(gamma[k])
+                        + f64::from(beta[k]);
+                    naive[k * l + t] = y as f32;
+                }
+            }
+            let what = format!("case {case}: {c} channels, {l} positions");
+            informative += usize::from(assert_lsb(&got, &naive, &qy, 1, &what));
+        }
+        assert!(informative >= 30, "{informative}");
+        // Past the island's 64 channels nothing is written.
+        let (x, g) = ([0i8; 65], [1.0f32; 65]);
+        let mut out = [0x55i8; 65];
+        let norm = Norm { gamma: &g, beta: &g };
+        let q = QParams::new(0.1, 0);
+        layer_norm_q((&x, q), &norm, LayerNorm { c: 65, n: 1 }, &mut out, q);
+        assert_eq!(out, [0x55; 65]);
+    }
+
+    /// Naive depthwise polar 3x3 of `k` (`[c, 3, 3]`) on `x` (`c x r x p`, zero point `zx`):
+    /// rings clamped, azimuth wrapped, output `ceil(r/s) x ceil(p/s)`.
+    fn polar_dw(k: &Layer, x: &[i8], zx: i32, [c, r, p, s]: [usize; 4], zy: i32) -> Vec<i8> {
+        let (or, op) = (r.div_ceil(s), p.div_ceil(s));
+        let mut y = vec![0i8; c * or * op];
+        for ch in 0..c {
+            for i in 0..or {
+                for j in 0..op {
+                    let mut sum = 0i64;
+                    for dr in 0..3 {
+                        let ring = (s * i + dr).saturating_sub(1).min(r - 1);
+                        for dp in 0..3 {
+                            let az = (s * j + dp + p - 1) % p;
+                            let q = i64::from(x[(ch * r + ring) * p + az]) - i64::from(zx);
+                            sum += q * i64::from(k.w[ch * 9 + dr * 3 + dp]);
+                        }
+                    }
+                    y[(ch * or + i) * op + j] = k.out(ch, sum, zy, true);
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn polar_down_is_a_relu_1x1_a_strided_relu_dw3x3_and_a_1x1() {
+        let mut rng = Rng::new(502);
+        for case in 0..60 {
+            let (c, r, p) = (rng.range(1, 5), rng.range(1, 7), rng.range(2, 10));
+            let (l, l2) = (r * p, r.div_ceil(2) * p.div_ceil(2));
+            let w = [
+                Layer::random(&mut rng, c, c),
+                Layer::random(&mut rng, c, 9),
+                Layer::random(&mut rng, 2 * c, c),
+            ];
+            let table = Table::random(&mut rng, usize::from(qt::PDOWN) + 3);
+            let x = rng.i8s(c * l);
+            let (mut t1, mut t2, mut out) =
+                (vec![0x55; c * l], vec![0x55; c * l2], vec![0; 2 * c * l2]);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let q = [0, qt::PDOWN, qt::PDOWN + 1, qt::PDOWN + 2].map(|id| cx.params(id));
+            let g = Polar { c, rp: [r, p] };
+            let convs = [0, 1, 2].map(|k| w[k].conv());
+            polar_down(
+                &mut cx,
+                &convs,
+                g,
+                QTensor { data: &x, id: 0 },
+                [&mut t1, &mut t2],
+                &mut out,
+            );
+            let want1 = w[0].pw(&x, q[0].zero, l, (q[1].zero, true));
+            let want2 = polar_dw(&w[1], &want1, q[1].zero, [c, r, p, 2], q[2].zero);
+            let want3 = w[2].pw(&want2, q[2].zero, l2, (q[3].zero, false));
+            assert_eq!((&t1, &t2, &out), (&want1, &want2, &want3), "case {case}: {g:?}");
+            let reports = vec![
+                (qt::PDOWN, want1, q[1]),
+                (qt::PDOWN + 1, want2, q[2]),
+                (qt::PDOWN + 2, want3, q[3]),
+            ];
+            assert_eq!(obs.tensors, reports, "case {case}");
+        }
+    }
+
+    /// Every f32 tensor the f32 block hands its observer, in order.
+    #[derive(Default)]
+    struct Trace(Vec<(u16, Vec<f32>)>);
+
+    impl Observer for Trace {
+        fn tensor(&mut self, id: u16, data: &[f32]) {
+            self.0.push((id, data.to_vec()));
+        }
+    }
+
+    /// The f32 parameters of one block of `c` channels (`D = 2c`, `r = ceil(c / 16)`) but
+    /// its convs', drawn so that every tensor stays within a few units.
+    struct Params {
+        ln1: [Vec<f32>; 2],
+        dt_w: Vec<f32>,
+        dt_b: Vec<f32>,
+        a_log: Vec<f32>,
+        skip: Vec<f32>,
+        fuse: [Vec<f32>; 3],
+        out_norm: [Vec<f32>; 2],
+        ln2: [Vec<f32>; 2],
+    }
+
+    /// A conv's `(weight, bias)` (zeros for a bias-free one), in the order
+    /// `[dw1, in_proj, conv, x_proj, out_proj, dw2, fc1, fc2]`.
+    type Convs = [(Vec<f32>, Vec<f32>); 8];
+
+    /// Output channels and the input channels of each weight (per output) of [`Convs`].
+    fn conv_shapes(c: usize) -> [(usize, usize); 8] {
+        let (d, r) = (2 * c, c.div_ceil(16));
+        [(c, 9), (2 * d, c), (d, 9), (r + 2, d), (c, d), (c, 9), (4 * c, c), (c, 4 * c)]
+    }
+
+    fn random_block(rng: &mut Rng, c: usize) -> (Params, Convs) {
+        let d = 2 * c;
+        let r = c.div_ceil(16);
+        let norm = |rng: &mut Rng, n: usize| [rng.vec(n, 0.8, 1.2), rng.vec(n, -0.1, 0.1)];
+        let p = Params {
+            ln1: norm(rng, c),
+            dt_w: rng.vec(d * r, -0.5, 0.5),
+            dt_b: rng.vec(d, -1.0, 0.0),
+            a_log: rng.vec(d, -1.0, 1.0),
+            skip: rng.vec(d, 0.1, 0.4),
+            fuse: [0, 1, 2].map(|_| rng.vec(9 * d, -0.5, 0.5)),
+            out_norm: norm(rng, d),
+            ln2: norm(rng, c),
+        };
+        // Weights about 1 / sqrt(fan-in) (x_proj's three times that, so that the scan's state
+        // weighs in y about as much as the skip); biases only where the layer has one.
+        let biased = [true, false, true, false, false, true, true, true];
+        let shapes = conv_shapes(c);
+        let convs = core::array::from_fn(|i| {
+            let (cout, taps) = shapes[i];
+            let gain = if i == 3 { 3.0 } else { 1.0 };
+            let a = gain / libm::sqrtf(taps as f32);
+            let b = if biased[i] { rng.vec(cout, -0.1, 0.1) } else { vec![0.0; cout] };
+            (rng.vec(cout * taps, -a, a), b)
+        });
+        (p, convs)
+    }
+
+    /// A LayerNorm's `[gamma, beta]`.
+    fn norm(n: &[Vec<f32>; 2]) -> Norm<'_> {
+        Norm { gamma: &n[0], beta: &n[1] }
+    }
+
+    /// The f32 block of `p` with the convs `convs`.
+    fn f32_block<'a>(p: &'a Params, convs: &'a Convs) -> F32Block<'a> {
+        let conv = |k: usize| Conv { w: &convs[k].0, b: &convs[k].1 };
+        F32Block {
+            dw1: conv(0),
+            ln1: norm(&p.ln1),
+            ssm: SsmT {
+                in_proj: conv(1),
+                conv: conv(2),
+                silu: (),
+                x_proj: conv(3),
+                dt_w: &p.dt_w,
+                dt_b: &p.dt_b,
+                a_log: &p.a_log,
+                d: &p.skip,
+                fuse: [&p.fuse[0], &p.fuse[1], &p.fuse[2]],
+                out_norm: norm(&p.out_norm),
+                out_proj: conv(4),
+            },
+            dw2: conv(5),
+            ln2: norm(&p.ln2),
+            fc1: conv(6),
+            gelu: (),
+            fc2: conv(7),
+        }
+    }
+
+    /// Runs the f32 block on `x` in place; returns what it reported.
+    fn run_f32(w: &F32Block<'_>, g: Polar, x: &mut [f32], base: u16) -> Trace {
+        let (l, d) = (g.rp[0] * g.rp[1], 2 * g.c);
+        let mut buf = [0, 1, 2, 3, 4, 5].map(|_| vec![0.0f32; d * l]);
+        let mut cc = vec![0.0f32; l];
+        let [t, a, z, u, h, y] = &mut buf;
+        let mut s = f32_psm::Scratch { t, a, z, u, h, y, cc: &mut cc };
+        let mut trace = Trace::default();
+        f32_psm::block(w, g.c, g.rp, x, &mut s, &mut trace, base);
+        trace
+    }
+
+    /// The block of C = 16 (r = 1) on a 2 x 6 grid (the fusion's dilation 5 needs P > 5): the
+    /// input is id 0, the block's tensors `BASE + k`.
+    const G: Polar = Polar { c: 16, rp: [2, 6] };
+    const BASE: u16 = 1;
+
+    /// The int8 block's scratch for `cl` = C x L (`D x L` twice that), filled with `junk`
+    /// (`cc` with NaN).
+    struct QScratch {
+        i8s: [Vec<i8>; 4],
+        h: Vec<f32>,
+        cc: Vec<f32>,
+    }
+
+    impl QScratch {
+        fn new(junk: i8, cl: usize, l: usize) -> Self {
+            let i8s = [cl, 2 * cl, 2 * cl, 2 * cl].map(|len| vec![junk; len]);
+            Self { i8s, h: vec![f32::from(junk); 2 * cl], cc: vec![f32::NAN; l] }
+        }
+
+        fn view(&mut self) -> Scratch<'_> {
+            let [t, a, z, u] = &mut self.i8s;
+            Scratch { t, a, z, u, h: &mut self.h, cc: &mut self.cc }
+        }
+    }
+
+    /// What one int8 block run leaves: `x` and the tensors it reported.
+    type QRun = (Vec<i8>, Vec<(u16, Vec<i8>, QParams)>);
+
+    /// One block in int8 (run twice, on scratch holding different garbage) and in f32 on the
+    /// dequantised input with the dequantised weights.
+    struct Run {
+        /// The int8 block's output and what it reported, per run.
+        q: [QRun; 2],
+        /// The quantisation of every id (the table).
+        qs: Vec<QParams>,
+        /// The f32 block's output and what it reported.
+        real: (Vec<f32>, Trace),
+    }
+
+    fn run_both(seed: u64) -> Run {
+        let mut rng = Rng::new(seed);
+        let (c, l) = (G.c, G.rp[0] * G.rp[1]);
+        let d = 2 * c;
+        let (p, raw) = random_block(&mut rng, c);
+        let (xq, xr, px) = quantised_input(&mut rng, c * l, -1.0, 1.0);
+        // Calibrate every tensor's range on the f32 block (a tenth wider).
+        let mut x = xr.clone();
+        let calib = run_f32(&f32_block(&p, &raw), G, &mut x, BASE);
+        let mut qs = vec![px];
+        for kk in 0..k::COUNT {
+            let (mut lo, mut hi) = (0.0f32, 0.0f32);
+            for (_, t) in calib.0.iter().filter(|t| t.0 == BASE + kk) {
+                let (a, b) = range_of(t);
+                (lo, hi) = (lo.min(a), hi.max(b));
+            }
+            qs.push(QParams::from_range(1.1 * lo, 1.1 * hi));
+        }
+        let q = |kk: u16| qs[usize::from(BASE + kk)];
+        // Quantise each conv per output channel for its input's scale.
+        let inputs = [k::LN1, k::A, k::U, k::GATED, k::X2, k::LN2, k::GELU].map(|kk| BASE + kk);
+        let inputs = [&[0][..], &inputs].concat();
+        let shapes = conv_shapes(c);
+        let ql: Vec<QLayer> = (0..8)
+            .map(|i| {
+                let taps = shapes[i].1;
+                let (w, b) = &raw[i];
+                QLayer::new(w, b, shapes[i].0, |j| j / taps, qs[usize::from(inputs[i])].scale, 1.0)
+            })
+            .collect();
+        let outs = [k::DW1, k::A, k::CONV, k::U, k::OUT, k::DW2, k::FC1, k::FC2];
+        let mut rq: Vec<Vec<i32>> = (0..8).map(|i| ql[i].mult(&q(outs[i]))).collect();
+        // in_proj's rows [a; z] requantise to their own tensors.
+        rq[1] = ql[1].mult(&q(k::A))[..2 * d]
+            .iter()
+            .chain(&ql[1].mult(&q(k::Z))[2 * d..])
+            .copied()
+            .collect();
+        let deq: Vec<f32> = ql[3].unit.iter().map(|&u| u as f32).collect();
+        let (mut silu_t, mut gelu_t) = ([0i8; 256], [0i8; 256]);
+        lut_from_fn(&q(k::CONV), &q(k::U), silu, &mut silu_t);
+        lut_from_fn(&q(k::FC1), &q(k::GELU), gelu_tanh, &mut gelu_t);
+        let qc = |i: usize| QConv { w: &ql[i].qw, bias: &ql[i].qb, rq: &rq[i] };
+        let wq = PsmBlock {
+            dw1: qc(0),
+            ln1: norm(&p.ln1),
+            ssm: SsmT {
+                in_proj: qc(1),
+                conv: qc(2),
+                silu: &silu_t,
+                x_proj: QLin { w: &ql[3].qw, bias: &ql[3].qb, deq: &deq },
+                dt_w: &p.dt_w,
+                dt_b: &p.dt_b,
+                a_log: &p.a_log,
+                d: &p.skip,
+                fuse: [&p.fuse[0], &p.fuse[1], &p.fuse[2]],
+                out_norm: norm(&p.out_norm),
+                out_proj: qc(4),
+            },
+            dw2: qc(5),
+            ln2: norm(&p.ln2),
+            fc1: qc(6),
+            gelu: &gelu_t,
+            fc2: qc(7),
+        };
+        let table: Vec<(f32, i32)> = qs.iter().map(|q| (q.scale, q.zero)).collect();
+        let table = Table::new(&table);
+        let runs = [0x55i8, 0x2A].map(|junk| {
+            let mut s = QScratch::new(junk, c * l, l);
+            let mut obs = Record::default();
+            let mut cx = QContext::new(table.view(), &mut obs);
+            let mut x = xq.clone();
+            block(&mut cx, &wq, G, &mut x, 0, BASE, &mut s.view())
+                .expect("a block the plan allows");
+            (x, obs.tensors)
+        });
+        let deq_convs: Convs = core::array::from_fn(|i| (ql[i].w.clone(), ql[i].b.clone()));
+        let mut x = xr;
+        let trace = run_f32(&f32_block(&p, &deq_convs), G, &mut x, BASE);
+        Run { q: runs, qs, real: (x, trace) }
+    }
+
+    /// The largest and the mean distance of `got` from `want`, in steps of `q`.
+    fn steps(got: &[i8], want: &[f32], q: QParams) -> (f32, f32) {
+        assert_eq!(got.len(), want.len());
+        let e = got.iter().zip(want).map(|(&g, &r)| (q.dequantize(g) - r).abs() / q.scale);
+        let (max, sum) = e.fold((0.0f32, 0.0f32), |(m, s), e| (m.max(e), s + e));
+        (max, sum / got.len() as f32)
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn block_is_close_to_the_f32_block_on_the_dequantised_input() {
+        // Measured over 40 seeds: X4 within 3.0 of its steps (mean 0.61), every tensor within
+        // 6.9 of its own (`gelu`, `gated`; the mean 1.1 at most, `out`). The bounds still
+        // catch the state fusion's azimuth mirrored, its dilation 5 taken as 3, or the skip
+        // term 10% off.
+        for seed in 0..8 {
+            let run = run_both(510 + seed);
+            let x4 = run.qs[usize::from(BASE + k::X4)];
+            let (max, mean) = steps(&run.q[0].0, &run.real.0, x4);
+            assert!(max <= 4.0 && mean <= 1.0, "seed {seed}: X4 max {max} mean {mean} steps");
+            for kk in 0..k::COUNT {
+                // All slices of the tensor (one per position for the MLP's), in order.
+                let id = BASE + kk;
+                let qp = run.qs[usize::from(id)];
+                let got: Vec<i8> = run.q[0]
+                    .1
+                    .iter()
+                    .filter(|t| t.0 == id)
+                    .flat_map(|t| {
+                        assert_eq!(t.2, qp, "seed {seed}: tensor {kk} reported as its id");
+                        t.1.clone()
+                    })
+                    .collect();
+                let want: Vec<f32> =
+                    run.real.1 .0.iter().filter(|t| t.0 == id).flat_map(|t| t.1.clone()).collect();
+                let (max, mean) = steps(&got, &want, qp);
+                assert!(
+                    max <= 8.0 && mean <= 1.5,
+                    "seed {seed}: tensor {kk}: max {max} mean {mean} steps"
+                );
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn block_is_deterministic_and_leaves_x_quantised_as_x4() {
+        let run = run_both(520);
+        let [(x, reports), again] = &run.q;
+        assert_eq!((x, reports), (&again.0, &again.1), "scratch garbage changed the result");
+        let x4 = run.qs[usize::from(BASE + k::X4)];
+        assert_eq!(reports.last(), Some(&(BASE + k::X4, x.clone(), x4)));
+        // All 17 tensors, in schedule order but the MLP's LN2 (reported per position after
+        // fc1 and GELU), each slice of the f32 pass's length.
+        let (c, l) = (G.c, G.rp[0] * G.rp[1]);
+        let d = 2 * c;
+        let mut want: Vec<(u16, usize)> = [
+            (k::DW1, c),
+            (k::X1, c),
+            (k::LN1, c),
+            (k::A, d),
+            (k::Z, d),
+            (k::CONV, d),
+            (k::U, d),
+            (k::GATED, d),
+            (k::OUT, c),
+            (k::X2, c),
+            (k::DW2, c),
+            (k::X3, c),
+        ]
+        .map(|(kk, ch)| (BASE + kk, ch * l))
+        .to_vec();
+        for _ in 0..l {
+            let mlp = [(k::LN2, c), (k::FC1, 4 * c), (k::GELU, 4 * c), (k::FC2, c)];
+            want.extend(mlp.map(|(kk, n)| (BASE + kk, n)));
+        }
+        want.push((BASE + k::X4, c * l));
+        let got: Vec<(u16, usize)> = reports.iter().map(|t| (t.0, t.1.len())).collect();
+        assert_eq!(got, want);
+        let mut ids: Vec<u16> = got.iter().map(|t| t.0).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids, (BASE..BASE + k::COUNT).collect::<Vec<u16>>());
+    }
+
+    #[test]
+    fn block_reports_in_the_f32_passs_order() {
+        let run = run_both(521);
+        let got: Vec<(u16, usize)> = run.q[0].1.iter().map(|t| (t.0, t.1.len())).collect();
+        let want: Vec<(u16, usize)> = run.real.1 .0.iter().map(|t| (t.0, t.1.len())).collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn block_rejects_shapes_the_plan_rules_out() {
+        let w = PsmBlock::default();
+        let table = Table::new(&[(0.1, 0)]);
+        let mut obs = Record::default();
+        let mut cx = QContext::new(table.view(), &mut obs);
+        let mut s = QScratch::new(0, 32, 8);
+        let mut s = s.view();
+        let mut x = vec![0i8; 64];
+        for g in
+            [Polar { c: 0, rp: [2, 6] }, Polar { c: 4, rp: [0, 6] }, Polar { c: 4, rp: [2, 0] }]
+        {
+            assert_eq!(block(&mut cx, &w, g, &mut x, 0, 1, &mut s), Err(Error::Internal), "{g:?}");
+        }
+        // Scratch shorter than C x L.
+        let g = Polar { c: 4, rp: [4, 6] };
+        assert_eq!(block(&mut cx, &w, g, &mut x, 0, 1, &mut s), Err(Error::Internal));
+        assert!(obs.tensors.is_empty());
+    }
 }
