@@ -21,7 +21,7 @@
  buffers of this size always suffice. [`o3n_arena_bytes`] gives the exact need of a
  vocabulary length.
  */
-#define O3N_ARENA_BYTES 894976
+#define O3N_ARENA_BYTES 884736
 
 /*
  Arena bytes the f32 pass ([`o3n_run_f32`], host golden tests) needs for any vocabulary.

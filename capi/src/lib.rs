@@ -56,7 +56,7 @@ use o3n_core::TINY;
 /// Arena bytes the int8 pass needs for any vocabulary (up to 16 entries); 16-byte aligned
 /// buffers of this size always suffice. [`o3n_arena_bytes`] gives the exact need of a
 /// vocabulary length.
-pub const O3N_ARENA_BYTES: usize = 894_976;
+pub const O3N_ARENA_BYTES: usize = 884_736;
 /// Arena bytes the f32 pass ([`o3n_run_f32`], host golden tests) needs for any vocabulary.
 pub const O3N_ARENA_BYTES_F32: usize = 3_579_904;
 /// Width of the input image (the ERP band), pixels.

@@ -13,6 +13,7 @@
 
 use crate::error::Error;
 use crate::preset::{Preset, TINY};
+use crate::qblocks::psm::h_rings;
 
 /// Steps of the block schedule, in execution order (a buffer lives from its first to its last
 /// step, inclusive).
@@ -138,8 +139,10 @@ pub const fn buffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
 }
 
 /// The buffers of the int8 pass: activations take one byte; the scan state `h` and `C_t` stay
-/// f32; the gated `y` is written over `a` (dead by then), so `PS_Y` is empty; OCA's `gs` is
-/// computed with the distiller, so `V3D` dies there.
+/// f32, `h` for a window of rings only (`qblocks::psm::h_rings`); the gate `z` is computed per
+/// position, so `PS_Z` is empty; the polar down's temporaries live in `PS_T` and `PS_A`, so
+/// `PD1` and `PD2` are empty; the gated `y` is written over `a` (dead by then), so `PS_Y`
+/// is empty; OCA's `gs` is computed with the distiller, so `V3D` dies there.
 pub const fn qbuffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
     buffers_of(p, nc, true)
 }
@@ -169,6 +172,8 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
     // P-SMamba scratch serves both stages: size it for the larger (D = 2C).
     let dl = max(2 * c1 * l1, 2 * c2 * l2);
     let cl = max(c1 * l1, c2 * l2);
+    // The int8 scan keeps a window of rings of its state (`h_rings`), the f32 one all of it.
+    let hw = max(2 * c1 * h_rings(p.cyl1[0]) * p.cyl1[1], 2 * c2 * h_rings(p.cyl2[0]) * p.cyl2[1]);
     let v1 = p.cube_voxels();
     let v2 = v1 / 8;
     let v3 = v2 / 8;
@@ -204,13 +209,14 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(c1 * l1, FLOSP_CYL, VOXELISE),
         f!(cl, PSM1, PSM2),
         f!(dl, PSM1, PSM2),
+        f!(if int8 { 0 } else { dl }, PSM1, PSM2),
         f!(dl, PSM1, PSM2),
-        f!(dl, PSM1, PSM2),
-        f32!(dl, PSM1, PSM2),
+        f32!(if int8 { hw } else { dl }, PSM1, PSM2),
         f!(if int8 { 0 } else { dl }, PSM1, PSM2),
         f32!(max(l1, l2), PSM1, PSM2),
-        f!(c1 * l1, PDOWN, PDOWN),
-        f!(c1 * l2, PDOWN, PDOWN),
+        // The int8 polar down writes its temporaries into the P-SMamba scratch (`PS_T`, `PS_A`).
+        f!(if int8 { 0 } else { c1 * l1 }, PDOWN, PDOWN),
+        f!(if int8 { 0 } else { c1 * l2 }, PDOWN, PDOWN),
         f!(c2 * l2, PDOWN, VOXELISE),
         f!(2 * f3 * v2, VOXELISE, DOWN1),
         f!(4 * f3 * v3, VOXELISE, DOWN2),

@@ -220,27 +220,19 @@ fn run<O: Observer>(
     let (stage1, stage2) =
         (stage_out(m.psm1.len() - 1), stage_out(m.psm1.len() + m.psm2.len() - 1));
     {
-        let [xp, t, pa, pz, pu, ph, pc, pd1, pd2, xq] = a.bytes([
-            id::XP,
-            id::PS_T,
-            id::PS_A,
-            id::PS_Z,
-            id::PS_U,
-            id::PS_H,
-            id::PS_C,
-            id::PD1,
-            id::PD2,
-            id::XQ,
-        ])?;
-        let [xp, t, pa, pz, pu, pd1, pd2, xq] =
-            [xp, t, pa, pz, pu, pd1, pd2, xq].map(bytemuck::cast_slice_mut::<u8, i8>);
-        let mut s = psm::Scratch { t, a: pa, z: pz, u: pu, h: f32s(ph)?, cc: f32s(pc)? };
+        let [xp, t, pa, pu, ph, pc, xq] =
+            a.bytes([id::XP, id::PS_T, id::PS_A, id::PS_U, id::PS_H, id::PS_C, id::XQ])?;
+        let [xp, t, pa, pu, xq] = [xp, t, pa, pu, xq].map(bytemuck::cast_slice_mut::<u8, i8>);
+        let (l1, l2) = (cyl1.rp[0] * cyl1.rp[1], cyl2.rp[0] * cyl2.rp[1]);
+        let mut s = psm::Scratch { t, a: pa, u: pu, h: f32s(ph)?, cc: f32s(pc)? };
         let mut x_id = qt::CYL;
         for (b, blk) in m.psm1.iter().enumerate() {
             psm::block(cx, blk, cyl1, xp, x_id, qt::PSM + b as u16 * qt::psm::COUNT, &mut s)?;
             x_id = stage_out(b);
         }
         cx.see("05_psm_stage1", &[cyl1.c, cyl1.rp[0], cyl1.rp[1]], q(xp, stage1))?;
+        // The polar down's temporaries are the scratch's `t` and `a`, free between the stages.
+        let (pd1, pd2) = (s.t.head_mut(cyl1.c * l1)?, s.a.head_mut(cyl1.c * l2)?);
         psm::polar_down(cx, &m.pdown, cyl1, q(xp, stage1), [pd1, pd2], xq);
         let mut x_id = qt::PDOWN + 2;
         for (b, blk) in m.psm2.iter().enumerate().map(|(b, k)| (b + m.psm1.len(), k)) {

@@ -64,7 +64,6 @@ pub fn block<O: Observer>(
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wa, None, Act::Identity, a);
     pointwise(Pointwise { cin: c, cout: d, n: l }, t, wz, None, Act::Identity, z);
     obs.tensor(base + q::A, a);
-    obs.tensor(base + q::Z, z);
     let u = &mut s.u[..dl];
     polar_dw3x3(dw(d, rp, 1, 1), a, w.ssm.conv.w, Some(w.ssm.conv.b), Act::Identity, u);
     obs.tensor(base + q::CONV, u);
@@ -72,6 +71,15 @@ pub fn block<O: Observer>(
         *v = silu(*v);
     }
     obs.tensor(base + q::U, u);
+    // The int8 pass computes `z` per position where its gate needs it: report it so.
+    let mut zt = [0.0f32; 128];
+    let zt = &mut zt[..d];
+    for t in 0..l {
+        for (v, row) in zt.iter_mut().zip(z.chunks_exact(l)) {
+            *v = row[t];
+        }
+        obs.tensor(base + q::Z, zt);
+    }
     let (h, cc) = (&mut s.h[..dl], &mut s.cc[..l]);
     scan(w, d, r, l, u, h, cc);
     // h' = sum_k dw_k(h), k = 1, 3, 5; `a` is free again and holds each term.

@@ -23,21 +23,34 @@ use crate::weights::{Int8, Norm, PsmBlockT, QConv};
 
 type PsmBlock<'a> = PsmBlockT<'a, Int8>;
 
-/// Scratch of one block (the plan's buffers): `t` is `C x L`, `a`, `z`, `u` and `h` are
-/// `D x L` (D = 2C), `cc` is `L`.
+/// Scratch of one block (the plan's buffers): `t` is `C x L`, `a` and `u` are `D x L`
+/// (D = 2C), `h` is `D x` [`h_rings`]`(R) x P`, `cc` is `L`. The gate `z` is never stored: it
+/// is computed per position where the gate needs it.
 pub struct Scratch<'s> {
     /// The residual branches' outputs.
     pub t: &'s mut [i8],
     /// `a` of `in_proj`, then the gated `y`.
     pub a: &'s mut [i8],
-    /// The gate `z`.
-    pub z: &'s mut [i8],
     /// `u = SiLU(dw3x3(a))`.
     pub u: &'s mut [i8],
-    /// The scan state over the whole sequence (f32).
+    /// The scan state of the last [`h_rings`] rings (f32), ring `r` in slot `r % h_rings`.
     pub h: &'s mut [f32],
     /// `C_t` per position (f32).
     pub cc: &'s mut [f32],
+}
+
+/// The state fusion's reach in rings: its widest stencil (dilation 5) reads `h` of rings
+/// `r - 5 ..= r + 5` for ring `r`'s `h'`.
+const REACH: usize = 5;
+
+/// Rings of scan state a block keeps at once (SPEC section 4's 11-ring window): all `R` when
+/// `R <= 2 REACH + 1`.
+pub const fn h_rings(r: usize) -> usize {
+    if r < 2 * REACH + 1 {
+        r
+    } else {
+        2 * REACH + 1
+    }
 }
 
 /// `C` channels over the `R x P` polar grid.
@@ -100,21 +113,34 @@ pub fn block<O: Observer>(
     let (qx1, qln1) = (cx.params(base + k::X1), cx.params(base + k::LN1));
     layer_norm_q((x, qx1), &w.ln1, LayerNorm { c, n: l }, t, qln1);
     cx.report(base + k::LN1, t);
-    let (a, z, u) = (s.a.head_mut(d * l)?, s.z.head_mut(d * l)?, s.u.head_mut(d * l)?);
-    in_proj(cx, w, g, QTensor { data: t, id: base + k::LN1 }, [&mut *a, &mut *z], base)?;
+    let (a, u) = (s.a.head_mut(d * l)?, s.u.head_mut(d * l)?);
+    in_proj_a(cx, w, g, QTensor { data: t, id: base + k::LN1 }, a, base)?;
     // u = SiLU(dw3x3(a))
     let cv = &w.ssm.conv;
     dw3x3(cx, cv, (g.dw(d, 1), false), QTensor { data: a, id: base + k::A }, u, base + k::CONV);
     cx.report(base + k::A, a);
-    cx.report(base + k::Z, z);
     cx.report(base + k::CONV, u);
     lut_q_inplace(lut(w.ssm.silu)?, u);
     cx.report(base + k::U, u);
-    let (h, cc) = (s.h.head_mut(d * l)?, s.cc.head_mut(l)?);
+    let (h, cc) = (s.h.head_mut(d * h_rings(g.rp[0]) * g.rp[1])?, s.cc.head_mut(l)?);
     let u = QTensor { data: u, id: base + k::U };
-    scan(cx, w, g, u, [&mut *h, &mut *cc])?;
+    let ln1 = QTensor { data: t, id: base + k::LN1 };
+    // The scan, ring by ring, and ring `r`'s gate as soon as ring `r + REACH` is scanned:
     // y_t = C_t h'_t + D u_t, LN(y) * SiLU(z), quantised over `a` (dead by now).
-    gate(cx, w, g, (h, cc), u, (z, base + k::Z), (a, base + k::GATED))?;
+    let mut scan = Scan::new(cx, w, g, u)?;
+    let gate = Gate::new(cx, w, g, u, ln1, base)?;
+    let mut next = 0;
+    for ring in 0..g.rp[0] {
+        scan.ring(w, ring, h, cc)?;
+        while next + REACH <= ring {
+            gate.ring(cx, w, next, (h, cc), a)?;
+            next += 1;
+        }
+    }
+    while next < g.rp[0] {
+        gate.ring(cx, w, next, (h, cc), a)?;
+        next += 1;
+    }
     let op = &w.ssm.out_proj;
     let rq = cx.requant(op, base + k::OUT, false);
     let zg = cx.zero(base + k::GATED);
@@ -135,135 +161,201 @@ pub fn block<O: Observer>(
     Ok(())
 }
 
-/// `in_proj`: rows `[a; z]` of one 1x1, each with its own output quantisation.
-fn in_proj<O: Observer>(
+/// `in_proj`'s rows `a` as one 1x1 over the whole map (its rows `z` are [`Gate`]'s, per
+/// position).
+fn in_proj_a<O: Observer>(
     cx: &QContext<'_, '_, O>,
     w: &PsmBlock<'_>,
     g: Polar,
     x: QTensor<'_>,
-    [a, z]: [&mut [i8]; 2],
+    a: &mut [i8],
     base: u16,
 ) -> Result<(), Error> {
     let (c, d) = (g.c, 2 * g.c);
     let ip = &w.ssm.in_proj;
-    let (wa, wz) = ip.w.split_at_checked(d * c).ok_or(Error::Internal)?;
-    let (ba, bz) = ip.bias.split_at_checked(d).ok_or(Error::Internal)?;
-    let (ra, rz) = ip.rq.split_at_checked(2 * d).ok_or(Error::Internal)?;
+    let (wa, ba, ra) = (ip.w.head(d * c)?, ip.bias.head(d)?, ip.rq.head(2 * d)?);
     let shape = Pointwise { cin: c, cout: d, n: g.positions() };
-    let zx = cx.zero(x.id);
     let rq_a = Requant { mult: ra, zero: cx.zero(base + k::A), relu: false };
-    pointwise_q(shape, x.data, zx, wa, ba, rq_a, a);
-    let rq_z = Requant { mult: rz, zero: cx.zero(base + k::Z), relu: false };
-    pointwise_q(shape, x.data, zx, wz, bz, rq_z, z);
+    pointwise_q(shape, x.data, cx.zero(x.id), wa, ba, rq_a, a);
     Ok(())
 }
 
-/// The selective scan (N = 1, f32 island): per position, `x_proj`'s accumulators dequantised
-/// to `[dt; B; C]`, `dt_proj` and softplus, then `h_t = exp(delta_t A) h_{t-1} + delta_t B_t
-/// u_t`; stores `h` (`D x L`) and `C_t` (`L`).
-fn scan<O: Observer>(
-    cx: &QContext<'_, '_, O>,
-    w: &PsmBlock<'_>,
+/// The selective scan (N = 1, f32 island), one ring at a time in the spiral order: per
+/// position, `x_proj`'s accumulators dequantised to `[dt; B; C]`, `dt_proj` and softplus, then
+/// `h_t = exp(delta_t A) h_{t-1} + delta_t B_t u_t`; stores `h` in the ring's slot of the
+/// window and `C_t`.
+struct Scan<'u> {
     g: Polar,
-    u: QTensor<'_>,
-    [h, cc]: [&mut [f32]; 2],
-) -> Result<(), Error> {
-    let (l, d, r) = (g.positions(), 2 * g.c, g.c.div_ceil(16));
-    if l == 0 || r == 0 {
-        return Err(Error::Internal);
-    }
-    let qu = cx.params(u.id);
-    let mut state = [0.0f32; 128];
-    let mut ut = [0i8; 128];
-    let mut acc = [0i32; 8];
-    let mut av = [0.0f32; 128];
-    let (state, ut, acc, av) =
-        (state.head_mut(d)?, ut.head_mut(d)?, acc.head_mut(r + 2)?, av.head_mut(d)?);
-    for (x, &al) in av.iter_mut().zip(w.ssm.a_log) {
-        *x = -libm::expf(al);
-    }
-    let xp = &w.ssm.x_proj;
-    for (tt, ctt) in cc.iter_mut().enumerate() {
-        for (o, row) in ut.iter_mut().zip(u.data.chunks_exact(l)) {
-            *o = row.get(tt).copied().unwrap_or(0);
-        }
-        linear_q(ut, qu.zero, xp.w, xp.bias, acc);
-        let mut dr = [0.0f32; 8];
-        for ((v, &aj), &deq) in dr.iter_mut().zip(acc.iter()).zip(xp.deq) {
-            *v = aj as f32 * deq;
-        }
-        let (Some(&bt), Some(&ct)) = (dr.get(r), dr.get(r + 1)) else {
+    u: &'u [i8],
+    qu: QParams,
+    state: [f32; 128],
+    av: [f32; 128],
+}
+
+impl<'u> Scan<'u> {
+    fn new<O: Observer>(
+        cx: &QContext<'_, '_, O>,
+        w: &PsmBlock<'_>,
+        g: Polar,
+        u: QTensor<'u>,
+    ) -> Result<Self, Error> {
+        let d = 2 * g.c;
+        if g.positions() == 0 || d > 128 {
             return Err(Error::Internal);
-        };
-        *ctt = ct;
-        let dr = dr.head(r)?;
-        let lanes = state.iter_mut().zip(ut.iter()).zip(av.iter()).zip(w.ssm.dt_b);
-        let lanes = lanes.zip(w.ssm.dt_w.chunks_exact(r)).zip(h.chunks_exact_mut(l));
-        for (((((st, &utc), &avc), &dtb), dtw), hrow) in lanes {
-            let mut dt = dtb;
-            for (&wj, &drj) in dtw.iter().zip(dr) {
-                dt += wj * drj;
+        }
+        let mut av = [0.0f32; 128];
+        for (x, &al) in av.iter_mut().zip(w.ssm.a_log) {
+            *x = -libm::expf(al);
+        }
+        Ok(Self { g, u: u.data, qu: cx.params(u.id), state: [0.0; 128], av })
+    }
+
+    /// Scans ring `ring` (after rings `0 .. ring`).
+    fn ring(
+        &mut self,
+        w: &PsmBlock<'_>,
+        ring: usize,
+        h: &mut [f32],
+        cc: &mut [f32],
+    ) -> Result<(), Error> {
+        let (l, d, r, [rr, pp]) =
+            (self.g.positions(), 2 * self.g.c, self.g.c.div_ceil(16), self.g.rp);
+        let slot = ring.checked_rem(h_rings(rr)).ok_or(Error::Internal)? * pp;
+        let window = h_rings(rr) * pp;
+        let (state, av) = (self.state.head_mut(d)?, self.av.head(d)?);
+        let mut ut = [0i8; 128];
+        let mut acc = [0i32; 8];
+        let (ut, acc) = (ut.head_mut(d)?, acc.head_mut(r + 2)?);
+        let xp = &w.ssm.x_proj;
+        for (p, ctt) in cc.span_mut(ring * pp, pp)?.iter_mut().enumerate() {
+            let tt = ring * pp + p;
+            for (o, row) in ut.iter_mut().zip(self.u.chunks_exact(l)) {
+                *o = row.get(tt).copied().unwrap_or(0);
             }
-            let delta = softplus(dt);
-            let uv = qu.dequantize(utc);
-            *st = libm::expf(delta * avc) * *st + delta * bt * uv;
-            if let Some(ho) = hrow.get_mut(tt) {
-                *ho = *st;
+            linear_q(ut, self.qu.zero, xp.w, xp.bias, acc);
+            let mut dr = [0.0f32; 8];
+            for ((v, &aj), &deq) in dr.iter_mut().zip(acc.iter()).zip(xp.deq) {
+                *v = aj as f32 * deq;
+            }
+            let (Some(&bt), Some(&ct)) = (dr.get(r), dr.get(r + 1)) else {
+                return Err(Error::Internal);
+            };
+            *ctt = ct;
+            let dr = dr.head(r)?;
+            let lanes = state.iter_mut().zip(ut.iter()).zip(av.iter()).zip(w.ssm.dt_b);
+            let lanes = lanes.zip(w.ssm.dt_w.chunks_exact(r)).zip(h.chunks_exact_mut(window));
+            for (((((st, &utc), &avc), &dtb), dtw), hrow) in lanes {
+                let mut dt = dtb;
+                for (&wj, &drj) in dtw.iter().zip(dr) {
+                    dt += wj * drj;
+                }
+                let delta = softplus(dt);
+                let uv = self.qu.dequantize(utc);
+                *st = libm::expf(delta * avc) * *st + delta * bt * uv;
+                if let Some(ho) = hrow.get_mut(slot + p) {
+                    *ho = *st;
+                }
             }
         }
+        Ok(())
     }
-    Ok(())
 }
 
-/// The state fusion `h' = sum_k dw_k(h)` (dilations 1, 3, 5), `y_t = C_t h'_t + D u_t`, then
-/// `LN(y) * SiLU(z)` quantised into `out` (f32 island, one position at a time).
-fn gate<O: Observer>(
-    cx: &QContext<'_, '_, O>,
-    w: &PsmBlock<'_>,
+/// The state fusion `h' = sum_k dw_k(h)` (dilations 1, 3, 5) over the ring window,
+/// `y_t = C_t h'_t + D u_t`, then `LN(y) * SiLU(z)` quantised into `out` (f32 island, one
+/// position at a time), with `z` (`in_proj`'s rows past `a`) computed for that position from
+/// `LN1(x)` and reported.
+struct Gate<'b> {
     g: Polar,
-    (h, cc): (&[f32], &[f32]),
-    u: QTensor<'_>,
-    (z, z_id): (&[i8], u16),
-    (out, out_id): (&mut [i8], u16),
-) -> Result<(), Error> {
-    let (l, d, rp) = (g.positions(), 2 * g.c, g.rp);
-    if l == 0 || rp[1] == 0 {
-        return Err(Error::Internal);
+    u: &'b [i8],
+    ln1: &'b [i8],
+    z_rq: Requant<'b>,
+    z_w: &'b [i8],
+    z_b: &'b [i32],
+    qs: [QParams; 4],
+    ids: [u16; 2],
+}
+
+impl<'b> Gate<'b> {
+    fn new<O: Observer>(
+        cx: &QContext<'_, '_, O>,
+        w: &'b PsmBlock<'_>,
+        g: Polar,
+        u: QTensor<'b>,
+        ln1: QTensor<'b>,
+        base: u16,
+    ) -> Result<Self, Error> {
+        let (c, d) = (g.c, 2 * g.c);
+        if g.positions() == 0 || g.rp[1] == 0 || d > 128 || c > 64 {
+            return Err(Error::Internal);
+        }
+        let ip = &w.ssm.in_proj;
+        let (z_w, z_b) = (ip.w.span(d * c, d * c)?, ip.bias.span(d, d)?);
+        let z_rq =
+            Requant { mult: ip.rq.span(2 * d, 2 * d)?, zero: cx.zero(base + k::Z), relu: false };
+        let (z_id, out_id) = (base + k::Z, base + k::GATED);
+        let qs = [cx.params(u.id), cx.params(z_id), cx.params(out_id), cx.params(ln1.id)];
+        Ok(Self { g, u: u.data, ln1: ln1.data, z_rq, z_w, z_b, qs, ids: [z_id, out_id] })
     }
-    let (qu, qz, qg) = (cx.params(u.id), cx.params(z_id), cx.params(out_id));
-    let mut y = [0.0f32; 128];
-    let mut yn = [0.0f32; 128];
-    let (y, yn) = (y.head_mut(d)?, yn.head_mut(d)?);
-    let (rr, pp) = (rp[0] as isize, rp[1] as isize);
-    let [f1, f3, f5] = w.ssm.fuse;
-    for (tt, &ct) in cc.iter().enumerate() {
-        let (ri, pi) = ((tt / rp[1]) as isize, (tt % rp[1]) as isize);
-        let per_ch = y.iter_mut().zip(h.chunks_exact(l)).zip(u.data.chunks_exact(l)).zip(w.ssm.d);
-        for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
-            let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
-            let mut hf = 0.0f32;
-            for (kw, dil) in [(k1, 1isize), (k3, 3), (k5, 5)] {
-                let mut acc = 0.0f32;
-                for (dr, krow) in (-1..=1isize).zip(kw.chunks_exact(3)) {
-                    // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
-                    let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
-                    for (dp, &kv) in (-1..=1isize).zip(krow) {
-                        let pc = (pi + dil * dp).checked_rem_euclid(pp).unwrap_or(0) as usize;
-                        acc += kv * hrow.get(rr_i * rp[1] + pc).copied().unwrap_or(0.0);
+
+    /// Gates ring `ring` (rings up to `ring + REACH` scanned, none past `ring + REACH` yet
+    /// over the window's slots of rings `ring - REACH ..`).
+    fn ring<O: Observer>(
+        &self,
+        cx: &mut QContext<'_, '_, O>,
+        w: &PsmBlock<'_>,
+        ring: usize,
+        (h, cc): (&[f32], &[f32]),
+        out: &mut [i8],
+    ) -> Result<(), Error> {
+        let (c, d, l, rp) = (self.g.c, 2 * self.g.c, self.g.positions(), self.g.rp);
+        let [qu, qz, qg, qln] = self.qs;
+        let (slots, pp) = (h_rings(rp[0]), rp[1]);
+        let window = slots * pp;
+        let mut y = [0.0f32; 128];
+        let mut yn = [0.0f32; 128];
+        let mut xt = [0i8; 64];
+        let mut zt = [0i8; 128];
+        let (y, yn, xt, zt) = (y.head_mut(d)?, yn.head_mut(d)?, xt.head_mut(c)?, zt.head_mut(d)?);
+        let (rr, ppi) = (rp[0] as isize, pp as isize);
+        let [f1, f3, f5] = w.ssm.fuse;
+        for (p, &ct) in cc.span(ring * pp, pp)?.iter().enumerate() {
+            let tt = ring * pp + p;
+            let (ri, pi) = (ring as isize, p as isize);
+            let per_ch =
+                y.iter_mut().zip(h.chunks_exact(window)).zip(self.u.chunks_exact(l)).zip(w.ssm.d);
+            for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
+                let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
+                let mut hf = 0.0f32;
+                for (kw, dil) in [(k1, 1isize), (k3, 3), (k5, 5)] {
+                    let mut acc = 0.0f32;
+                    for (dr, krow) in (-1..=1isize).zip(kw.chunks_exact(3)) {
+                        // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
+                        let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
+                        let at = rr_i.checked_rem(slots).unwrap_or(0) * pp;
+                        for (dp, &kv) in (-1..=1isize).zip(krow) {
+                            let pc = (pi + dil * dp).checked_rem_euclid(ppi).unwrap_or(0) as usize;
+                            acc += kv * hrow.get(at + pc).copied().unwrap_or(0.0);
+                        }
                     }
+                    hf += acc;
                 }
-                hf += acc;
+                *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
             }
-            *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
-        }
-        layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
-        for ((&v, zc), oc) in yn.iter().zip(z.chunks_exact(l)).zip(out.chunks_exact_mut(l)) {
-            if let (Some(&zv), Some(o)) = (zc.get(tt), oc.get_mut(tt)) {
-                *o = qg.quantize(v * silu(qz.dequantize(zv)));
+            layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
+            for (o, row) in xt.iter_mut().zip(self.ln1.chunks_exact(l)) {
+                *o = row.get(tt).copied().unwrap_or(0);
+            }
+            linear_requant_q(xt, qln.zero, self.z_w, self.z_b, self.z_rq, zt);
+            cx.report(self.ids[0], zt);
+            for ((&v, &zv), oc) in yn.iter().zip(zt.iter()).zip(out.chunks_exact_mut(l)) {
+                if let Some(o) = oc.get_mut(tt) {
+                    *o = qg.quantize(v * silu(qz.dequantize(zv)));
+                }
             }
         }
+        Ok(())
     }
-    Ok(())
 }
 
 /// `x = x + MLP(LN2(x))` per position (LN an f32 island, fc1, GELU as a table, fc2 int8), in
@@ -617,20 +709,20 @@ mod tests {
     /// The int8 block's scratch for `cl` = C x L (`D x L` twice that), filled with `junk`
     /// (`cc` with NaN).
     struct QScratch {
-        i8s: [Vec<i8>; 4],
+        i8s: [Vec<i8>; 3],
         h: Vec<f32>,
         cc: Vec<f32>,
     }
 
     impl QScratch {
         fn new(junk: i8, cl: usize, l: usize) -> Self {
-            let i8s = [cl, 2 * cl, 2 * cl, 2 * cl].map(|len| vec![junk; len]);
+            let i8s = [cl, 2 * cl, 2 * cl].map(|len| vec![junk; len]);
             Self { i8s, h: vec![f32::from(junk); 2 * cl], cc: vec![f32::NAN; l] }
         }
 
         fn view(&mut self) -> Scratch<'_> {
-            let [t, a, z, u] = &mut self.i8s;
-            Scratch { t, a, z, u, h: &mut self.h, cc: &mut self.cc }
+            let [t, a, u] = &mut self.i8s;
+            Scratch { t, a, u, h: &mut self.h, cc: &mut self.cc }
         }
     }
 
@@ -782,26 +874,20 @@ mod tests {
         assert_eq!((x, reports), (&again.0, &again.1), "scratch garbage changed the result");
         let x4 = run.qs[usize::from(BASE + k::X4)];
         assert_eq!(reports.last(), Some(&(BASE + k::X4, x.clone(), x4)));
-        // All 17 tensors, in schedule order but the MLP's LN2 (reported per position after
-        // fc1 and GELU), each slice of the f32 pass's length.
+        // All 17 tensors, in schedule order, each slice of the f32 pass's length (`z` and the
+        // MLP's per position).
         let (c, l) = (G.c, G.rp[0] * G.rp[1]);
         let d = 2 * c;
-        let mut want: Vec<(u16, usize)> = [
-            (k::DW1, c),
-            (k::X1, c),
-            (k::LN1, c),
-            (k::A, d),
-            (k::Z, d),
-            (k::CONV, d),
-            (k::U, d),
-            (k::GATED, d),
-            (k::OUT, c),
-            (k::X2, c),
-            (k::DW2, c),
-            (k::X3, c),
-        ]
-        .map(|(kk, ch)| (BASE + kk, ch * l))
-        .to_vec();
+        let mut want: Vec<(u16, usize)> =
+            [(k::DW1, c), (k::X1, c), (k::LN1, c), (k::A, d), (k::CONV, d), (k::U, d)]
+                .map(|(kk, ch)| (BASE + kk, ch * l))
+                .to_vec();
+        // The gate's `z`, per position.
+        want.extend((0..l).map(|_| (BASE + k::Z, d)));
+        want.extend(
+            [(k::GATED, d), (k::OUT, c), (k::X2, c), (k::DW2, c), (k::X3, c)]
+                .map(|(kk, ch)| (BASE + kk, ch * l)),
+        );
         for _ in 0..l {
             let mlp = [(k::LN2, c), (k::FC1, 4 * c), (k::GELU, 4 * c), (k::FC2, c)];
             want.extend(mlp.map(|(kk, n)| (BASE + kk, n)));
