@@ -14,6 +14,7 @@
 use crate::error::Error;
 use crate::preset::{Preset, TINY};
 use crate::qblocks::psm::h_rings;
+use crate::schedule::HEAD_UP_PLANES;
 
 /// Steps of the block schedule, in execution order (a buffer lives from its first to its last
 /// step, inclusive).
@@ -43,10 +44,11 @@ pub mod step {
     pub const UP2: u16 = 28;
     pub const UP1: u16 = 29;
     pub const HEAD: u16 = 30;
-    pub const DISTILL: u16 = 31;
-    pub const COST: u16 = 32;
-    pub const OCA: u16 = 33;
-    pub const MERGE: u16 = 34;
+    pub const HEAD_UP: u16 = 31;
+    pub const DISTILL: u16 = 32;
+    pub const COST: u16 = 33;
+    pub const OCA: u16 = 34;
+    pub const MERGE: u16 = 35;
 }
 
 /// One buffer of the plan.
@@ -184,6 +186,9 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
     // OCA runs at 1 / oca_scale of the output grid (the cube for tiny, the full grid for paper).
     let oc = p.cube(p.oca_scale);
     let vo = oc[0] * oc[1] * oc[2];
+    // The int8 head's two steps; the f32 head is one call over all of its buffers.
+    let (head1, head2) = if int8 { (HEAD, HEAD_UP) } else { (HEAD_UP, HEAD) };
+    let up_slab = HEAD_UP_PLANES * p.grid[1] * p.grid[2];
     [
         f!(3 * h * w, NORM, ENC[0]),
         f!(map2(e[0], 2, h, w), ENC[0], ENC[1]),
@@ -236,13 +241,15 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(4 * f3 * v3, DOWN2, UP2),
         f!(2 * f3 * v2, UP2, UP1),
         f!(f3 * v1, UP1, if int8 { DISTILL } else { OCA }),
-        f!(f3 * v1, HEAD, HEAD),
-        f!(f3 * v1, HEAD, HEAD),
-        f!(f3 * v1, HEAD, HEAD),
-        f!(f3 * v1, HEAD, HEAD),
-        f!((f3 / 2) * g, HEAD, HEAD),
-        f!(p.occ_classes * g, HEAD, HEAD),
-        Buf { bytes: g, first: HEAD, last: MERGE },
+        // The head in two steps: conv and ASPP (HEAD), then the up conv a slab of planes at a
+        // time, the 1x1 and the argmax (HEAD_UP; one step for all of the f32 head).
+        f!(f3 * v1, HEAD, head1),
+        f!(f3 * v1, HEAD, HEAD_UP),
+        f!(f3 * v1, HEAD, head1),
+        f!(f3 * v1, HEAD, head1),
+        f!((f3 / 2) * if int8 { up_slab } else { g }, head2, HEAD_UP),
+        f!(p.occ_classes * g, head2, HEAD_UP),
+        Buf { bytes: g, first: head2, last: MERGE },
         f!(p.dist_hidden * v1, DISTILL, DISTILL),
         f!(p.dist_hidden * v1, DISTILL, DISTILL),
         f!(p.dist_hidden * v1, DISTILL, COST),
@@ -254,7 +261,7 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!(nc * d * vo, OCA, OCA),
         f!(nc * vo, OCA, MERGE),
         // The int8 ASPPs keep their three branch outputs for one sum: a third temporary.
-        f!(if int8 { f3 * v1 } else { 0 }, HEAD, HEAD),
+        f!(if int8 { f3 * v1 } else { 0 }, HEAD, head1),
         f!(if int8 { d * vo } else { 0 }, OCA, OCA),
         // The int8 decoder requantises one map of each concat into the other's quantisation.
         f!(if int8 { map2(e[0], 2, h, w) } else { 0 }, DEC8A, DEC2A),

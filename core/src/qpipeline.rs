@@ -299,11 +299,14 @@ fn run<O: Observer>(
     // Block 9: the occupancy head, reduced to an argmax byte per voxel.
     let g = p.grid;
     {
-        let [v3d, hc, hacc, hta, htb, htc, hu, logits] =
-            a.i8s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HTC, id::HU, id::LOGITS])?;
+        let [v3d, hc, hacc, hta, htb, htc] =
+            a.i8s([id::V3D, id::HC, id::HACC, id::HTA, id::HTB, id::HTC])?;
         let v3d = q(v3d, qt::V3D);
-        let b = head::Buffers { v3d, conv: hc, aspp: hacc, temps: [hta, htb, htc], up: hu, logits };
-        head::occupancy(cx, m, level1, p.occ_classes, b)?;
+        let b = head::Buffers { v3d, conv: hc, aspp: hacc, temps: [hta, htb, htc] };
+        head::features(cx, m, level1, b)?;
+        let [hacc, hu, logits] = a.i8s([id::HACC, id::HU, id::LOGITS])?;
+        let aspp = q(hacc, qt::HEAD_ASPP + qt::aspp::SUM);
+        head::logits(cx, m, level1, p.occ_classes, head::Tail { aspp, up: hu, logits })?;
         let [logits] = a.i8s([id::LOGITS])?;
         let shape = [p.occ_classes, g[0], g[1], g[2]];
         cx.see("09_occupancy_logits", &shape, q(logits, qt::HEAD_LOGITS))?;

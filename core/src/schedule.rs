@@ -137,6 +137,10 @@ pub const UNET_LEVEL2: [usize; 13] = unet_level([id::L2, id::VA, id::VB, id::L3,
 
 /// The stage tables against the data flow they describe and the `tiny` preset, and the UNet
 /// buffer lists against both memory plans.
+/// Output x planes of the occupancy head's up conv computed at a time (the int8 pass streams
+/// it in slabs; both passes report it in these slabs, a channel at a time).
+pub const HEAD_UP_PLANES: usize = 8;
+
 #[cfg(test)]
 mod tests {
     use super::*;

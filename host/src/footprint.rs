@@ -32,7 +32,7 @@ pub const BLOCKS: [(&str, &[u16]); 14] = [
     ("06_psm_stage2", &[step::PDOWN, step::PSM2]),
     ("07_voxelise", &[step::VOXELISE]),
     ("08_unet", &[step::PROCESS1, step::DOWN1, step::PROCESS2, step::DOWN2, step::UP2, step::UP1]),
-    ("09_occupancy_head", &[step::HEAD]),
+    ("09_occupancy_head", &[step::HEAD, step::HEAD_UP]),
     ("10_distiller", &[step::DISTILL]),
     ("11_cost", &[step::COST]),
     ("12_oca", &[step::OCA]),

@@ -5,7 +5,7 @@ use super::unet::{aspp, conv333, pw, up};
 use crate::observer::Observer;
 use crate::ops::Act;
 use crate::qtensor as qt;
-use crate::schedule::Volume;
+use crate::schedule::{Volume, HEAD_UP_PLANES};
 use crate::weights::Model;
 
 /// The head's buffers.
@@ -39,7 +39,14 @@ pub fn occupancy<O: Observer>(
     obs.tensor(qt::HEAD_CONV, conv);
     aspp(&m.head_aspp, level, conv, acc, temps, obs, qt::HEAD_ASPP);
     up(&m.head_up, c, c / 2, size, acc, hu);
-    obs.tensor(qt::HEAD_UP, hu);
+    // The int8 pass computes the up conv a slab of planes at a time: report it so.
+    let (ox, plane) = (2 * size[0], 4 * size[1] * size[2]);
+    for x0 in (0..ox).step_by(HEAD_UP_PLANES) {
+        let x1 = (x0 + HEAD_UP_PLANES).min(ox);
+        for ch in hu.chunks_exact(ox * plane) {
+            obs.tensor(qt::HEAD_UP, &ch[x0 * plane..x1 * plane]);
+        }
+    }
     pw(&m.head_cls, c / 2, classes, 8 * level.voxels(), Act::Identity, hu, logits);
     obs.tensor(qt::HEAD_LOGITS, logits);
 }

@@ -1,17 +1,22 @@
 //! Block 9 in int8: the occupancy head, and the argmax the merge reads.
 
-use super::unet::{aspp, conv3d, pw, up};
+use super::unet::{aspp, conv3d};
 use super::{QContext, QTensor};
 use crate::error::Error;
 use crate::observer::Observer;
 use crate::ops::conv3d::Conv3d;
 use crate::ops::conv_transpose3d::ConvTranspose3dX2;
 use crate::ops::pointwise::Pointwise;
+use crate::qops::conv_transpose3d::conv_transpose3d_x2_planes_q;
+use crate::qops::pointwise::pointwise_q;
+use crate::qops::Requant;
 use crate::qtensor as qt;
 use crate::schedule::Volume;
+pub use crate::schedule::HEAD_UP_PLANES as UP_PLANES;
+use crate::span::Span;
 use crate::weights::QModel;
 
-/// The head's buffers.
+/// The buffers of the head's first phase (conv3x3x3 and ASPP-dw).
 pub struct Buffers<'b> {
     /// `F x cube`: V3D, the input.
     pub v3d: QTensor<'b>,
@@ -21,44 +26,98 @@ pub struct Buffers<'b> {
     pub aspp: &'b mut [i8],
     /// The ASPP's three temporaries, `F x cube`.
     pub temps: [&'b mut [i8]; 3],
-    /// `F/2 x grid`: the up conv.
+}
+
+/// The buffers of the head's second phase (the up conv and the 1x1, a slab at a time).
+pub struct Tail<'b> {
+    /// `F x cube`: the ASPP's output, the input.
+    pub aspp: QTensor<'b>,
+    /// `F/2 x` [`UP_PLANES`] `x 2Y x 2Z`: one slab of the up conv.
     pub up: &'b mut [i8],
     /// `classes x grid`: the logits (tensor [`qt::HEAD_LOGITS`]).
     pub logits: &'b mut [i8],
 }
 
-/// The occupancy logits of V3D (`level`: F channels over the cube); the grid is the cube
-/// doubled on every axis.
+/// The first phase of the occupancy head on V3D (`level`: F channels over the cube): the
+/// conv3x3x3 R and ASPP-dw, into `b.aspp`.
 ///
 /// # Errors
 /// [`Error::Internal`] for buffers shorter than the plan's.
-pub fn occupancy<O: Observer>(
+pub fn features<O: Observer>(
     cx: &mut QContext<'_, '_, O>,
     m: &QModel<'_>,
     level: Volume,
-    classes: usize,
     b: Buffers<'_>,
 ) -> Result<(), Error> {
     let Volume { c, size } = level;
-    let Buffers { v3d, conv, aspp: acc, temps, up: hu, logits } = b;
+    let Buffers { v3d, conv, aspp: acc, temps } = b;
     let dense = (Conv3d::dense(c, c, size, [3, 3, 3]), true);
     conv3d(cx, &m.head_conv, dense, v3d, (&mut *conv, qt::HEAD_CONV))?;
     cx.report(qt::HEAD_CONV, conv);
     let conv = QTensor { data: conv, id: qt::HEAD_CONV };
-    aspp(cx, &m.head_aspp, level, conv, &mut *acc, temps, qt::HEAD_ASPP)?;
+    aspp(cx, &m.head_aspp, level, conv, &mut *acc, temps, qt::HEAD_ASPP)
+}
+
+/// The second phase: the transposed up conv R and the 1x1 to the occupancy classes, into the
+/// logits (`classes x grid`, the grid the cube doubled on every axis), [`UP_PLANES`] output x
+/// planes at a time: the up conv's output is never stored whole (the 1x1 reads one voxel).
+/// The up conv is reported a slab and a channel at a time, the logits whole.
+///
+/// # Errors
+/// [`Error::Internal`] for buffers shorter than the plan's.
+pub fn logits<O: Observer>(
+    cx: &mut QContext<'_, '_, O>,
+    m: &QModel<'_>,
+    level: Volume,
+    classes: usize,
+    b: Tail<'_>,
+) -> Result<(), Error> {
+    let Volume { c, size } = level;
+    let Tail { aspp: acc, up: hu, logits } = b;
     let shape = ConvTranspose3dX2 { cin: c, cout: c / 2, size };
-    let acc = QTensor { data: acc, id: qt::HEAD_ASPP + qt::aspp::SUM };
-    up(cx, &m.head_up, shape, acc, (&mut *hu, qt::HEAD_UP))?;
-    let cls = (Pointwise { cin: c / 2, cout: classes, n: 8 * level.voxels() }, false);
-    let hu = QTensor { data: hu, id: qt::HEAD_UP };
-    pw(cx, &m.head_cls, cls, hu, (&mut *logits, qt::HEAD_LOGITS))?;
+    let [ox, oy, oz] = shape.out_size();
+    let (plane, grid) = (oy * oz, ox * oy * oz);
+    let (up_k, cls_k) = (&m.head_up, &m.head_cls);
+    let x = acc.data.head(c * level.voxels())?;
+    let logits = logits.head_mut(classes * grid)?;
+    let (up_rq, zu) = (cx.requant(up_k, qt::HEAD_UP, true), cx.zero(qt::HEAD_UP));
+    let cls_rq = cx.requant(cls_k, qt::HEAD_LOGITS, false);
+    let mut x0 = 0;
+    while x0 < ox {
+        let planes = x0..(x0 + UP_PLANES).min(ox);
+        let n = planes.len() * plane;
+        let slab = hu.head_mut(shape.cout * n)?;
+        conv_transpose3d_x2_planes_q(
+            shape,
+            x,
+            cx.zero(acc.id),
+            up_k.w,
+            up_k.bias,
+            up_rq,
+            (planes.clone(), &mut *slab),
+        );
+        for ch in slab.chunks_exact(n.max(1)) {
+            cx.report(qt::HEAD_UP, ch);
+        }
+        // The 1x1 one class (one row of its weights) at a time: each class's logits of the
+        // slab are contiguous in the channel-first output.
+        let rows = cls_k
+            .w
+            .chunks_exact(shape.cout.max(1))
+            .zip(cls_k.bias)
+            .zip(cls_rq.mult.chunks_exact(2));
+        for (o, ((w, b), mult)) in rows.enumerate().take(classes) {
+            let out = logits.span_mut(o * grid + planes.start * plane, n)?;
+            let rq = Requant { mult, ..cls_rq };
+            let one = Pointwise { cin: shape.cout, cout: 1, n };
+            pointwise_q(one, slab, zu, w, core::slice::from_ref(b), rq, out);
+        }
+        x0 = planes.end;
+    }
     cx.report(qt::HEAD_LOGITS, logits);
     Ok(())
 }
 
-/// The occupancy head on a tiny cube: its first conv against a naive dense 3x3x3 R, its
-/// classifier against a naive 1x1 of the up conv it reported, every tensor reported once in
-/// schedule order; and the naive dense 3x3x3 the OCA tests share.
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -160,7 +219,7 @@ pub(crate) mod tests {
                 conv: cut(1, c * n),
                 acc: cut(2, c * n),
                 temps: [0; 3].map(|_| vec![0x55; c * n]),
-                up: cut(3, c / 2 * 8 * n),
+                up: cut(3, c / 2 * UP_PLANES.min(2 * size[0]) * 4 * size[1] * size[2]),
                 logits: cut(4, classes * 8 * n),
             }
         }
@@ -178,10 +237,11 @@ pub(crate) mod tests {
                 conv: &mut self.conv,
                 aspp: &mut self.acc,
                 temps: [ta, tb, tc],
-                up: &mut self.up,
-                logits: &mut self.logits,
             };
-            occupancy(cx, m, level, classes, b)
+            features(cx, m, level, b)?;
+            let aspp = QTensor { data: &self.acc, id: qt::HEAD_ASPP + qt::aspp::SUM };
+            let b = Tail { aspp, up: &mut self.up, logits: &mut self.logits };
+            logits(cx, m, level, classes, b)
         }
     }
 
@@ -191,7 +251,8 @@ pub(crate) mod tests {
         let mut rng = Rng::new(901);
         for case in 0..6 {
             let (c, classes) = (2 * rng.range(1, 4), rng.range(1, 6));
-            let size = [rng.range(1, 4), rng.range(1, 4), rng.range(1, 3)];
+            // Up to 12 output x planes: more than one slab of the up conv.
+            let size = [rng.range(1, 7), rng.range(1, 4), rng.range(1, 3)];
             let level = Volume { c, size };
             let n = vox(size);
             let layers = HeadLayers::random(&mut rng, c, classes);
@@ -207,16 +268,43 @@ pub(crate) mod tests {
             b.run(&mut cx, &layers.model(), (level, classes), &x).expect("buffers of the level");
             let want_conv = conv333(&layers.conv, &x, zx, (c, size), (zc, true));
             assert_eq!(b.conv, want_conv, "case {case}: the conv3x3x3 R");
-            let want_logits = layers.cls.pw(&b.up, zu, 8 * n, (zl, false));
+            // The up conv, reported a slab of planes and a channel at a time, in order.
+            let plane = 4 * size[1] * size[2];
+            let ups: Vec<&Vec<i8>> =
+                obs.tensors.iter().filter(|t| t.0 == qt::HEAD_UP).map(|t| &t.1).collect();
+            let slabs = (2 * size[0]).div_ceil(UP_PLANES);
+            assert_eq!(ups.len(), slabs * c / 2, "case {case}: one slice per slab and channel");
+            let mut up = vec![0i8; c / 2 * 8 * n];
+            for (k, slice) in ups.iter().enumerate() {
+                let (slab, ch) = (k / (c / 2), k % (c / 2));
+                let at = (ch * 2 * size[0] + slab * UP_PLANES) * plane;
+                up[at..at + slice.len()].copy_from_slice(slice);
+            }
+            let mut want_up = vec![0i8; up.len()];
+            let shape = ConvTranspose3dX2 { cin: c, cout: c / 2, size };
+            let k = &layers.up;
+            let za = z(qt::HEAD_ASPP + qt::aspp::SUM);
+            let rq = Requant { mult: &k.rq, zero: zu, relu: true };
+            crate::qops::conv_transpose3d::conv_transpose3d_x2_q(
+                shape,
+                &b.acc,
+                za,
+                &k.w,
+                &k.bias,
+                rq,
+                &mut want_up,
+            );
+            assert_eq!(up, want_up, "case {case}: the up conv R");
+            let want_logits = layers.cls.pw(&up, zu, 8 * n, (zl, false));
             assert_eq!(b.logits, want_logits, "case {case}: the classifier on the up conv");
-            // Every head tensor once, in id order (which is the schedule's), the buffers as
-            // they were left.
-            let ids: Vec<u16> = obs.tensors.iter().map(|t| t.0).collect();
+            // Every head tensor in id order (which is the schedule's), the buffers as they
+            // were left.
+            let mut ids: Vec<u16> = obs.tensors.iter().map(|t| t.0).collect();
+            ids.dedup();
             assert_eq!(ids, (qt::HEAD_CONV..=qt::HEAD_LOGITS).collect::<Vec<u16>>(), "case {case}");
             let last = obs.tensors.len() - 1;
             assert_eq!(obs.tensors[0].1, b.conv, "case {case}");
-            assert_eq!(obs.tensors[last - 2].1, b.acc, "case {case}: the ASPP's sum");
-            assert_eq!(obs.tensors[last - 1].1, b.up, "case {case}");
+            assert_eq!(obs.tensors[last - 1 - ups.len()].1, b.acc, "case {case}: the ASPP's sum");
             assert_eq!(obs.tensors[last].1, b.logits, "case {case}");
             assert!(obs.tensors.iter().all(|t| t.2 == q[usize::from(t.0)]), "case {case}");
         }

@@ -6,10 +6,12 @@
 //! input: one tap for even `t`, two for odd) and scattered along z within a row, so the i32
 //! accumulators stay in one stack tile.
 
+use core::ops::Range;
+
 pub use crate::ops::conv_transpose3d::ConvTranspose3dX2;
 
 use super::requant::Requant;
-use super::row::{tiles3, Stage, TILE};
+use super::row::{tiles3, Stage, Tile3, TILE};
 use super::{any_zero, check_layer};
 
 /// Input index `i` whose tap `k` lands on output `t = 2i - 1 + k`, or `None`.
@@ -45,21 +47,47 @@ pub fn conv_transpose3d_x2_q(
     rq: Requant<'_>,
     output: &mut [i8],
 ) {
+    let planes = 0..shape.out_size()[0];
+    conv_transpose3d_x2_planes_q(shape, input, zx, weight, bias, rq, (planes, output));
+}
+
+/// [`conv_transpose3d_x2_q`]'s output x planes `planes` only, each element computed as there
+/// (the occupancy head streams its upsample a slab of planes at a time).
+///
+/// # Shapes
+/// As [`conv_transpose3d_x2_q`], but `output` (with its `planes`): `cout x planes.len() x 2Y
+/// x 2Z`, plane `x` of
+/// the whole output at `x - planes.start`; `planes` within `0 .. 2X`.
+///
+/// # Panics
+/// As [`conv_transpose3d_x2_q`]; debug builds also assert the planes.
+pub fn conv_transpose3d_x2_planes_q(
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    (planes, output): (Range<usize>, &mut [i8]),
+) {
+    let out_size = shape.out_size();
+    let [_, oy, oz] = out_size;
+    debug_assert!(planes.start <= planes.end && planes.end <= out_size[0]);
+    let slab = [planes.len(), oy, oz];
     debug_assert_eq!(input.len(), shape.input_len());
     debug_assert_eq!(weight.len(), shape.weight_len());
-    debug_assert_eq!(output.len(), shape.output_len());
+    debug_assert_eq!(output.len(), shape.cout * slab[0] * oy * oz);
     check_layer(27 * shape.cin, shape.cout, bias, &rq, zx);
     let [nx, ny, nz] = shape.size;
-    let out_size = shape.out_size();
     let in_vol = nx * ny * nz;
-    let out_vol = 8 * in_vol;
+    let out_vol = slab[0] * oy * oz;
     let cout = shape.cout;
     if any_zero([in_vol, out_vol, cout]) {
         return;
     }
     let mut tile = [0i32; TILE];
     for (o, out_c) in output.chunks_exact_mut(out_vol).enumerate() {
-        for t in tiles3(out_size) {
+        for t in tiles3(out_size).filter(|t| planes.contains(&t.i)) {
             let acc = &mut tile[..t.len().min(TILE)];
             acc.fill(0);
             let k_end = t.k0 + t.kn;
@@ -94,7 +122,8 @@ pub fn conv_transpose3d_x2_q(
                     }
                 }
             }
-            t.finish(out_c, out_size, acc, Stage::of(&rq, bias, o));
+            let in_slab = Tile3 { i: t.i - planes.start, ..t };
+            in_slab.finish(out_c, slab, acc, Stage::of(&rq, bias, o));
         }
     }
 }
@@ -176,6 +205,33 @@ mod tests {
             let mut got = vec![0x55; s.output_len()];
             conv_transpose3d_x2_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn slabs_of_planes_are_the_whole_outputs_planes() {
+        let mut rng = Rng::new(44);
+        for _ in 0..40 {
+            let s = random_shape(&mut rng);
+            let case = QCase::random(&mut rng, s.cout, 27 * s.cin);
+            let (x, w) = (rng.i8s(s.input_len()), rng.i8s(s.weight_len()));
+            let mut whole = vec![0i8; s.output_len()];
+            conv_transpose3d_x2_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut whole);
+            let [ox, oy, oz] = s.out_size();
+            let plane = oy * oz;
+            let step = rng.range(1, ox + 1);
+            for x0 in (0..ox).step_by(step) {
+                let x1 = (x0 + step).min(ox);
+                let mut slab = vec![0x55i8; s.cout * (x1 - x0) * plane];
+                let out = (x0..x1, &mut slab[..]);
+                conv_transpose3d_x2_planes_q(s, &x, case.zx, &w, &case.bias, case.rq(), out);
+                for o in 0..s.cout {
+                    let want = &whole[(o * ox + x0) * plane..(o * ox + x1) * plane];
+                    let got = &slab[o * (x1 - x0) * plane..(o + 1) * (x1 - x0) * plane];
+                    assert_eq!(got, want, "{s:?} planes {x0}..{x1} channel {o}");
+                }
+            }
         }
     }
 
