@@ -14,7 +14,7 @@
 use crate::error::Error;
 use crate::preset::{Preset, TINY};
 use crate::qblocks::psm::h_rings;
-use crate::schedule::HEAD_UP_PLANES;
+use crate::schedule::{DISTIL_TILE, HEAD_UP_PLANES};
 
 /// Steps of the block schedule, in execution order (a buffer lives from its first to its last
 /// step, inclusive).
@@ -144,7 +144,9 @@ pub const fn buffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
 /// f32, `h` for a window of rings only (`qblocks::psm::h_rings`); the gate `z` is computed per
 /// position, so `PS_Z` is empty; the polar down's temporaries live in `PS_T` and `PS_A`, so
 /// `PD1` and `PD2` are empty; the gated `y` is written over `a` (dead by then), so `PS_Y`
-/// is empty; OCA's `gs` is computed with the distiller, so `V3D` dies there.
+/// is empty; the head's up conv is a slab of planes (`HU`) and the distiller's first layers
+/// tiles of voxels (`DH1`, `DH2` empty); OCA's `gs` is computed with the distiller, so `V3D`
+/// dies there.
 pub const fn qbuffers(p: &Preset, nc: usize) -> [Buf; id::COUNT] {
     buffers_of(p, nc, true)
 }
@@ -250,8 +252,13 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         f!((f3 / 2) * if int8 { up_slab } else { g }, head2, HEAD_UP),
         f!(p.occ_classes * g, head2, HEAD_UP),
         Buf { bytes: g, first: head2, last: MERGE },
-        f!(p.dist_hidden * v1, DISTILL, DISTILL),
-        f!(p.dist_hidden * v1, DISTILL, DISTILL),
+        // The int8 distiller's tiles (its input, two hidden layers) in one buffer.
+        f!(
+            if int8 { (f3 + 2 * p.dist_hidden) * DISTIL_TILE } else { p.dist_hidden * v1 },
+            DISTILL,
+            DISTILL
+        ),
+        f!(if int8 { 0 } else { p.dist_hidden * v1 }, DISTILL, DISTILL),
         f!(p.dist_hidden * v1, DISTILL, COST),
         f!(nc * vo, COST, MERGE),
         f!((d + 8) * vo, if int8 { DISTILL } else { OCA }, OCA),

@@ -318,8 +318,8 @@ fn run<O: Observer>(
     let hd = p.dist_hidden;
     let nc = vocab.len();
     {
-        let [v3d, dh1, dh2, hid, eg] = a.i8s([id::V3D, id::DH1, id::DH2, id::HID, id::EG])?;
-        cost::distil(cx, &m.dist, [f3, hd], (v1, q(v3d, qt::V3D)), [dh1, dh2, &mut *hid])?;
+        let [v3d, tiles, hid, eg] = a.i8s([id::V3D, id::DH1, id::HID, id::EG])?;
+        cost::distil(cx, &m.dist, [f3, hd], (v1, q(v3d, qt::V3D)), (tiles, &mut *hid))?;
         cx.see("10_distiller_hidden", &[hd, cube[0], cube[1], cube[2]], q(hid, qt::DIST + 2))?;
         oca::guidance(cx, &m.oca, (f3, p.d_o, v1), q(v3d, qt::V3D), eg)?;
         let [hid, cst] = a.i8s([id::HID, id::COST])?;

@@ -141,6 +141,10 @@ pub const UNET_LEVEL2: [usize; 13] = unet_level([id::L2, id::VA, id::VB, id::L3,
 /// it in slabs; both passes report it in these slabs, a channel at a time).
 pub const HEAD_UP_PLANES: usize = 8;
 
+/// Voxels of the distiller's hidden layers computed at a time (the int8 pass tiles them; both
+/// passes report the first two layers in these tiles, a channel at a time).
+pub const DISTIL_TILE: usize = 256;
+
 #[cfg(test)]
 mod tests {
     use super::*;

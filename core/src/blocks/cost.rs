@@ -6,6 +6,7 @@ use super::unet::pw;
 use crate::observer::Observer;
 use crate::ops::Act;
 use crate::qtensor::DIST;
+use crate::schedule::DISTIL_TILE;
 use crate::vocab::Vocab;
 use crate::weights::Conv;
 
@@ -22,9 +23,16 @@ pub fn distil<O: Observer>(
     obs: &mut O,
 ) {
     pw(&w[0], f3d, hid, n, Act::Relu, v3d, h1);
-    obs.tensor(DIST, h1);
     pw(&w[1], hid, hid, n, Act::Relu, h1, h2);
-    obs.tensor(DIST + 1, h2);
+    // The int8 pass computes the first two layers a tile of voxels at a time: report them so.
+    for j0 in (0..n).step_by(DISTIL_TILE) {
+        let m = DISTIL_TILE.min(n - j0);
+        for (id, h) in [(DIST, &*h1), (DIST + 1, &*h2)] {
+            for row in h.chunks_exact(n) {
+                obs.tensor(id, &row[j0..j0 + m]);
+            }
+        }
+    }
     pw(&w[2], hid, hid, n, Act::Relu, h2, out);
     obs.tensor(DIST + 2, out);
 }
@@ -219,8 +227,12 @@ mod tests {
                 }
             }
         }
-        let ids: Vec<u16> = obs.0.iter().map(|t| t.0).collect();
-        assert_eq!(ids, [DIST, DIST + 1, DIST + 2]);
-        assert_eq!((&obs.0[0].1, &obs.0[1].1, &obs.0[2].1), (&h1, &h2, &out));
+        // The first two layers a tile and a channel at a time (one tile here), then the last.
+        let mut want: Vec<(u16, Vec<f32>)> = Vec::new();
+        for (id, h) in [(DIST, &h1), (DIST + 1, &h2)] {
+            want.extend(h.chunks_exact(n).map(|row| (id, row.to_vec())));
+        }
+        want.push((DIST + 2, out.clone()));
+        assert_eq!(obs.0, want);
     }
 }

@@ -1,19 +1,24 @@
 //! Blocks 10 and 11 in int8: the distiller's hidden layers, then the folded cosine cost (an
 //! f32 island on the dequantised hidden, quantised as [`qt::COST`]).
 
-use super::unet::pw;
 use super::{QContext, QTensor};
 use crate::blocks::cost::cosine;
 use crate::error::Error;
 use crate::observer::Observer;
 use crate::ops::pointwise::Pointwise;
+use crate::qops::pointwise::pointwise_q;
 use crate::qtensor as qt;
+pub use crate::schedule::DISTIL_TILE;
 use crate::span::Span;
 use crate::vocab::Vocab;
 use crate::weights::QConv;
 
 /// Block 10: the distiller's three hidden 1x1 R, `f3d -> hid -> hid -> hid` over `n` voxels
-/// (tensors `DIST + 0..3`).
+/// (tensors `DIST + 0..3`), [`DISTIL_TILE`] voxels at a time: the first two layers' outputs
+/// are never stored whole (reported a tile and a channel at a time), the last is `out`.
+///
+/// # Shapes
+/// `v3d`: `f3d x n`; `tiles`: `(f3d + 2 hid) x min(n, DISTIL_TILE)`; `out`: `hid x n`.
 ///
 /// # Errors
 /// [`Error::Internal`] for buffers shorter than the shapes.
@@ -22,16 +27,40 @@ pub fn distil<O: Observer>(
     w: &[QConv<'_>; 3],
     [f3d, hid]: [usize; 2],
     (n, v3d): (usize, QTensor<'_>),
-    [h1, h2, out]: [&mut [i8]; 3],
+    (tiles, out): (&mut [i8], &mut [i8]),
 ) -> Result<(), Error> {
-    let layer = |cin| (Pointwise { cin, cout: hid, n }, true);
+    let (x, out) = (v3d.data.head(f3d * n)?, out.head_mut(hid * n)?);
+    let tile = DISTIL_TILE.min(n);
+    let (xt, rest) = tiles.split_at_mut_checked(f3d * tile).ok_or(Error::Internal)?;
+    let (h1, h2) = rest.split_at_mut_checked(hid * tile).ok_or(Error::Internal)?;
+    let h2 = h2.head_mut(hid * tile)?;
     let [w0, w1, w2] = w;
-    pw(cx, w0, layer(f3d), v3d, (&mut *h1, qt::DIST))?;
-    cx.report(qt::DIST, h1);
-    pw(cx, w1, layer(hid), QTensor { data: h1, id: qt::DIST }, (&mut *h2, qt::DIST + 1))?;
-    cx.report(qt::DIST + 1, h2);
-    pw(cx, w2, layer(hid), QTensor { data: h2, id: qt::DIST + 1 }, (&mut *out, qt::DIST + 2))?;
-    cx.report(qt::DIST + 2, out);
+    let ids = [qt::DIST, qt::DIST + 1, qt::DIST + 2];
+    let rq = [(w0, ids[0]), (w1, ids[1]), (w2, ids[2])].map(|(k, id)| cx.requant(k, id, true));
+    let z = [cx.zero(v3d.id), cx.zero(ids[0]), cx.zero(ids[1])];
+    let mut j0 = 0;
+    while j0 < n {
+        let m = tile.min(n - j0);
+        let (xt, h1, h2) = (xt.head_mut(f3d * m)?, h1.head_mut(hid * m)?, h2.head_mut(hid * m)?);
+        for (dst, row) in xt.chunks_exact_mut(m).zip(x.chunks_exact(n)) {
+            dst.copy_from_slice(row.span(j0, m)?);
+        }
+        let layer = |cin| Pointwise { cin, cout: hid, n: m };
+        pointwise_q(layer(f3d), xt, z[0], w0.w, w0.bias, rq[0], h1);
+        for ch in h1.chunks_exact(m) {
+            cx.report(ids[0], ch);
+        }
+        pointwise_q(layer(hid), h1, z[1], w1.w, w1.bias, rq[1], h2);
+        for ch in h2.chunks_exact(m) {
+            cx.report(ids[1], ch);
+        }
+        pointwise_q(layer(hid), h2, z[2], w2.w, w2.bias, rq[2], h1);
+        for (src, row) in h1.chunks_exact(m).zip(out.chunks_exact_mut(n)) {
+            row.span_mut(j0, m)?.copy_from_slice(src);
+        }
+        j0 += m;
+    }
+    cx.report(ids[2], out);
     Ok(())
 }
 
@@ -178,7 +207,8 @@ mod tests {
     fn distil_is_three_naive_relu_1x1s_reported_as_dist() {
         let mut rng = Rng::new(1112);
         for case in 0..40 {
-            let (f3d, hid, n) = (rng.range(1, 9), rng.range(1, 9), rng.range(1, 20));
+            // Up to three tiles of voxels.
+            let (f3d, hid, n) = (rng.range(1, 9), rng.range(1, 9), rng.range(1, 3 * DISTIL_TILE));
             let w = [
                 Layer::random(&mut rng, hid, f3d),
                 Layer::random(&mut rng, hid, hid),
@@ -186,29 +216,44 @@ mod tests {
             ];
             let table = Table::random(&mut rng, usize::from(qt::DIST) + 3);
             let x = rng.i8s(f3d * n);
-            let [mut h1, mut h2, mut out] = [0, 1, 2].map(|_| vec![0x55; hid * n]);
+            let tile = DISTIL_TILE.min(n);
+            let mut tiles = vec![0x55; (f3d + 2 * hid) * tile];
+            let mut out = vec![0x55; hid * n];
             let mut obs = Record::default();
             let mut cx = QContext::new(table.view(), &mut obs);
             let p = [qt::V3D, qt::DIST, qt::DIST + 1, qt::DIST + 2].map(|id| cx.params(id));
             let v3d = QTensor { data: &x, id: qt::V3D };
             let convs = [0, 1, 2].map(|k| w[k].conv());
-            distil(&mut cx, &convs, [f3d, hid], (n, v3d), [&mut h1, &mut h2, &mut out])
+            distil(&mut cx, &convs, [f3d, hid], (n, v3d), (&mut tiles, &mut out))
                 .expect("buffers of the shapes");
+            // The naive layers over all voxels; the first two reported a tile and a channel
+            // at a time, tile by tile.
             let mut want = x.clone();
-            let mut reports = Vec::new();
-            for (k, got) in [&h1, &h2, &out].into_iter().enumerate() {
+            let mut layers = Vec::new();
+            for k in 0..3 {
                 want = w[k].pw(&want, p[k].zero, n, (p[k + 1].zero, true));
-                assert_eq!(*got, want, "case {case}: layer {k}");
-                reports.push((qt::DIST + k as u16, want.clone(), p[k + 1]));
+                layers.push(want.clone());
             }
+            assert_eq!(out, layers[2], "case {case}: the hidden");
+            let mut reports = Vec::new();
+            for j0 in (0..n).step_by(DISTIL_TILE) {
+                let m = DISTIL_TILE.min(n - j0);
+                for k in 0..2 {
+                    for row in layers[k].chunks_exact(n) {
+                        reports.push((qt::DIST + k as u16, row[j0..j0 + m].to_vec(), p[k + 1]));
+                    }
+                }
+            }
+            reports.push((qt::DIST + 2, layers[2].clone(), p[3]));
             assert_eq!(obs.tensors, reports, "case {case}");
             // Buffers shorter than the shapes are an error, not a panic.
             let mut cx = QContext::new(table.view(), &mut obs);
-            let short = [&mut h1[..hid * n - 1], &mut h2, &mut out];
-            let r = distil(&mut cx, &convs, [f3d, hid], (n, v3d), short);
+            let r = distil(&mut cx, &convs, [f3d, hid], (n, v3d), (&mut tiles[1..], &mut out));
+            assert_eq!(r, Err(Error::Internal), "case {case}");
+            let r = distil(&mut cx, &convs, [f3d, hid], (n, v3d), (&mut tiles, &mut out[1..]));
             assert_eq!(r, Err(Error::Internal), "case {case}");
             let short = QTensor { data: &x[..f3d * n - 1], id: qt::V3D };
-            let r = distil(&mut cx, &convs, [f3d, hid], (n, short), [&mut h1, &mut h2, &mut out]);
+            let r = distil(&mut cx, &convs, [f3d, hid], (n, short), (&mut tiles, &mut out));
             assert_eq!(r, Err(Error::Internal), "case {case}");
         }
     }
