@@ -270,8 +270,9 @@ const fn buffers_of(p: &Preset, nc: usize, int8: bool) -> [Buf; id::COUNT] {
         // The int8 ASPPs keep their three branch outputs for one sum: a third temporary.
         f!(if int8 { f3 * v1 } else { 0 }, HEAD, head1),
         f!(if int8 { d * vo } else { 0 }, OCA, OCA),
-        // The int8 decoder requantises one map of each concat into the other's quantisation.
-        f!(if int8 { map2(e[0], 2, h, w) } else { 0 }, DEC8A, DEC2A),
+        // (Unused: the int8 decoder requantises one map of each concat into the other's
+        // quantisation in place.)
+        f!(0, DEC8A, DEC2A),
         // The int8 pass's frame and labels live in the arena too (firmware writes the camera
         // frame straight into it and reads the labels out of it): bytes in both modes.
         Buf { bytes: if int8 { 3 * h * w } else { 0 }, first: NORM, last: NORM },

@@ -179,10 +179,9 @@ fn run<O: Observer>(
         let ([c_deep, c], [hs, ws]) = (st.channels(p), hw(st.scale()));
         let (q0, q1) = (qt::DEC + 2 * k as u16, qt::DEC + 2 * k as u16 + 1);
         let skip_id = qt::ENC + 2 * st.level as u16 + 1;
-        let [deep, skip, mid, rows, cat] =
-            a.i8s([st.deep, st.skip, st.mid, id::UPROWS, id::CAT])?;
+        let [deep, skip, mid, rows] = a.i8s([st.deep, st.skip, st.mid, id::UPROWS])?;
         let shape = UpConcatConv2dErp { c_deep, c_skip: c, cout: c, h: hs, w: ws };
-        let b = decoder::UpConv { deep: q(deep, deep_id), skip: q(skip, skip_id), rows, cat };
+        let b = decoder::UpConv { deep: (deep, deep_id), skip: (skip, skip_id), rows };
         decoder::up_conv(cx, &m.dec[k][0], shape, b, mid, q0)?;
         cx.report(q0, mid);
         let [mid, dst] = a.i8s([st.mid, st.dst])?;

@@ -7,27 +7,26 @@ use crate::observer::Observer;
 use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp};
 use crate::ops::pointwise::Pointwise;
 use crate::qops::conv2d::{conv2d_erp_up_concat_q, UpConcatQ};
-use crate::qops::elementwise::add_q;
+use crate::qops::elementwise::add_q_inplace;
 use crate::qops::pointwise::pointwise_q;
 use crate::span::Span;
 use crate::weights::QConv;
 
-/// The first conv's buffers.
+/// The first conv's buffers. The two maps die with this step: the one requantised into the
+/// other's quantisation is requantised in place.
 pub struct UpConv<'b> {
-    /// `c_deep x h/2 x w/2`: the deeper map.
-    pub deep: QTensor<'b>,
-    /// `c x h x w`: the encoder map.
-    pub skip: QTensor<'b>,
+    /// `c_deep x h/2 x w/2`: the deeper map, quantised as `.1`.
+    pub deep: (&'b mut [i8], u16),
+    /// `c x h x w`: the encoder map, quantised as `.1`.
+    pub skip: (&'b mut [i8], u16),
     /// Scratch: the upsampled rows ([`UpConcatConv2dErp::scratch_len_q`]).
     pub rows: &'b mut [i8],
-    /// Scratch: the map requantised to the other's scale (as long as the longer map).
-    pub cat: &'b mut [i8],
 }
 
 /// `out = R(conv([up2(deep); skip]))`, written as `out_id`.
 ///
 /// One conv reads both maps, so they need one quantisation: the map of the narrower range is
-/// requantised into the other's (in `cat`), and the converter computed the conv's multipliers
+/// requantised into the other's, in place, and the converter computed the conv's multipliers
 /// for the wider one.
 ///
 /// # Errors
@@ -40,18 +39,18 @@ pub fn up_conv<O: Observer>(
     out: &mut [i8],
     out_id: u16,
 ) -> Result<(), Error> {
-    let UpConv { deep, skip, rows, cat } = b;
+    let UpConv { deep: (deep, deep_id), skip: (skip, skip_id), rows } = b;
     let rows = rows.head_mut(shape.scratch_len_q())?;
     let rq = cx.requant(k, out_id, true);
-    let (qd, qs) = (cx.params(deep.id), cx.params(skip.id));
+    let (qd, qs) = (cx.params(deep_id), cx.params(skip_id));
     let input = if qd.scale >= qs.scale {
-        let cat = cat.head_mut(skip.data.len())?;
-        add_q(&[cx.summand(skip, deep.id)], qd.zero, false, cat);
-        UpConcatQ { deep: deep.data, z_deep: qd.zero, skip: cat, z_skip: qd.zero }
+        let r = cx.rescale(skip_id, deep_id);
+        add_q_inplace(skip, r.zero, r.ratio, &[], qd.zero, false);
+        UpConcatQ { deep, z_deep: qd.zero, skip, z_skip: qd.zero }
     } else {
-        let cat = cat.head_mut(deep.data.len())?;
-        add_q(&[cx.summand(deep, skip.id)], qs.zero, false, cat);
-        UpConcatQ { deep: cat, z_deep: qs.zero, skip: skip.data, z_skip: qs.zero }
+        let r = cx.rescale(deep_id, skip_id);
+        add_q_inplace(deep, r.zero, r.ratio, &[], qs.zero, false);
+        UpConcatQ { deep, z_deep: qs.zero, skip, z_skip: qs.zero }
     };
     conv2d_erp_up_concat_q(shape, input, k.w, k.bias, rq, rows, out);
     Ok(())
@@ -174,29 +173,22 @@ pub(crate) mod tests {
             let table = Table::new(&[(sd, rng.zero()), (ss, rng.zero()), (0.05, rng.zero())]);
             let k = Layer::random(&mut rng, cout, 9 * (c_deep + c_skip));
             let (deep, skip) = (rng.i8s(shape.deep_len()), rng.i8s(shape.skip_len()));
-            let narrow_len = if deep_wide { skip.len() } else { deep.len() };
             // Scratch longer than needed: only the head is used.
             let mut rows = vec![0x55; shape.scratch_len_q() + 3];
-            let mut cat = vec![0x55; narrow_len + 3];
             let mut got = vec![0x55; cout * h * w];
             let mut obs = Record::default();
             let cx = QContext::new(table.view(), &mut obs);
             let (pd, ps, zy) = (cx.params(0), cx.params(1), cx.zero(2));
-            let b = UpConv {
-                deep: QTensor { data: &deep, id: 0 },
-                skip: QTensor { data: &skip, id: 1 },
-                rows: &mut rows,
-                cat: &mut cat,
-            };
+            let (mut deep_b, mut skip_b) = (deep.clone(), skip.clone());
+            let b = UpConv { deep: (&mut deep_b, 0), skip: (&mut skip_b, 1), rows: &mut rows };
             up_conv(&cx, &k.conv(), shape, b, &mut got, 2).expect("scratch of the plan's size");
             let (d2, s2, z) = if deep_wide {
                 (deep.clone(), requantised(&skip, ps, pd), pd.zero)
             } else {
                 (requantised(&deep, pd, ps), skip.clone(), ps.zero)
             };
-            let narrow_map = if deep_wide { &s2 } else { &d2 };
-            assert_eq!(cat[..narrow_len], narrow_map[..], "case {case}: the requantised map");
-            assert_eq!(cat[narrow_len..], [0x55; 3], "case {case}: wrote past the map");
+            // The narrower map requantised in place, the wider one untouched.
+            assert_eq!((&deep_b, &skip_b), (&d2, &s2), "case {case}: the maps after the step");
             let input = UpConcatQ { deep: &d2, z_deep: z, skip: &s2, z_skip: z };
             let rq = Requant { mult: &k.rq, zero: zy, relu: true };
             let mut want = vec![0; got.len()];
@@ -215,24 +207,18 @@ pub(crate) mod tests {
         let mut rng = Rng::new(202);
         let k = Layer::random(&mut rng, 1, 27);
         let (deep, skip) = (rng.i8s(shape.deep_len()), rng.i8s(shape.skip_len()));
-        // Deep (4 values) wider than skip (8 values): `cat` holds the skip map.
         let table = Table::new(&[(0.1, 3), (0.02, -5), (0.05, 0)]);
         let mut obs = Record::default();
         let cx = QContext::new(table.view(), &mut obs);
         let mut out = vec![0; 8];
-        let mut run = |rows: usize, cat: usize| {
-            let (mut r, mut c) = (vec![0; rows], vec![0; cat]);
-            let b = UpConv {
-                deep: QTensor { data: &deep, id: 0 },
-                skip: QTensor { data: &skip, id: 1 },
-                rows: &mut r,
-                cat: &mut c,
-            };
+        let mut run = |rows: usize| {
+            let mut r = vec![0; rows];
+            let (mut d, mut s) = (deep.clone(), skip.clone());
+            let b = UpConv { deep: (&mut d, 0), skip: (&mut s, 1), rows: &mut r };
             up_conv(&cx, &k.conv(), shape, b, &mut out, 2)
         };
-        assert_eq!(run(shape.scratch_len_q(), 8), Ok(()));
-        assert_eq!(run(shape.scratch_len_q() - 1, 8), Err(Error::Internal));
-        assert_eq!(run(shape.scratch_len_q(), 7), Err(Error::Internal));
+        assert_eq!(run(shape.scratch_len_q()), Ok(()));
+        assert_eq!(run(shape.scratch_len_q() - 1), Err(Error::Internal));
     }
 
     #[test]
