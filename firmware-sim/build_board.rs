@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::{env, fs};
 
 /// For a thumb target: copies the board's memory map `memory/<map_prefix><board>.x` to
-/// `OUT_DIR/memory.x` (cortex-m-rt's `link.x` includes it) with `memory/common.x`, passes the
+/// `OUT_DIR/memory.x` (cortex-m-rt's `link.x` includes it) with `memory/common.x` and
+/// `memory/arena.x` (the product's maps include the latter), passes the
 /// linker scripts, and sets the `board_an500` / `board_an547` cfg (`thumbv7em-none-eabihf` is
 /// QEMU's `mps2-an500`, Cortex-M7; `thumbv8m.main-none-eabihf` is `mps3-an547`, Cortex-M55).
 /// Returns `OUT_DIR`, or `None` on any other target (the host, where the binaries are empty
@@ -19,9 +20,12 @@ pub fn setup(memory: &Path, map_prefix: &str) -> Option<PathBuf> {
         _ => return None,
     };
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
-    for (from, to) in
-        [(format!("{map_prefix}{board}.x"), "memory.x"), ("common.x".into(), "common.x")]
-    {
+    let maps = [
+        (format!("{map_prefix}{board}.x"), "memory.x"),
+        ("common.x".into(), "common.x"),
+        ("arena.x".into(), "arena.x"),
+    ];
+    for (from, to) in maps {
         let from = memory.join(from);
         println!("cargo:rerun-if-changed={}", from.display());
         fs::copy(&from, out.join(to)).unwrap_or_else(|e| panic!("{}: {e}", from.display()));

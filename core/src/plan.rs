@@ -448,6 +448,9 @@ pub const QARENA_BYTES: usize = qplan(16).peak;
 pub const ARENA_BYTES: usize = plan(16).peak;
 
 const _: () = assert!(ARENA_BYTES > 0 && ARENA_BYTES % 4 == 0);
+// SPEC section 12: the int8 arena (frame and labels inside) fits one 512 KiB SRAM region at
+// six vocabulary entries, and 1 MiB at sixteen.
+const _: () = assert!(qplan(6).peak <= 512 * 1024 && QARENA_BYTES <= 1 << 20);
 const _: () = assert!(plan(16).peak < plan(16).unshared);
 
 #[cfg(test)]

@@ -114,7 +114,7 @@ fn int8_outputs_match_the_committed_hashes() {
 }
 
 #[test]
-fn the_int8_plan_is_what_the_code_touches_and_fits_1_mib() {
+fn the_int8_plan_is_what_the_code_touches_and_fits_512_kib_at_6_entries_1_mib_at_16() {
     let case = &case_dirs()[0];
     let out = run(case);
     let peak = qplan(6).peak;
@@ -138,6 +138,9 @@ fn the_int8_plan_is_what_the_code_touches_and_fits_1_mib() {
         "16 entries: wrote up to {}",
         full.highest
     );
+    let six = o3n_host::footprint::report(&TINY, 6);
+    assert_eq!(six["int8"]["arena_bytes"].as_u64(), Some(peak as u64));
+    assert!(peak <= 512 * 1024, "six entries: the int8 arena must fit one 512 KiB region");
     let report = o3n_host::footprint::report(&TINY, 16);
     assert_eq!(report["int8"]["arena_bytes"].as_u64(), Some(QARENA_BYTES as u64));
     assert_eq!(report["f32"]["arena_bytes"].as_u64(), Some(o3n_core::plan::ARENA_BYTES as u64));

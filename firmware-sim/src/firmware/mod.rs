@@ -14,7 +14,7 @@ use core::ffi::CStr;
 
 use cortex_m_rt::entry;
 use defmt_semihosting as _;
-use o3n_core::plan::QARENA_BYTES;
+use o3n_core::plan::qplan;
 use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena};
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Vocab, TINY};
@@ -38,10 +38,20 @@ mod blobs {
     include!(concat!(env!("OUT_DIR"), "/blobs.rs"));
 }
 
-/// The one arena, in `.bss`; u32 words for the core's 4-byte alignment.
-const _: () = assert!(QARENA_BYTES.is_multiple_of(4));
-static ARENA: ConstStaticCell<[u32; QARENA_BYTES / 4]> =
-    ConstStaticCell::new([0; QARENA_BYTES / 4]);
+/// Vocabulary entries the firmware's arena holds (SPEC section 12: at six entries the int8
+/// arena, the frame and the labels inside it, fits one 512 KiB SRAM region). A longer
+/// vocabulary is refused by the pass with `ArenaTooSmall`.
+const VOCAB_CAPACITY: usize = 6;
+
+/// Bytes of the firmware's arena: the int8 plan's peak at [`VOCAB_CAPACITY`] entries.
+const ARENA_BYTES: usize = qplan(VOCAB_CAPACITY).peak;
+
+/// The one arena, alone in the board's 512 KiB arena region (`memory/arena.x` routes the static
+/// named `O3N_ARENA` there; `memory/*.x` size the region, and the link fails if it overflows);
+/// u32 words for the core's 4-byte alignment.
+const _: () = assert!(ARENA_BYTES.is_multiple_of(4) && ARENA_BYTES <= 512 * 1024);
+static O3N_ARENA: ConstStaticCell<[u32; ARENA_BYTES / 4]> =
+    ConstStaticCell::new([0; ARENA_BYTES / 4]);
 
 // The two markers around the pass: the instruction-counting QEMU plugin reads its counter when
 // either is entered (the runner finds their addresses by name in the ELF). The `nop` keeps each
@@ -127,7 +137,7 @@ fn run() -> Result<(), Failure> {
     let cal = Calibration::parse(case.calibration.bytes(), &TINY)?;
     let vocab = Vocab::parse(case.vocab.bytes(), &TINY)?;
 
-    let arena: &mut [u8] = bytemuck::cast_slice_mut(ARENA.take().as_mut_slice());
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(O3N_ARENA.take().as_mut_slice());
     let [h, w] = TINY.image;
     let (w, h) = (w as u16, h as u16);
     {
