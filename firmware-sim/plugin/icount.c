@@ -1,18 +1,22 @@
 /*
  * Counts the guest instructions QEMU executes: a TCG plugin (API version 1, QEMU 7.2+).
  *
- *   -plugin libo3n-icount.so,outfile=PATH[,begin=ADDR,end=ADDR]
+ *   -plugin libo3n-icount.so,outfile=PATH[,NAME=ADDR]...
  *
  * Every translated block adds its instruction count to one counter when it starts executing
  * (an inline add, no callback per instruction), so a block left early by an exception counts
  * in full: an overcount of a few instructions per exception, and the firmware takes none on
- * its way. `begin` and `end` are the entry addresses of two marker functions; the counter is
- * read each time one of them is entered (a marker's entry starts a block, since the call that
- * reaches it ends one, so the reading is exact to the block). At exit PATH receives
+ * its way. Every option but `outfile` is a marker, NAME=ADDR (at most 8; NAME up to 31
+ * characters, not `total` or `error`): the entry address of a function. The counter is read
+ * each time a marker is entered (a marker's entry starts a block, since the call that reaches
+ * it ends one, so the reading is exact to the block). At exit PATH receives
  *
  *   total=N
- *   begin=N      (the counter when `begin` was last entered; absent if never)
- *   end=N
+ *   NAME=N       (one line per entry of a marker, in the order they happened)
+ *   error=...    (only if the hits could not all be recorded)
+ *
+ * The firmware's markers (firmware-sim/src/firmware/profile.rs) are `begin` and `end` around
+ * the pass, and `block` and `seen` around each block output the pass hands its observer.
  */
 #include <inttypes.h>
 #include <stdio.h>
@@ -23,26 +27,41 @@
 
 QEMU_PLUGIN_EXPORT int qemu_plugin_version = QEMU_PLUGIN_VERSION;
 
+#define MAX_MARKS 8
+
 static uint64_t insns;
-static uint64_t begin_pc = UINT64_MAX, end_pc = UINT64_MAX;
-static uint64_t at_begin, at_end;
-static int seen_begin, seen_end;
 static char outfile[4096];
 
-static void on_begin(unsigned int vcpu, void *userdata)
-{
-    (void)vcpu;
-    (void)userdata;
-    at_begin = insns;
-    seen_begin = 1;
-}
+static struct {
+    char name[32];
+    uint64_t pc;
+} marks[MAX_MARKS];
+static size_t n_marks;
 
-static void on_end(unsigned int vcpu, void *userdata)
+/* Every marker entry so far: which marker, and the counter then. */
+static struct hit {
+    size_t mark;
+    uint64_t insns;
+} *hits;
+static size_t n_hits, cap_hits;
+static int out_of_memory;
+
+static void on_mark(unsigned int vcpu, void *userdata)
 {
     (void)vcpu;
-    (void)userdata;
-    at_end = insns;
-    seen_end = 1;
+    if (n_hits == cap_hits) {
+        size_t cap = cap_hits ? 2 * cap_hits : 256;
+        struct hit *h = realloc(hits, cap * sizeof *h);
+        if (h == NULL) {
+            out_of_memory = 1;
+            return;
+        }
+        hits = h;
+        cap_hits = cap;
+    }
+    hits[n_hits].mark = (size_t)(uintptr_t)userdata;
+    hits[n_hits].insns = insns;
+    n_hits++;
 }
 
 static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
@@ -53,10 +72,11 @@ static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
     for (size_t i = 0; i < n; i++) {
         struct qemu_plugin_insn *insn = qemu_plugin_tb_get_insn(tb, i);
         uint64_t pc = qemu_plugin_insn_vaddr(insn);
-        if (pc == begin_pc) {
-            qemu_plugin_register_vcpu_insn_exec_cb(insn, on_begin, QEMU_PLUGIN_CB_NO_REGS, NULL);
-        } else if (pc == end_pc) {
-            qemu_plugin_register_vcpu_insn_exec_cb(insn, on_end, QEMU_PLUGIN_CB_NO_REGS, NULL);
+        for (size_t m = 0; m < n_marks; m++) {
+            if (pc == marks[m].pc) {
+                qemu_plugin_register_vcpu_insn_exec_cb(insn, on_mark, QEMU_PLUGIN_CB_NO_REGS,
+                                                       (void *)(uintptr_t)m);
+            }
         }
     }
 }
@@ -71,11 +91,12 @@ static void write_counts(qemu_plugin_id_t id, void *userdata)
         return;
     }
     fprintf(f, "total=%" PRIu64 "\n", insns);
-    if (seen_begin) {
-        fprintf(f, "begin=%" PRIu64 "\n", at_begin);
+    for (size_t i = 0; i < n_hits; i++) {
+        fprintf(f, "%s=%" PRIu64 "\n", marks[hits[i].mark].name, hits[i].insns);
     }
-    if (seen_end) {
-        fprintf(f, "end=%" PRIu64 "\n", at_end);
+    if (out_of_memory) {
+        /* A line the reader cannot take for a marker: the hits above are incomplete. */
+        fprintf(f, "error=out of memory\n");
     }
     fclose(f);
 }
@@ -91,6 +112,40 @@ static int parse_addr(const char *s, uint64_t *out)
     return 0;
 }
 
+/* Whether the `len` bytes at `a` are `word`. */
+static int is(const char *a, size_t len, const char *word)
+{
+    return strlen(word) == len && strncmp(a, word, len) == 0;
+}
+
+/* `NAME=ADDR` as marker n_marks; -1 when malformed, a duplicate, a name the output file uses
+ * for itself, or one too many. */
+static int add_mark(const char *a)
+{
+    const char *eq = strchr(a, '=');
+    size_t len = eq ? (size_t)(eq - a) : 0;
+    if (len == 0 || len >= sizeof marks[0].name || n_marks == MAX_MARKS) {
+        return -1;
+    }
+    if (is(a, len, "total") || is(a, len, "error") || is(a, len, "outfile")) {
+        return -1;
+    }
+    uint64_t pc;
+    if (parse_addr(eq + 1, &pc) != 0) {
+        return -1;
+    }
+    for (size_t m = 0; m < n_marks; m++) {
+        if (is(a, len, marks[m].name)) {
+            return -1;
+        }
+    }
+    memcpy(marks[n_marks].name, a, len);
+    marks[n_marks].name[len] = '\0';
+    marks[n_marks].pc = pc;
+    n_marks++;
+    return 0;
+}
+
 QEMU_PLUGIN_EXPORT int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info,
                                            int argc, char **argv)
 {
@@ -99,9 +154,7 @@ QEMU_PLUGIN_EXPORT int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_
         const char *a = argv[i];
         if (strncmp(a, "outfile=", 8) == 0 && strlen(a + 8) < sizeof outfile) {
             strcpy(outfile, a + 8);
-        } else if (strncmp(a, "begin=", 6) == 0 && parse_addr(a + 6, &begin_pc) == 0) {
-        } else if (strncmp(a, "end=", 4) == 0 && parse_addr(a + 4, &end_pc) == 0) {
-        } else {
+        } else if (add_mark(a) != 0) {
             fprintf(stderr, "o3n-icount: bad argument '%s'\n", a);
             return -1;
         }
