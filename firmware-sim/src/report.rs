@@ -14,6 +14,12 @@ pub const LOGITS_BLOCK: &str = "09_occupancy_logits";
 /// The first word of the log line that carries a run's results (see [`ResultLine`]).
 pub const RESULT_TAG: &str = "o3n-result";
 
+/// The first word of the log lines that name, after the pass, the block outputs the pass
+/// handed its observer, in order: `o3n-block <k> <name>` for each, then `o3n-block blocks=<n>`
+/// (how many it handed over; more than were named if the firmware's record overflowed). The
+/// k-th names the k-th pair of the profile's markers (`docs/FIRMWARE.md`, "Per block").
+pub const BLOCK_TAG: &str = "o3n-block";
+
 pub use crate::common::exit;
 
 /// SHA-256 of `data`.

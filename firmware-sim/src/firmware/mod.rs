@@ -8,6 +8,7 @@
 //! ([`o3n_firmware_sim::report::exit`]).
 
 mod file_camera;
+mod profile;
 mod rt;
 
 use core::ffi::CStr;
@@ -19,10 +20,11 @@ use o3n_core::qpipeline::{frame_slot, infer_int8_in_arena};
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Vocab, TINY};
 use o3n_firmware_sim::camera::{Camera, CameraError};
-use o3n_firmware_sim::report::{exit, hex, sha256, Blob, LogitHash, RESULT_TAG};
+use o3n_firmware_sim::report::{exit, hex, sha256, Blob, LogitHash, BLOCK_TAG, RESULT_TAG};
 use static_cell::ConstStaticCell;
 
 use file_camera::{FileCamera, FileSpiError};
+use profile::{o3n_mark_inference_begin, o3n_mark_inference_end, Profiled};
 use rt::BOARD;
 
 /// A golden case the firmware carries: its blobs in flash.
@@ -42,22 +44,6 @@ mod blobs {
 const _: () = assert!(QARENA_BYTES.is_multiple_of(4));
 static ARENA: ConstStaticCell<[u32; QARENA_BYTES / 4]> =
     ConstStaticCell::new([0; QARENA_BYTES / 4]);
-
-// The two markers around the pass: the instruction-counting QEMU plugin reads its counter when
-// either is entered (the runner finds their addresses by name in the ELF). The `nop` keeps each
-// call (inline assembly is a side effect); the distinct constants keep the two from being merged.
-
-#[inline(never)]
-fn o3n_mark_inference_begin() {
-    cortex_m::asm::nop();
-    core::hint::black_box(1u32);
-}
-
-#[inline(never)]
-fn o3n_mark_inference_end() {
-    cortex_m::asm::nop();
-    core::hint::black_box(2u32);
-}
 
 /// Why a run failed.
 #[derive(defmt::Format)]
@@ -142,13 +128,18 @@ fn run() -> Result<(), Failure> {
         defmt::info!("frame {=u16} x {=u16} read, crc {=u32:08x}", w, h, header.payload_crc);
     }
 
-    let mut logits = LogitHash::default();
+    // The pass between the profile's markers (`profile`), which the QEMU plugin counts at.
+    let mut obs = Profiled::new(LogitHash::default());
     o3n_mark_inference_begin();
-    let (summary, labels) = infer_int8_in_arena(&weights, &cal, &vocab, arena, &mut logits)?;
+    let (summary, labels) = infer_int8_in_arena(&weights, &cal, &vocab, arena, &mut obs)?;
     o3n_mark_inference_end();
 
+    for (k, name) in obs.names().iter().enumerate() {
+        defmt::info!("{=str} {=usize} {=str}", BLOCK_TAG, k, name);
+    }
+    defmt::info!("{=str} blocks={=usize}", BLOCK_TAG, obs.seen());
     let labels_hex = hex(&sha256(labels));
-    let logits_hex = hex(&logits.digest.unwrap_or_default());
+    let logits_hex = hex(&obs.inner.digest.unwrap_or_default());
     let stack = cortex_m_stack::stack_size() - cortex_m_stack::stack_painted();
     defmt::info!(
         "{=str} case={=str} labels_sha256={=str} logits_sha256={=str} arena_bytes={=usize} stack_bytes={=u32}",
