@@ -10,7 +10,8 @@
 //! ([`Profiled::names`]), so the k-th pair of entries is the k-th name; the instructions from
 //! one `observer_done` (or `begin`) to the next `block_done` are that block's.
 //!
-//! Each marker is a call and a few instructions: 40 markers in a pass of some 10^10.
+//! Each marker is a call and a few instructions: the 40 block markers and the records add
+//! under 1,000 instructions to a pass of 7 to 8 x 10^9 (`docs/FIRMWARE.md`).
 
 use core::ops::ControlFlow;
 
