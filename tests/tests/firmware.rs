@@ -15,10 +15,15 @@
 //!    HardFault must end with their own exit codes;
 //! 4. prints per board flash and RAM bytes (ELF sections, read with `object`), stack, the
 //!    instructions of the pass and per MAC (`o3n footprint`'s count for the case's vocabulary),
-//!    and writes them to `firmware/results.md` there (`docs/FIRMWARE.md` records them).
+//!    and on `a-default` per block (the plugin's counter at the firmware's marker calls around
+//!    each block output, `profile`), and writes them to `firmware/results.md` there;
+//! 5. the gate: fails when a board's instructions of the pass on `a-default` exceed the figure
+//!    committed in `docs/FIRMWARE.md`'s figures section by more than 3 %. With `O3N_BLESS` set
+//!    it rewrites that section with this run's figures instead.
 //!
-//! `cargo test --release -p o3n-tests --test firmware -- --ignored --nocapture` runs it.
-//! `O3N_QEMU_TIMEOUT_S` sets the time-out of one QEMU run (default 300 s).
+//! `cargo test --release -p o3n-tests --test firmware -- --ignored --nocapture` runs it (with
+//! `O3N_BLESS=1` in front, it blesses). `O3N_QEMU_TIMEOUT_S` sets the time-out of one QEMU run
+//! (default 300 s).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -34,12 +39,15 @@ use o3n_firmware_sim::frame::Header;
 use o3n_firmware_sim::report::{exit, sha256, LogitHash, ResultLine};
 use o3n_host::blob::Aligned;
 mod common;
+mod profile;
 
 use common::{
     build_firmware, decode_defmt, golden_blobs, memory, qemu_timeout, run_ok, symbol, wait_timeout,
     write_blobs, Memory,
 };
+use o3n_host::console::thousands;
 use o3n_tests::{hex, repo_dir, Board, BOARDS};
+use profile::{Counts, Profile, Schedule, GATE_CASE};
 
 /// The RAM budget of the part: arena, statics and stack.
 const RAM_BUDGET: u64 = 1 << 20;
@@ -54,8 +62,16 @@ struct Case {
     logits_sha256: String,
 }
 
-/// Writes the blobs and frames; runs the host's int8 pass on each case (the expected hashes).
-fn prepare(work: &Path) -> Vec<Case> {
+/// The block outputs of the host's int8 pass in order, and the one in whose stretch OCA's
+/// guidance is computed (the same for every case).
+struct HostSchedule {
+    names: Vec<String>,
+    guidance_in: String,
+}
+
+/// Writes the blobs and frames; runs the host's int8 pass on each case (the expected hashes,
+/// and its schedule).
+fn prepare(work: &Path) -> (Vec<Case>, HostSchedule) {
     let blobs = work.join("blobs");
     let runs = work.join("runs");
     fs::create_dir_all(&runs).expect("run folder");
@@ -69,6 +85,7 @@ fn prepare(work: &Path) -> Vec<Case> {
     )
     .expect("json");
     let mut cases = Vec::new();
+    let mut schedule: Option<HostSchedule> = None;
     for g in golden {
         fs::write(runs.join(format!("{}.frame", g.name)), frame_bytes(&g.image))
             .expect("write frame");
@@ -80,7 +97,7 @@ fn prepare(work: &Path) -> Vec<Case> {
         let mut arena = vec![0u32; o3n_core::plan::QARENA_BYTES / 4];
         let arena = bytemuck::cast_slice_mut::<u32, u8>(&mut arena);
         let mut labels = vec![0u8; TINY.grid_voxels()];
-        let mut logits = LogitHash::default();
+        let mut obs = Schedule::<LogitHash>::default();
         o3n_core::qpipeline::infer_int8_observed(
             &weights,
             &g.image,
@@ -88,9 +105,19 @@ fn prepare(work: &Path) -> Vec<Case> {
             &vocab,
             arena,
             &mut labels,
-            &mut logits,
+            &mut obs,
         )
         .expect("host int8 pass");
+        let guidance_in = obs.guidance_in.and_then(|i| obs.names.get(i)).expect("OCA's guidance");
+        let this = HostSchedule {
+            names: obs.names.iter().map(|n| n.to_string()).collect(),
+            guidance_in: guidance_in.to_string(),
+        };
+        if let Some(s) = &schedule {
+            assert!(s.names == this.names && s.guidance_in == this.guidance_in, "{}", g.name);
+        }
+        schedule = Some(this);
+        let logits = obs.inner;
         let case = Case {
             entries: g.entries,
             labels_sha256: hex(&sha256(&labels)),
@@ -111,7 +138,7 @@ fn prepare(work: &Path) -> Vec<Case> {
     let mut bad = good;
     bad[9] ^= 0x01;
     fs::write(runs.join("corrupt-header.frame"), bad).expect("write frame");
-    cases
+    (cases, schedule.expect("no golden case"))
 }
 
 /// An image as the camera sends it: header, then rows.
@@ -142,25 +169,30 @@ struct Elf {
     ram: u64,
     stack_reserved: u64,
     sections: Vec<(String, u64, &'static str)>,
-    begin: u64,
-    end: u64,
+    /// The profile's markers: the plugin's name for each and its address.
+    marks: Vec<(&'static str, u64)>,
 }
 
 fn read_elf(bytes: &[u8]) -> Elf {
     let f = object::File::parse(bytes).expect("firmware ELF");
     let Memory { flash, ram, stack_reserved, sections } = memory(&f);
     // Thumb function symbols carry the Thumb bit; QEMU sees even addresses.
-    let begin = symbol(&f, &|n| n.contains("o3n_mark_inference_begin"), "begin marker") & !1;
-    let end = symbol(&f, &|n| n.contains("o3n_mark_inference_end"), "end marker") & !1;
-    assert_ne!(begin, end, "the two markers were merged");
-    Elf { flash, ram, stack_reserved, sections, begin, end }
+    let marks: Vec<(&str, u64)> = profile::MARKERS
+        .iter()
+        .map(|&(mark, func)| (mark, symbol(&f, &|n| n.contains(func), func) & !1))
+        .collect();
+    let mut addrs: Vec<u64> = marks.iter().map(|m| m.1).collect();
+    addrs.sort_unstable();
+    addrs.dedup();
+    assert_eq!(addrs.len(), marks.len(), "markers were merged: {marks:x?}");
+    Elf { flash, ram, stack_reserved, sections, marks }
 }
 
 /// One QEMU run's outcome.
 struct Run {
     status: ExitStatus,
     log: Vec<String>,
-    counts: BTreeMap<String, u64>,
+    counts: Result<Counts, String>,
 }
 
 /// Runs the firmware in QEMU with the semihosting arguments `args`, under the time-out.
@@ -182,19 +214,16 @@ fn qemu(
         assert!(!a.contains(','), "QEMU option values cannot hold commas: {a}");
         write!(sh, ",arg={a}").unwrap();
     }
+    let mut plugin_args = format!("{},outfile={}", plugin.display(), count_path.display());
+    for (mark, addr) in &elf.marks {
+        write!(plugin_args, ",{mark}={addr:#x}").unwrap();
+    }
     let timeout = qemu_timeout(300);
     let mut child = Command::new("qemu-system-arm")
         .current_dir(runs)
         .args(["-machine", board.machine, "-display", "none", "-monitor", "none"])
         .args(["-serial", "null", "-semihosting-config", &sh])
-        .arg("-plugin")
-        .arg(format!(
-            "{},outfile={},begin={:#x},end={:#x}",
-            plugin.display(),
-            count_path.display(),
-            elf.begin,
-            elf.end
-        ))
+        .args(["-plugin", &plugin_args])
         .arg("-kernel")
         .arg(elf_path)
         .stdin(Stdio::null())
@@ -208,22 +237,155 @@ fn qemu(
     let elf_bytes = fs::read(elf_path).expect("ELF");
     let log = decode_defmt(&elf_bytes, &fs::read(&log_path).unwrap_or_default());
     let counts = fs::read_to_string(&count_path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| l.split_once('='))
-        .map(|(k, v)| (k.to_string(), v.parse().expect("count")))
-        .collect();
+        .map_err(|e| format!("{}: {e}", count_path.display()))
+        .and_then(|t| Counts::parse(&t));
     Run { status, log, counts }
+}
+
+/// One case's figures on one board.
+struct CaseRun {
+    case: String,
+    entries: usize,
+    /// Instructions of the pass, marker to marker.
+    pass: u64,
+    /// Instructions from reset to the exit call.
+    total: u64,
+    /// `o3n footprint`'s MACs for the case's vocabulary.
+    macs: u64,
+    profile: Profile,
 }
 
 /// Per board figures.
 struct Figures {
-    board: String,
+    board: &'static Board,
     flash: u64,
     ram: u64,
     stack: u64,
-    /// (case, instructions of the pass, instructions of the whole run, MACs)
-    runs: Vec<(String, u64, u64, u64)>,
+    runs: Vec<CaseRun>,
+}
+
+impl Figures {
+    /// The run of [`GATE_CASE`], which stands for the board.
+    fn gate_run(&self) -> &CaseRun {
+        self.runs.iter().find(|r| r.case == GATE_CASE).expect("no a-default run")
+    }
+}
+
+/// The figures section of `docs/FIRMWARE.md`: the board table, every case, and per block of
+/// [`GATE_CASE`] (MACs from `macs`).
+fn figures_section(figures: &[Figures], macs: &[(&'static str, u64)]) -> String {
+    let n = |v: u64| thousands(v as usize);
+    let mut md = String::from(concat!(
+        "| board | flash bytes | RAM bytes | stack high-water mark ",
+        "| instructions per inference | instructions per MAC |\n",
+        "|---|---:|---:|---:|---:|---:|\n"
+    ));
+    for f in figures {
+        let r = f.gate_run();
+        writeln!(
+            md,
+            "| `{}` ({}) | {} | {} | {} bytes | {} | {:.2} |",
+            f.board.machine,
+            f.board.name,
+            n(f.flash),
+            n(f.ram),
+            n(f.stack),
+            n(r.pass),
+            r.pass as f64 / r.macs as f64
+        )
+        .unwrap();
+    }
+    md += concat!(
+        "\nAll cases (instructions of the pass alone, and from reset to the exit call):\n\n",
+        "| board | case | vocabulary entries | MACs | instructions (pass) ",
+        "| instructions (reset to exit) | instructions per MAC |\n",
+        "|---|---|---:|---:|---:|---:|---:|\n"
+    );
+    for f in figures {
+        for r in &f.runs {
+            writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {} | {:.2} |",
+                f.board.name,
+                r.case,
+                r.entries,
+                n(r.macs),
+                n(r.pass),
+                n(r.total),
+                r.pass as f64 / r.macs as f64
+            )
+            .unwrap();
+        }
+    }
+    writeln!(md, "\nPer block, on {GATE_CASE}:\n").unwrap();
+    let boards: Vec<(&str, &Profile)> =
+        figures.iter().map(|f| (f.board.name, &f.gate_run().profile)).collect();
+    md += &profile::block_table(macs, &boards);
+    md
+}
+
+/// Every block output's own instructions on [`GATE_CASE`], per board (results.md only).
+fn segments_table(figures: &[Figures]) -> String {
+    let mut md = String::from("| block output |");
+    for f in figures {
+        write!(md, " {} instructions |", f.board.name).unwrap();
+    }
+    md += "\n|---|";
+    md += &"---:|".repeat(figures.len());
+    md += "\n";
+    let first = &figures[0].gate_run().profile;
+    for (k, (name, _)) in first.segments.iter().enumerate() {
+        write!(md, "| `{name}` |").unwrap();
+        for f in figures {
+            write!(md, " {} |", thousands(f.gate_run().profile.segments[k].1 as usize)).unwrap();
+        }
+        md += "\n";
+    }
+    md
+}
+
+/// With `O3N_BLESS` set, writes `section` into `docs/FIRMWARE.md`; else the gate: each board's
+/// pass on [`GATE_CASE`] against the committed figure.
+fn bless_or_gate(figures: &[Figures], section: &str) {
+    let path = repo_dir().join("docs/FIRMWARE.md");
+    let doc = fs::read_to_string(&path).expect("docs/FIRMWARE.md");
+    let committed = profile::section(&doc).and_then(|s| profile::committed_pass(s, GATE_CASE));
+    if std::env::var_os("O3N_BLESS").is_some() {
+        for f in figures {
+            let was = committed.as_ref().ok().and_then(|c| c.get(f.board.name));
+            let was = was.map_or("none".into(), |&w| thousands(w as usize));
+            let now = thousands(f.gate_run().pass as usize);
+            println!("O3N_BLESS: {} on {GATE_CASE}: {was} -> {now} instructions", f.board.name);
+        }
+        let new = profile::replace_section(&doc, section)
+            .unwrap_or_else(|e| panic!("docs/FIRMWARE.md: {e}"));
+        fs::write(&path, new).expect("write docs/FIRMWARE.md");
+        println!("O3N_BLESS: wrote this run's figures into {}", path.display());
+        return;
+    }
+    let committed = committed
+        .unwrap_or_else(|e| panic!("docs/FIRMWARE.md: {e}; `{}` writes it", profile::BLESS));
+    let mut failures = Vec::new();
+    for f in figures {
+        let (name, now) = (f.board.name, f.gate_run().pass);
+        let Some(&was) = committed.get(name) else {
+            failures.push(format!(
+                "{name}: docs/FIRMWARE.md commits no pass count on {GATE_CASE}; `{}` writes it",
+                profile::BLESS
+            ));
+            continue;
+        };
+        println!(
+            "gate: {name} on {GATE_CASE}: {} instructions, {:+.2} % against the {} committed",
+            thousands(now as usize),
+            100.0 * (now as f64 / was as f64 - 1.0),
+            thousands(was as usize)
+        );
+        if let Err(e) = profile::gate(name, now, was) {
+            failures.push(e);
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 #[test]
@@ -231,7 +393,7 @@ struct Figures {
 fn firmware_matches_the_host_bit_for_bit_on_both_boards() {
     let t0 = Instant::now();
     let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware");
-    let cases = prepare(&work);
+    let (cases, schedule) = prepare(&work);
     let (blobs, runs) = (work.join("blobs"), work.join("runs"));
     let plugin = build_plugin(&work);
     println!("blobs, frames and host hashes: {:.1} s", t0.elapsed().as_secs_f64());
@@ -295,8 +457,8 @@ fn firmware_matches_the_host_bit_for_bit_on_both_boards() {
     let mut figures: Vec<Figures> = BOARDS
         .iter()
         .zip(&elves)
-        .map(|(b, (_, e))| Figures {
-            board: format!("{} ({})", b.machine, b.name),
+        .map(|(board, (_, e))| Figures {
+            board,
             flash: e.flash,
             ram: e.ram,
             stack: 0,
@@ -338,60 +500,47 @@ fn firmware_matches_the_host_bit_for_bit_on_both_boards() {
         assert_eq!(line.arena_bytes, o3n_core::plan::qplan(case.entries).peak);
         let stack = line.stack_bytes as u64;
         assert!(stack < STACK_BUDGET, "{m} {tag}: stack high-water {stack} bytes");
-        let (Some(&begin), Some(&end), Some(&total)) =
-            (r.counts.get("begin"), r.counts.get("end"), r.counts.get("total"))
-        else {
-            panic!("{m} {tag}: the plugin counted no markers: {:?}", r.counts);
+        let counts = r.counts.unwrap_or_else(|e| panic!("{m} {tag}: {e}"));
+        let (Some(begin), Some(end)) = (counts.once("begin"), counts.once("end")) else {
+            panic!("{m} {tag}: the pass's markers were not entered once each: {:?}", counts.hits);
         };
+        // The block outputs: the firmware's names, the host's, and the markers' entries agree.
+        let names = profile::block_names(&r.log).unwrap_or_else(|e| panic!("{m} {tag}: {e}"));
+        assert_eq!(names, schedule.names, "{m} {tag}: the firmware's blocks are not the host's");
+        let profile = Profile::new(&counts, &names).unwrap_or_else(|e| panic!("{m} {tag}: {e}"));
+        assert_eq!(profile.pass, end - begin);
         let macs = o3n_host::footprint::report(&TINY, case.entries)["int8"]["macs"]
             .as_u64()
             .expect("footprint MACs");
         let f = &mut figures[b];
         f.stack = f.stack.max(stack);
-        f.runs.push((tag.clone(), end - begin, total, macs));
+        f.runs.push(CaseRun {
+            case: tag.clone(),
+            entries: case.entries,
+            pass: end - begin,
+            total: counts.total,
+            macs,
+            profile,
+        });
+    }
+    for f in &mut figures {
+        assert_eq!(f.runs.len(), cases.len(), "{}: a case did not run", f.board.name);
+        f.runs.sort_by(|a, b| a.case.cmp(&b.case));
     }
 
-    let mut md = String::from(concat!(
-        "| board | flash bytes | RAM bytes | stack high-water bytes ",
-        "| instructions per inference | instructions per MAC |\n",
-        "|---|---:|---:|---:|---:|---:|\n"
-    ));
-    for f in &figures {
-        assert_eq!(f.runs.len(), cases.len(), "{}: a case did not run", f.board);
-        // The first case (a-default, the default vocabulary) stands for the board.
-        let (case, pass, _, macs) = &f.runs[0];
-        writeln!(
-            md,
-            "| {} | {} | {} | {} | {pass} ({case}) | {:.2} |",
-            f.board,
-            f.flash,
-            f.ram,
-            f.stack,
-            *pass as f64 / *macs as f64
-        )
-        .unwrap();
-    }
-    md += concat!(
-        "\n| board | case | vocabulary entries | MACs | instructions (pass) ",
-        "| instructions (reset to exit) | instructions per MAC |\n",
-        "|---|---|---:|---:|---:|---:|---:|\n"
+    let entries = cases.iter().find(|c| c.name == GATE_CASE).expect("case a-default").entries;
+    let macs = profile::block_macs(&TINY, entries, &schedule.guidance_in);
+    let section = figures_section(&figures, &macs);
+    let md = format!(
+        "{section}\nPer block output (the stretch before each output; `{}` after the last):\n\n{}",
+        profile::TAIL,
+        segments_table(&figures)
     );
-    for f in &figures {
-        for (case, pass, total, macs) in &f.runs {
-            let nc = cases.iter().find(|c| &c.name == case).map_or(0, |c| c.entries);
-            let per_mac = *pass as f64 / *macs as f64;
-            writeln!(
-                md,
-                "| {} | {case} | {nc} | {macs} | {pass} | {total} | {per_mac:.2} |",
-                f.board
-            )
-            .unwrap();
-        }
-    }
     fs::write(work.join("results.md"), &md).expect("write results.md");
     println!(
         "\n{md}\nall {} cases bit-exact on both boards ({:.0} s)",
         cases.len(),
         t0.elapsed().as_secs_f64()
     );
+    bless_or_gate(&figures, &section);
 }
