@@ -317,7 +317,7 @@ fn figures_section(figures: &[Figures], macs: &[(&'static str, u64)]) -> String 
             .unwrap();
         }
     }
-    writeln!(md, "\nPer block, on {GATE_CASE}:\n").unwrap();
+    writeln!(md, "\nPer block, on `{GATE_CASE}`:\n").unwrap();
     let boards: Vec<(&str, &Profile)> =
         figures.iter().map(|f| (f.board.name, &f.gate_run().profile)).collect();
     md += &profile::block_table(macs, &boards);
