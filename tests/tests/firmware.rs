@@ -10,8 +10,9 @@
 //! 2. builds the instruction-counting QEMU plugin (`firmware-sim/plugin/icount.c`) with gcc and
 //!    the firmware for each board (`O3N_FW_BLOBS` names the blob folder);
 //! 3. runs every case in QEMU under a time-out, decodes the defmt log with `defmt-decoder`, and
-//!    asserts the labels' and logits' SHA-256 equal the host's, RAM (arena, statics, stack) at
-//!    most 1 MiB and the stack high-water mark at most 64 KiB; a corrupt frame and a forced
+//!    asserts the labels' and logits' SHA-256 equal the host's, the arena alone in its 512 KiB
+//!    region and the stack and statics within their 128 KiB one (an STM32H743's AXI SRAM and
+//!    DTCM), the stack high-water mark at most 64 KiB; a corrupt frame and a forced
 //!    HardFault must end with their own exit codes;
 //! 4. prints per board flash and RAM bytes (ELF sections, read with `object`), stack, the
 //!    instructions of the pass and per MAC (`o3n footprint`'s count for the case's vocabulary),
@@ -49,8 +50,12 @@ use o3n_host::console::thousands;
 use o3n_tests::{hex, repo_dir, Board, BOARDS};
 use profile::{Counts, Profile, Schedule, GATE_CASE};
 
-/// The RAM budget of the part: arena, statics and stack.
-const RAM_BUDGET: u64 = 1 << 20;
+/// The part's two RAM regions (an STM32H743's): the arena alone in a 512 KiB one (its AXI
+/// SRAM), the stack and every other static in a 128 KiB one (its DTCM). The linker enforces
+/// both (`firmware-sim/memory/*.x`); the test checks them again from the ELF.
+const ARENA_REGION: u64 = 512 << 10;
+/// See [`ARENA_REGION`].
+const DTCM_REGION: u64 = 128 << 10;
 /// The stack budget.
 const STACK_BUDGET: u64 = 64 << 10;
 
@@ -167,6 +172,7 @@ fn build_plugin(work: &Path) -> PathBuf {
 struct Elf {
     flash: u64,
     ram: u64,
+    arena: u64,
     stack_reserved: u64,
     sections: Vec<(String, u64, &'static str)>,
     /// The profile's markers: the plugin's name for each and its address.
@@ -175,7 +181,7 @@ struct Elf {
 
 fn read_elf(bytes: &[u8]) -> Elf {
     let f = object::File::parse(bytes).expect("firmware ELF");
-    let Memory { flash, ram, stack_reserved, sections } = memory(&f);
+    let Memory { flash, ram, stack_reserved, arena, sections } = memory(&f);
     // Thumb function symbols carry the Thumb bit; QEMU sees even addresses.
     let marks: Vec<(&str, u64)> = profile::MARKERS
         .iter()
@@ -185,7 +191,7 @@ fn read_elf(bytes: &[u8]) -> Elf {
     addrs.sort_unstable();
     addrs.dedup();
     assert_eq!(addrs.len(), marks.len(), "markers were merged: {marks:x?}");
-    Elf { flash, ram, stack_reserved, sections, marks }
+    Elf { flash, ram, arena, stack_reserved, sections, marks }
 }
 
 /// One QEMU run's outcome.
@@ -260,6 +266,8 @@ struct Figures {
     board: &'static Board,
     flash: u64,
     ram: u64,
+    /// The arena region's bytes (of [`ARENA_REGION`]); `ram - arena` is the other region's.
+    arena: u64,
     stack: u64,
     runs: Vec<CaseRun>,
 }
@@ -276,19 +284,21 @@ impl Figures {
 fn figures_section(figures: &[Figures], macs: &[(&'static str, u64)]) -> String {
     let n = |v: u64| thousands(v as usize);
     let mut md = String::from(concat!(
-        "| board | flash bytes | RAM bytes | stack high-water mark ",
+        "| board | flash bytes | arena region bytes (of 524,288) ",
+        "| stack and statics region bytes (of 131,072) | stack high-water mark ",
         "| instructions per inference | instructions per MAC |\n",
-        "|---|---:|---:|---:|---:|---:|\n"
+        "|---|---:|---:|---:|---:|---:|---:|\n"
     ));
     for f in figures {
         let r = f.gate_run();
         writeln!(
             md,
-            "| `{}` ({}) | {} | {} | {} bytes | {} | {:.2} |",
+            "| `{}` ({}) | {} | {} | {} | {} bytes | {} | {:.2} |",
             f.board.machine,
             f.board.name,
             n(f.flash),
-            n(f.ram),
+            n(f.arena),
+            n(f.ram - f.arena),
             n(f.stack),
             n(r.pass),
             r.pass as f64 / r.macs as f64
@@ -416,7 +426,9 @@ fn firmware_matches_the_host_bit_for_bit_on_both_boards() {
             "  flash {} bytes, RAM {} bytes (stack {} reserved)",
             elf.flash, elf.ram, elf.stack_reserved
         );
-        assert!(elf.ram <= RAM_BUDGET, "{}: RAM {} > 1 MiB", board.machine, elf.ram);
+        let (m, dtcm) = (board.machine, elf.ram - elf.arena);
+        assert!(elf.arena > 0 && elf.arena <= ARENA_REGION, "{m}: arena section {}", elf.arena);
+        assert!(dtcm <= DTCM_REGION, "{m}: stack and statics {dtcm} > 128 KiB");
         assert!(elf.stack_reserved <= STACK_BUDGET);
         elves.push((path, elf));
     }
@@ -461,6 +473,7 @@ fn firmware_matches_the_host_bit_for_bit_on_both_boards() {
             board,
             flash: e.flash,
             ram: e.ram,
+            arena: e.arena,
             stack: 0,
             runs: Vec::new(),
         })

@@ -43,6 +43,9 @@ pub struct Memory {
     pub ram: u64,
     /// The stack the linker script reserves (`_stack_start - _stack_end`).
     pub stack_reserved: u64,
+    /// Bytes of the arena's own section (`.o3n_arena`, the product firmware's arena region);
+    /// 0 where there is none. Counted in `ram` too.
+    pub arena: u64,
     /// Each allocated section: name, size, and "flash", "RAM" or "RAM + flash".
     pub sections: Vec<(String, u64, &'static str)>,
 }
@@ -62,7 +65,7 @@ pub fn symbol(f: &object::File<'_>, pred: &dyn Fn(&str) -> bool, what: &str) -> 
 
 /// Flash and RAM of a parsed ELF.
 pub fn memory(f: &object::File<'_>) -> Memory {
-    let (mut flash, mut ram, mut sections) = (0, 0, Vec::new());
+    let (mut flash, mut ram, mut arena, mut sections) = (0, 0, 0, Vec::new());
     for s in f.sections() {
         let SectionFlags::Elf { sh_flags } = s.flags() else { panic!("not an ELF") };
         const SHF_WRITE: u64 = 0x1;
@@ -71,6 +74,9 @@ pub fn memory(f: &object::File<'_>) -> Memory {
             continue;
         }
         let name = s.name().unwrap_or("?").to_string();
+        if name == ".o3n_arena" {
+            arena += s.size();
+        }
         // Zero-initialised or uninitialised statics take RAM only; initialised data takes RAM
         // and its load image in flash; everything else (vectors, code, constants, blobs) flash.
         let place = if s.kind() == SectionKind::UninitializedData {
@@ -88,7 +94,7 @@ pub fn memory(f: &object::File<'_>) -> Memory {
     }
     let stack_reserved = symbol(f, &|n| n == "_stack_start", "_stack_start")
         - symbol(f, &|n| n == "_stack_end", "_stack_end");
-    Memory { flash, ram: ram + stack_reserved, stack_reserved, sections }
+    Memory { flash, ram: ram + stack_reserved, stack_reserved, arena, sections }
 }
 
 /// A golden case's blobs and image, as the firmware suites carry them.
