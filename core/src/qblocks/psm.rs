@@ -322,21 +322,28 @@ impl<'b> Gate<'b> {
         for (p, &ct) in cc.span(ring * pp, pp)?.iter().enumerate() {
             let tt = ring * pp + p;
             let (ri, pi) = (ring as isize, p as isize);
+            // The window offsets of the 27 taps (3 dilations x 3 x 3), the same for every
+            // channel: ring clamped, then its slot; azimuth wrapped.
+            let mut taps = [[0usize; 9]; 3];
+            for (row, dil) in taps.iter_mut().zip([1isize, 3, 5]) {
+                for (dr, three) in (-1..=1isize).zip(row.chunks_exact_mut(3)) {
+                    // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
+                    let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
+                    let at = rr_i.checked_rem(slots).unwrap_or(0) * pp;
+                    for (dp, t) in (-1..=1isize).zip(three) {
+                        *t = at + (pi + dil * dp).checked_rem_euclid(ppi).unwrap_or(0) as usize;
+                    }
+                }
+            }
             let per_ch =
                 y.iter_mut().zip(h.chunks_exact(window)).zip(self.u.chunks_exact(l)).zip(w.ssm.d);
             for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
                 let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
                 let mut hf = 0.0f32;
-                for (kw, dil) in [(k1, 1isize), (k3, 3), (k5, 5)] {
+                for (kw, at) in [k1, k3, k5].into_iter().zip(&taps) {
                     let mut acc = 0.0f32;
-                    for (dr, krow) in (-1..=1isize).zip(kw.chunks_exact(3)) {
-                        // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
-                        let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
-                        let at = rr_i.checked_rem(slots).unwrap_or(0) * pp;
-                        for (dp, &kv) in (-1..=1isize).zip(krow) {
-                            let pc = (pi + dil * dp).checked_rem_euclid(ppi).unwrap_or(0) as usize;
-                            acc += kv * hrow.get(at + pc).copied().unwrap_or(0.0);
-                        }
+                    for (&kv, &i) in kw.iter().zip(at) {
+                        acc += kv * hrow.get(i).copied().unwrap_or(0.0);
                     }
                     hf += acc;
                 }
