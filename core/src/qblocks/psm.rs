@@ -748,14 +748,19 @@ mod tests {
     }
 
     fn run_both(seed: u64) -> Run {
+        run_on(seed, G)
+    }
+
+    /// [`run_both`] on the grid `g`.
+    fn run_on(seed: u64, g: Polar) -> Run {
         let mut rng = Rng::new(seed);
-        let (c, l) = (G.c, G.rp[0] * G.rp[1]);
+        let (c, l) = (g.c, g.rp[0] * g.rp[1]);
         let d = 2 * c;
         let (p, raw) = random_block(&mut rng, c);
         let (xq, xr, px) = quantised_input(&mut rng, c * l, -1.0, 1.0);
         // Calibrate every tensor's range on the f32 block (a tenth wider).
         let mut x = xr.clone();
-        let calib = run_f32(&f32_block(&p, &raw), G, &mut x, BASE);
+        let calib = run_f32(&f32_block(&p, &raw), g, &mut x, BASE);
         let mut qs = vec![px];
         for kk in 0..k::COUNT {
             let (mut lo, mut hi) = (0.0f32, 0.0f32);
@@ -816,16 +821,18 @@ mod tests {
         let table = Table::new(&table);
         let runs = [0x55i8, 0x2A].map(|junk| {
             let mut s = QScratch::new(junk, c * l, l);
+            // The scan state: the window only.
+            s.h.truncate(2 * c * h_rings(g.rp[0]) * g.rp[1]);
             let mut obs = Record::default();
             let mut cx = QContext::new(table.view(), &mut obs);
             let mut x = xq.clone();
-            block(&mut cx, &wq, G, &mut x, 0, BASE, &mut s.view())
+            block(&mut cx, &wq, g, &mut x, 0, BASE, &mut s.view())
                 .expect("a block the plan allows");
             (x, obs.tensors)
         });
         let deq_convs: Convs = core::array::from_fn(|i| (ql[i].w.clone(), ql[i].b.clone()));
         let mut x = xr;
-        let trace = run_f32(&f32_block(&p, &deq_convs), G, &mut x, BASE);
+        let trace = run_f32(&f32_block(&p, &deq_convs), g, &mut x, BASE);
         Run { q: runs, qs, real: (x, trace) }
     }
 
@@ -870,6 +877,36 @@ mod tests {
                     "seed {seed}: tensor {kk}: max {max} mean {mean} steps"
                 );
             }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn block_with_more_rings_than_the_state_window_is_close_to_the_f32_block() {
+        // 14 rings: the scan keeps 11 of them, reusing the slots of rings 0 .. 2 for rings
+        // 11 .. 13, and gates each ring once the state fusion's reach is scanned. A slot or a
+        // gate taken too early shows as errors of many steps (the f32 block keeps all of h).
+        let g = Polar { c: 16, rp: [14, 6] };
+        assert_eq!(h_rings(g.rp[0]), 11);
+        for seed in 0..3 {
+            let run = run_on(530 + seed, g);
+            let x4 = run.qs[usize::from(BASE + k::X4)];
+            let (max, mean) = steps(&run.q[0].0, &run.real.0, x4);
+            assert!(max <= 4.0 && mean <= 1.0, "seed {seed}: X4 max {max} mean {mean} steps");
+            let gated = run.qs[usize::from(BASE + k::GATED)];
+            let pick = |t: &[(u16, Vec<i8>, QParams)]| -> Vec<i8> {
+                t.iter().filter(|t| t.0 == BASE + k::GATED).flat_map(|t| t.1.clone()).collect()
+            };
+            let want: Vec<f32> = run
+                .real
+                .1
+                 .0
+                .iter()
+                .filter(|t| t.0 == BASE + k::GATED)
+                .flat_map(|t| t.1.clone())
+                .collect();
+            let (max, mean) = steps(&pick(&run.q[0].1), &want, gated);
+            assert!(max <= 8.0 && mean <= 1.5, "seed {seed}: gated max {max} mean {mean} steps");
         }
     }
 
