@@ -40,7 +40,8 @@ pub fn distil<O: Observer>(
     let z = [cx.zero(v3d.id), cx.zero(ids[0]), cx.zero(ids[1])];
     let mut j0 = 0;
     while j0 < n {
-        let m = tile.min(n - j0);
+        // (At least 1 here, as `n` inside the loop; `max` lets the compiler see it.)
+        let (m, n) = (tile.min(n - j0).max(1), n.max(1));
         let (xt, h1, h2) = (xt.head_mut(f3d * m)?, h1.head_mut(hid * m)?, h2.head_mut(hid * m)?);
         for (dst, row) in xt.chunks_exact_mut(m).zip(x.chunks_exact(n)) {
             dst.copy_from_slice(row.span(j0, m)?);

@@ -77,6 +77,9 @@ pub fn logits<O: Observer>(
     let shape = ConvTranspose3dX2 { cin: c, cout: c / 2, size };
     let [ox, oy, oz] = shape.out_size();
     let (plane, grid) = (oy * oz, ox * oy * oz);
+    if plane == 0 || shape.cout == 0 {
+        return Err(Error::Internal);
+    }
     let (up_k, cls_k) = (&m.head_up, &m.head_cls);
     let x = acc.data.head(c * level.voxels())?;
     let logits = logits.head_mut(classes * grid)?;
@@ -85,7 +88,8 @@ pub fn logits<O: Observer>(
     let mut x0 = 0;
     while x0 < ox {
         let planes = x0..(x0 + UP_PLANES).min(ox);
-        let n = planes.len() * plane;
+        // (At least one plane: `max` lets the compiler see it.)
+        let n = (planes.len() * plane).max(1);
         let slab = hu.head_mut(shape.cout * n)?;
         conv_transpose3d_x2_planes_q(
             shape,
@@ -96,16 +100,13 @@ pub fn logits<O: Observer>(
             up_rq,
             (planes.clone(), &mut *slab),
         );
-        for ch in slab.chunks_exact(n.max(1)) {
+        for ch in slab.chunks_exact(n) {
             cx.report(qt::HEAD_UP, ch);
         }
         // The 1x1 one class (one row of its weights) at a time: each class's logits of the
         // slab are contiguous in the channel-first output.
-        let rows = cls_k
-            .w
-            .chunks_exact(shape.cout.max(1))
-            .zip(cls_k.bias)
-            .zip(cls_rq.mult.chunks_exact(2));
+        let rows =
+            cls_k.w.chunks_exact(shape.cout).zip(cls_k.bias).zip(cls_rq.mult.chunks_exact(2));
         for (o, ((w, b), mult)) in rows.enumerate().take(classes) {
             let out = logits.span_mut(o * grid + planes.start * plane, n)?;
             let rq = Requant { mult, ..cls_rq };

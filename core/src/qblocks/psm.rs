@@ -222,6 +222,9 @@ impl<'u> Scan<'u> {
             (self.g.positions(), 2 * self.g.c, self.g.c.div_ceil(16), self.g.rp);
         let slot = ring.checked_rem(h_rings(rr)).ok_or(Error::Internal)? * pp;
         let window = h_rings(rr) * pp;
+        if l == 0 || r == 0 || window == 0 {
+            return Err(Error::Internal);
+        }
         let (state, av) = (self.state.head_mut(d)?, self.av.head(d)?);
         let mut ut = [0i8; 128];
         let mut acc = [0i32; 8];
@@ -312,6 +315,9 @@ impl<'b> Gate<'b> {
         let [qu, qz, qg, qln] = self.qs;
         let (slots, pp) = (h_rings(rp[0]), rp[1]);
         let window = slots * pp;
+        if l == 0 || window == 0 {
+            return Err(Error::Internal);
+        }
         let mut y = [0.0f32; 128];
         let mut yn = [0.0f32; 128];
         let mut xt = [0i8; 64];
