@@ -24,6 +24,21 @@
 #define O3N_ARENA_BYTES 884736
 
 /*
+ Vocabulary entries of the small-vocabulary arena, [`O3N_ARENA_BYTES_SMALL_VOCAB`]: the
+ SPEC's memory target (section 12), an int8 arena that fits one 512 KiB RAM region (an
+ STM32H7's AXI SRAM) at six entries. The Rust firmware's arena is this one.
+ */
+#define O3N_SMALL_VOCAB_ENTRIES 6
+
+/*
+ Arena bytes the int8 pass needs for every vocabulary of 1 to [`O3N_SMALL_VOCAB_ENTRIES`]
+ entries (`o3n_arena_bytes(O3N_SMALL_VOCAB_ENTRIES)`, as a constant for a static array); at
+ most 512 KiB. A firmware that opens no longer vocabulary can size its arena so instead of
+ [`O3N_ARENA_BYTES`]; a longer vocabulary then gets `O3N_STATUS_ARENA_TOO_SMALL`.
+ */
+#define O3N_ARENA_BYTES_SMALL_VOCAB 503296
+
+/*
  Arena bytes the f32 pass ([`o3n_run_f32`], host golden tests) needs for any vocabulary.
  */
 #define O3N_ARENA_BYTES_F32 3579904

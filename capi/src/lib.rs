@@ -50,13 +50,22 @@ pub use run::{
 };
 pub use status::{o3n_status_message, O3nStatus};
 
-use o3n_core::plan::{plan, qplan_of, ARENA_BYTES, QARENA_BYTES};
+use o3n_core::plan::{plan, qplan, qplan_of, ARENA_BYTES, QARENA_BYTES};
 use o3n_core::TINY;
 
 /// Arena bytes the int8 pass needs for any vocabulary (up to 16 entries); 16-byte aligned
 /// buffers of this size always suffice. [`o3n_arena_bytes`] gives the exact need of a
 /// vocabulary length.
 pub const O3N_ARENA_BYTES: usize = 884_736;
+/// Vocabulary entries of the small-vocabulary arena, [`O3N_ARENA_BYTES_SMALL_VOCAB`]: the
+/// SPEC's memory target (section 12), an int8 arena that fits one 512 KiB RAM region (an
+/// STM32H7's AXI SRAM) at six entries. The Rust firmware's arena is this one.
+pub const O3N_SMALL_VOCAB_ENTRIES: usize = 6;
+/// Arena bytes the int8 pass needs for every vocabulary of 1 to [`O3N_SMALL_VOCAB_ENTRIES`]
+/// entries (`o3n_arena_bytes(O3N_SMALL_VOCAB_ENTRIES)`, as a constant for a static array); at
+/// most 512 KiB. A firmware that opens no longer vocabulary can size its arena so instead of
+/// [`O3N_ARENA_BYTES`]; a longer vocabulary then gets `O3N_STATUS_ARENA_TOO_SMALL`.
+pub const O3N_ARENA_BYTES_SMALL_VOCAB: usize = 503_296;
 /// Arena bytes the f32 pass ([`o3n_run_f32`], host golden tests) needs for any vocabulary.
 pub const O3N_ARENA_BYTES_F32: usize = 3_579_904;
 /// Width of the input image (the ERP band), pixels.
@@ -91,6 +100,17 @@ pub const O3N_HANDLE_ALIGN: usize = 8;
 const _: () = {
     assert!(O3N_ARENA_BYTES == QARENA_BYTES, "update O3N_ARENA_BYTES to the core's QARENA_BYTES");
     assert!(O3N_ARENA_BYTES_F32 == ARENA_BYTES, "update O3N_ARENA_BYTES_F32 to ARENA_BYTES");
+    // The small-vocabulary arena: the plan's peak at O3N_SMALL_VOCAB_ENTRIES, within 512 KiB,
+    // enough for every shorter vocabulary too.
+    let small = qplan(O3N_SMALL_VOCAB_ENTRIES).peak;
+    assert!(O3N_ARENA_BYTES_SMALL_VOCAB == small, "update O3N_ARENA_BYTES_SMALL_VOCAB to the plan");
+    assert!(O3N_ARENA_BYTES_SMALL_VOCAB <= 512 * 1024, "the small arena must fit 512 KiB");
+    assert!(O3N_ARENA_BYTES_SMALL_VOCAB.is_multiple_of(16));
+    let mut n = 1;
+    while n < O3N_SMALL_VOCAB_ENTRIES {
+        assert!(qplan(n).peak <= O3N_ARENA_BYTES_SMALL_VOCAB);
+        n += 1;
+    }
     assert!(O3N_IMAGE_HEIGHT == TINY.image[0] && O3N_IMAGE_WIDTH == TINY.image[1]);
     assert!(O3N_IMAGE_BYTES == TINY.image_bytes());
     assert!(O3N_GRID_X == TINY.grid[0] && O3N_GRID_Y == TINY.grid[1]);

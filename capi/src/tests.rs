@@ -147,6 +147,8 @@ fn arena_sizes_are_the_cores_plans() {
     assert_eq!(o3n_arena_bytes(16), O3N_ARENA_BYTES);
     assert_eq!(o3n_arena_bytes_f32(16), O3N_ARENA_BYTES_F32);
     assert_eq!(o3n_arena_bytes_f32(0), 0);
+    let small = O3N_SMALL_VOCAB_ENTRIES as u32;
+    assert_eq!(o3n_arena_bytes(small), O3N_ARENA_BYTES_SMALL_VOCAB);
     // (Miri interprets the plan packing slowly: three lengths there.)
     let all: std::vec::Vec<u32> = (1..=16).collect();
     let lengths: &[u32] = if cfg!(miri) { &[1, 6, 16] } else { &all };
@@ -155,6 +157,9 @@ fn arena_sizes_are_the_cores_plans() {
         assert_eq!(o3n_arena_bytes(n), o3n_core::plan::qplan(nc).peak);
         assert_eq!(o3n_arena_bytes_f32(n), o3n_core::plan::plan(nc).peak);
         assert!(o3n_arena_bytes(n) <= O3N_ARENA_BYTES);
+        if n <= small {
+            assert!(o3n_arena_bytes(n) <= O3N_ARENA_BYTES_SMALL_VOCAB);
+        }
     }
 }
 

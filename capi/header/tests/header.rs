@@ -38,10 +38,12 @@ fn compiles(compiler: &str, lang: &str, args: &[&str]) {
         &src,
         "#include \"o3n.h\"\n\
          static O3nModel model;\n\
+         static unsigned char small_arena[O3N_ARENA_BYTES_SMALL_VOCAB];\n\
          int uses(void) {\n\
            const O3nRunOptions *o = 0;\n\
            O3nStatus s = o3n_model_open(&model, 0, 0);\n\
            (void)o;\n\
+           small_arena[0] = (unsigned char)O3N_SMALL_VOCAB_ENTRIES;\n\
            return (int)s + (int)O3N_ARENA_BYTES + (int)sizeof(O3nBlock);\n\
          }\n",
     )
