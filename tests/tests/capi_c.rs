@@ -10,7 +10,10 @@
 //! - each bad call (null pointers, a short arena, a truncated model, a vocabulary made for
 //!   another model, ...) returns its documented status and message;
 //! - the boards' flash and RAM (from the ELF, as `tests/tests/firmware.rs` counts them) are
-//!   within 10 % of the Rust firmware's for the same blobs (the C API adds no buffers).
+//!   within 10 % of the Rust firmware's for the same blobs (the C API adds no buffers), and
+//!   RAM is laid out as the Rust firmware's: the arena (`O3N_ARENA_BYTES_SMALL_VOCAB`) alone in
+//!   its section `.o3n_arena` within a 512 KiB region, the stack and every other static within
+//!   a 128 KiB one.
 //!
 //! Ignored by a plain `cargo test` (it needs cmake, the two gcc and QEMU: `tests/run-all.sh`
 //! installs them): `cargo test --release -p o3n-tests --test capi_c -- --ignored --nocapture`.
@@ -35,6 +38,13 @@ use common::{
 };
 use o3n_firmware_sim::report::sha256;
 use o3n_tests::{case_dirs, case_vocab, checkpoint_bytes, hex, repo_dir, Board, BOARDS};
+
+/// The boards' two RAM regions, as the Rust firmware's (`tests/tests/firmware.rs`): the arena
+/// alone in a 512 KiB one, the stack and every other static in a 128 KiB one. The linker
+/// enforces both (`capi/examples/golden/boards/*.ld`); the test checks them again from the ELF.
+const ARENA_REGION: u64 = 512 << 10;
+/// See [`ARENA_REGION`].
+const DTCM_REGION: u64 = 128 << 10;
 
 /// One expected line of the example, by its first word and key (`case=` or `call=`).
 type Lines = BTreeMap<String, String>;
@@ -269,8 +279,10 @@ fn the_c_example_gives_the_committed_bits_and_statuses_on_the_host_and_both_boar
     let runs = work.join("runs");
 
     let mut md = String::from(concat!(
-        "| board | C flash bytes | C RAM bytes | C stack high-water bytes | Rust flash bytes ",
-        "| Rust RAM bytes | flash C/Rust | RAM C/Rust |\n|---|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| board | C flash bytes | C RAM bytes | C arena region bytes (of 524,288) ",
+        "| C stack and statics region bytes (of 131,072) | C stack high-water bytes ",
+        "| Rust flash bytes | Rust RAM bytes | flash C/Rust | RAM C/Rust |\n",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     ));
     // The boards' programs and the Rust firmware of the same blobs, then both QEMU runs in the
     // background (one thread each) while the host build builds and runs.
@@ -305,12 +317,30 @@ fn the_c_example_gives_the_committed_bits_and_statuses_on_the_host_and_both_boar
             println!("  {} {name:<16} {size:>9} {place}", b.machine);
         }
         let (fr, rr) = (c.flash as f64 / r.flash as f64, c.ram as f64 / r.ram as f64);
+        let n = |v: u64| o3n_host::console::thousands(v as usize);
         writeln!(
             md,
-            "| {} ({}) | {} | {} | {stack} | {} | {} | {fr:.3} | {rr:.3} |",
-            b.machine, b.name, c.flash, c.ram, r.flash, r.ram
+            "| `{}` ({}) | {} | {} | {} | {} | {} | {} | {} | {fr:.3} | {rr:.3} |",
+            b.machine,
+            b.name,
+            n(c.flash),
+            n(c.ram),
+            n(c.arena),
+            n(c.ram - c.arena),
+            n(stack),
+            n(r.flash),
+            n(r.ram)
         )
         .unwrap();
+        // The two regions: the arena alone in its 512 KiB (the Rust firmware's holds the same
+        // plan's peak, and the 4 bytes of its ConstStaticCell's flag), the stack and
+        // everything else in the 128 KiB.
+        let (m, dtcm) = (b.machine, c.ram - c.arena);
+        let small = o3n_capi::O3N_ARENA_BYTES_SMALL_VOCAB as u64;
+        assert_eq!(c.arena, small, "{m}: C arena section (.o3n_arena) {} bytes", c.arena);
+        assert!(c.arena <= ARENA_REGION, "{m}: C arena section {}", c.arena);
+        assert!(dtcm <= DTCM_REGION, "{m}: C stack and statics {dtcm} > 128 KiB");
+        assert_eq!(c.stack_reserved, r.stack_reserved, "{m}: reserved stack C vs Rust");
         assert!(
             (0.9..=1.1).contains(&fr),
             "{}: C flash {} vs Rust {}",
@@ -319,7 +349,6 @@ fn the_c_example_gives_the_committed_bits_and_statuses_on_the_host_and_both_boar
             r.flash
         );
         assert!((0.9..=1.1).contains(&rr), "{}: C RAM {} vs Rust {}", b.machine, c.ram, r.ram);
-        assert!(c.ram <= 1 << 20, "{}: C RAM {} > 1 MiB", b.machine, c.ram);
     }
     fs::write(work.join("results.md"), &md).expect("results.md");
     println!(

@@ -14,10 +14,12 @@
  *   o3n-c-error (an unexpected failure), and last o3n-c-done.
  * main returns 0 when nothing failed unexpectedly, else 2.
  *
- * Memory: the arena (O3N_ARENA_BYTES, 16-byte aligned) and the handles are statics; on the
- * boards there is no buffer besides them (the frame goes into the arena, the labels come back
- * inside it; two calls meant to fail borrow a labels buffer from the stack), and the blobs
- * stay in flash.
+ * Memory: the arena (O3N_ARENA_BYTES_SMALL_VOCAB, 16-byte aligned: the golden cases' five and
+ * six entries need no more) and the handles are statics; on the boards there is no buffer
+ * besides them (the frame goes into the arena, the labels come back inside it; two calls meant
+ * to fail borrow a labels buffer from the stack), and the blobs stay in flash. The boards'
+ * linker scripts put the arena alone in a 512 KiB region and everything else, the stack
+ * included, in a 128 KiB one (boards/an500.ld, boards/an547.ld).
  */
 #include <stdint.h>
 #include <stdio.h>
@@ -29,8 +31,18 @@
 #include "sha256.h"
 
 /* The arena of every pass: scratch memory the library plans its tensors in. 16-byte alignment
- * is what the library prefers (4 is the least it accepts). */
-static uint8_t arena[O3N_ARENA_BYTES] __attribute__((aligned(16)));
+ * is what the library prefers (4 is the least it accepts). Sized for vocabularies of up to
+ * O3N_SMALL_VOCAB_ENTRIES (6) entries, which fits the 512 KiB region (a longer vocabulary would
+ * get O3N_STATUS_ARENA_TOO_SMALL; O3N_ARENA_BYTES fits all). The host build uses the same
+ * arena, so that it runs exactly what the boards run. On the boards the arena is in its own
+ * section, .bss.o3n_arena (no-bits, as any .bss.*), which boards/common.ld places in the arena
+ * region. */
+#ifdef O3N_HOST
+#define ARENA_SECTION
+#else
+#define ARENA_SECTION __attribute__((section(".bss.o3n_arena")))
+#endif
+static uint8_t arena[O3N_ARENA_BYTES_SMALL_VOCAB] __attribute__((aligned(16))) ARENA_SECTION;
 
 /* The open handles (static: a handle is 6 KB for a model on a 32-bit part). They borrow the
  * blobs, which stay in flash. */

@@ -1,9 +1,10 @@
 /* common.ld: the sections of the golden example on both boards, included by an500.ld and
- * an547.ld after their MEMORY. Each board names four regions:
+ * an547.ld after their MEMORY. Each board names five regions:
  *   FLASH  vectors, code, constants and the initial values of .data (read-only at run time)
  *   BLOBS  the O3N blobs (.o3n_blobs): the model, calibrations, vocabularies
- *   STACK  the stack, at the bottom of RAM
- *   RAM    .data, .bss (the arena, the handles) and the heap
+ *   STACK  the stack, at the bottom of the 128 KiB region
+ *   RAM    the rest of that region: .data, .bss (the handles, newlib's statics) and the heap
+ *   ARENA  the 512 KiB region: the arena alone (.o3n_arena)
  */
 
 ENTRY(Reset_Handler)
@@ -73,7 +74,18 @@ SECTIONS
   } > RAM AT > FLASH
   _sidata = LOADADDR(.data);
 
-  /* Zero-initialised statics (startup.c zeroes them): the arena, the handles, newlib's. */
+  /* The arena: main.c's `arena` (declared in input section .bss.o3n_arena, which gcc makes a
+   * no-bits section as it does any .bss.*), alone in its region; zeroed at reset like .bss
+   * (startup.c). Ahead of .bss, so that this pattern claims the section first. */
+  .o3n_arena (NOLOAD) : ALIGN(16)
+  {
+    _sarena = .;
+    *(.bss.o3n_arena)
+    . = ALIGN(4);
+    _earena = .;
+  } > ARENA
+
+  /* Zero-initialised statics (startup.c zeroes them): the handles, newlib's. */
   .bss (NOLOAD) : ALIGN(4)
   {
     _sbss = .;
@@ -92,6 +104,9 @@ SECTIONS
     . += HEAP_BYTES;
     _heap_end = .;
   } > RAM
+
+  /* The arena must have gone into its region (not into .bss). */
+  ASSERT(_earena > _sarena, "no arena in .o3n_arena: main.c's arena must be in section .bss.o3n_arena")
 
   /* Debug information stays in the ELF only. */
   .comment 0 : { *(.comment) }

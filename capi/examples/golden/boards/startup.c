@@ -9,6 +9,7 @@
  *   _sidata                   where the initial values of .data lie in flash
  *   _sdata, _edata            .data in RAM
  *   _sbss, _ebss              .bss in RAM
+ *   _sarena, _earena          the arena's section (.o3n_arena) in its own region, ARENA
  *   _heap_start, _heap_end    the heap (16 KiB) that malloc gets its memory from
  */
 #include <errno.h>
@@ -20,6 +21,7 @@
 extern uint32_t _stack_start[], _stack_end[];
 extern uint32_t _sidata[], _sdata[], _edata[];
 extern uint32_t _sbss[], _ebss[];
+extern uint32_t _sarena[], _earena[];
 extern uint8_t _heap_start[], _heap_end[];
 
 /* From newlib's librdimon: opens stdin, stdout and stderr on the debugger's (QEMU's)
@@ -82,8 +84,14 @@ static void __attribute__((noinline, noreturn)) start(void)
     for (src = _sidata, dst = _sdata; dst < _edata;) {
         *dst++ = *src++;
     }
-    /* 2. Zero-initialised statics (the arena among them: 874 KiB). */
+    /* 2. Zero-initialised statics: .bss (the handles, newlib's), and the arena in its own
+     *    region (491.5 KiB; a static without an initialiser is zero in C, though the library
+     *    itself needs no initialised arena). One loop each: nothing relies on the two regions
+     *    lying back to back (on an STM32H743 they do not). */
     for (dst = _sbss; dst < _ebss;) {
+        *dst++ = 0;
+    }
+    for (dst = _sarena; dst < _earena;) {
         *dst++ = 0;
     }
     /* 3. Paint the stack below this frame (leaving 64 bytes of margin), so that
