@@ -105,7 +105,7 @@ const _: () = {
     let small = qplan(O3N_SMALL_VOCAB_ENTRIES).peak;
     assert!(O3N_ARENA_BYTES_SMALL_VOCAB == small, "update O3N_ARENA_BYTES_SMALL_VOCAB to the plan");
     assert!(O3N_ARENA_BYTES_SMALL_VOCAB <= 512 * 1024, "the small arena must fit 512 KiB");
-    assert!(O3N_ARENA_BYTES_SMALL_VOCAB.is_multiple_of(16));
+    assert!(O3N_ARENA_BYTES_SMALL_VOCAB % 16 == 0);
     let mut n = 1;
     while n < O3N_SMALL_VOCAB_ENTRIES {
         assert!(qplan(n).peak <= O3N_ARENA_BYTES_SMALL_VOCAB);
