@@ -9,6 +9,7 @@
 
 pub use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp, Upsample2x};
 
+use super::columns::{self, Columns, Dot, Layer, PAD};
 use super::requant::{rdbpot_i64, Requant};
 use super::row::{finish, mac_wrap, Stage, TILE};
 use super::{any_zero, check_layer, check_zero};
@@ -58,7 +59,70 @@ fn check(shape: &Conv2dErp, weight: &[i8]) {
 /// `w >= 2`, int8 zero points and `9 cin <=` [`super::MAX_TAPS`]; the pipeline guarantees them
 /// from the fixed preset. A release build never panics: a too-short slice leaves outputs
 /// unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// on [`conv2d_erp_q_rows`]; both give the same bits.
 pub fn conv2d_erp_q(
+    shape: Conv2dErp,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !conv2d_erp_q_fast(columns::DOT, shape, input, layer, output) {
+        conv2d_erp_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// [`conv2d_erp_q`] on the column fast path with the dot flavour `dot`; `false` (nothing
+/// written) when the layer is outside it.
+pub(super) fn conv2d_erp_q_fast(
+    dot: Dot,
+    shape: Conv2dErp,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    let (h, w, s) = (shape.h, shape.w, shape.stride);
+    let (oh, ow) = (shape.out_h(), shape.out_w());
+    let exact = (s == 1 || s == 2)
+        && input.len() == shape.input_len()
+        && output.len() == shape.output_len()
+        && layer.bias.len() == shape.cout;
+    if !exact || any_zero([oh, ow, h, w, shape.cin]) {
+        return false;
+    }
+    let offsets = |p: usize, offs: &mut [usize]| {
+        let (i, j) = (p / ow, p % ow);
+        let mut t = offs.iter_mut();
+        for kh in 0..3 {
+            let row = tap_row(s * i + kh, h);
+            for kw in 0..3 {
+                // (s j + kw - 1) mod w, with s j + kw - 1 in -1 ..= 2 w.
+                let c = s * j + kw + w - 1;
+                let col = if c >= 2 * w {
+                    c - 2 * w
+                } else if c >= w {
+                    c - w
+                } else {
+                    c
+                };
+                if let Some(o) = t.next() {
+                    *o = row.map_or(PAD, |r| r * w + col);
+                }
+            }
+        }
+    };
+    let cols = Columns { input, in_vol: h * w, taps: 9, npos: oh * ow };
+    columns::run(dot, layer, cols, output, offsets)
+}
+
+/// [`conv2d_erp_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
+/// the layers outside it.
+pub fn conv2d_erp_q_rows(
     shape: Conv2dErp,
     input: &[i8],
     zx: i32,
@@ -371,6 +435,37 @@ mod tests {
             let got = run_conv(s, &x, &wt, &case);
             let want = conv_oracle(s, &x, &vec![case.zx; s.cin], &wt, &case);
             assert_eq!(got, want, "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn conv2d_erp_q_fast_paths_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(103);
+        let mut shapes: Vec<_> = (0..200).map(|_| random_conv(&mut rng)).collect();
+        // Wide layers (quads, triples, channel blocks, packed runs) and the preset's widest.
+        shapes.extend((0..60).map(|_| Conv2dErp {
+            cin: rng.range(1, 60),
+            cout: rng.range(1, 50),
+            ..random_conv(&mut rng)
+        }));
+        shapes.push(Conv2dErp { cin: 48, cout: 48, h: 6, w: 24, stride: 1 });
+        shapes.push(Conv2dErp { cin: 3, cout: 16, h: 4, w: 384, stride: 2 });
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, 9 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let wt = rng.i8s(s.weight_len());
+            let mut want = vec![0x55; s.output_len()];
+            conv2d_erp_q_rows(s, &x, case.zx, &wt, &case.bias, case.rq(), &mut want);
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &wt, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                let fast = conv2d_erp_q_fast(dot, s, &x, layer, &mut got);
+                assert_eq!(fast, 9 * s.cin <= columns::K_MAX, "case {n}: {s:?}");
+                if fast {
+                    assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
+                }
+            }
         }
     }
 

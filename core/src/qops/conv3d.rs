@@ -8,9 +8,10 @@
 
 pub use crate::ops::conv3d::Conv3d;
 
-use super::check_layer;
+use super::columns::{self, Columns, Dot, Layer, PAD, T_MAX};
 use super::requant::Requant;
 use super::row::{mac_zero, tiles3, Stage, TILE};
+use super::{any_zero, check_layer};
 
 /// Input index read by output `o` and tap `k` along one axis, or `None` in the padding.
 #[inline]
@@ -42,7 +43,105 @@ fn tap_index(
 /// `groups` divides both channel counts, int8 zero points and `(cin / groups) kx ky kz <=`
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
 /// never panics: a too-short slice leaves outputs unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact and the
+/// kernel has at most 27 taps per input channel; otherwise on [`conv3d_q_rows`]. Both give the
+/// same bits.
 pub fn conv3d_q(
+    shape: Conv3d,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !conv3d_q_fast(columns::DOT, shape, input, layer, output) {
+        conv3d_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// [`conv3d_q`] on the column fast path with the dot flavour `dot`; `false` (nothing written)
+/// when the layer is outside it.
+pub(super) fn conv3d_q_fast(
+    dot: Dot,
+    shape: Conv3d,
+    input: &[i8],
+    Layer { weight, bias, rq, zx }: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    let groups = shape.groups;
+    let taps = shape.taps();
+    let exact = groups >= 1
+        && shape.cin % groups == 0
+        && shape.cout % groups == 0
+        && taps <= T_MAX
+        && shape.stride.iter().chain(&shape.dilation).all(|&v| v >= 1)
+        && input.len() == shape.input_len()
+        && weight.len() == shape.weight_len()
+        && output.len() == shape.output_len()
+        && bias.len() == shape.cout
+        && rq.mult.len() == 2 * shape.cout;
+    let (cin_g, cout_g) = (shape.cin / groups.max(1), shape.cout / groups.max(1));
+    let [nx, ny, nz] = shape.size;
+    let in_vol = nx * ny * nz;
+    let [ox, oy, oz] = shape.out_size();
+    let npos = ox * oy * oz;
+    let k = cin_g * taps;
+    if !exact || any_zero([cin_g, cout_g, in_vol, npos, k, oy, oz, oy * oz]) {
+        return false;
+    }
+    let [kx, ky, kz] = shape.kernel;
+    let [sx, sy, sz] = shape.stride;
+    let [dx, dy, dz] = shape.dilation;
+    let pad = [shape.pad(0), shape.pad(1), shape.pad(2)];
+    // Tap offsets of output position p: per axis the input index of each tap or PAD.
+    let offsets = |p: usize, offs: &mut [usize]| {
+        let (i, j, kk) = (p / (oy * oz), p / oz % oy, p % oz);
+        let axis = |o: usize, n_taps: usize, s: usize, d: usize, pd: usize, n: usize| {
+            let mut at = [PAD; 3];
+            for (t, a) in at.iter_mut().enumerate().take(n_taps) {
+                *a = tap_index(o, t, s, d, pd, n).unwrap_or(PAD);
+            }
+            at
+        };
+        let xs = axis(i, kx, sx, dx, pad[0], nx);
+        let ys = axis(j, ky, sy, dy, pad[1], ny);
+        let zs = axis(kk, kz, sz, dz, pad[2], nz);
+        let mut t = offs.iter_mut();
+        for &xi in xs.iter().take(kx) {
+            for &yj in ys.iter().take(ky) {
+                for &zk in zs.iter().take(kz) {
+                    if let Some(o) = t.next() {
+                        *o = if xi == PAD || yj == PAD || zk == PAD {
+                            PAD
+                        } else {
+                            (xi * ny + yj) * nz + zk
+                        };
+                    }
+                }
+            }
+        }
+    };
+    let per_group = input
+        .chunks_exact(cin_g * in_vol)
+        .zip(weight.chunks_exact(cout_g * k))
+        .zip(output.chunks_exact_mut(cout_g * npos))
+        .zip(bias.chunks_exact(cout_g).zip(rq.mult.chunks_exact(2 * cout_g)));
+    for (((x, w), out), (b, mult)) in per_group {
+        let layer = Layer { weight: w, bias: b, rq: Requant { mult, ..rq }, zx };
+        let cols = Columns { input: x, in_vol, taps, npos };
+        if !columns::run(dot, layer, cols, out, offsets) {
+            return false;
+        }
+    }
+    true
+}
+
+/// [`conv3d_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of the
+/// layers outside it.
+pub fn conv3d_q_rows(
     shape: Conv3d,
     input: &[i8],
     zx: i32,
@@ -218,6 +317,47 @@ mod tests {
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
         }
         assert_eq!(preset_shapes()[1].out_size(), [32, 32, 2]);
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn fast_paths_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(403);
+        let mut shapes: Vec<_> = (0..300).map(|_| random_shape(&mut rng)).collect();
+        // Wide layers: channel blocks, quads and triples with remainders, packed runs of 255.
+        shapes.extend((0..120).map(|_| {
+            let depthwise = rng.range(0, 4) == 0;
+            let cin = rng.range(1, 36);
+            let (cout, groups) = if depthwise { (cin, cin) } else { (rng.range(1, 70), 1) };
+            Conv3d {
+                cin,
+                cout,
+                groups,
+                size: [rng.range(1, 5), rng.range(1, 5), rng.range(1, 6)],
+                kernel: core::array::from_fn(|_| rng.pick(&[1, 3])),
+                stride: core::array::from_fn(|_| rng.range(1, 3)),
+                dilation: core::array::from_fn(|_| rng.range(1, 4)),
+            }
+        }));
+        shapes.extend(preset_shapes());
+        shapes.push(Conv3d::dense(16, 16, [6, 6, 4], [3, 3, 3]));
+        for (n, s) in shapes.into_iter().enumerate() {
+            let k = s.taps() * s.cin / s.groups;
+            let case = QCase::random(&mut rng, s.cout, k);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut want = vec![0x55; s.output_len()];
+            conv3d_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                let fast = conv3d_q_fast(dot, s, &x, layer, &mut got);
+                assert_eq!(fast, k <= columns::K_MAX, "case {n}: {s:?}");
+                if fast {
+                    assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
+                }
+            }
+        }
     }
 
     #[test]

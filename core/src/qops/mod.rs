@@ -38,6 +38,7 @@ pub mod polar;
 pub mod pool_pointwise;
 pub mod requant;
 
+mod columns;
 mod row;
 
 #[cfg(test)]

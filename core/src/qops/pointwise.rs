@@ -7,6 +7,7 @@
 
 pub use crate::ops::pointwise::Pointwise;
 
+use super::columns::{self, Columns, Dot, Layer};
 use super::requant::Requant;
 use super::row::{finish, Stage, TILE};
 use super::{check_layer, check_zero, MAX_TAPS};
@@ -27,7 +28,43 @@ use super::{check_layer, check_zero, MAX_TAPS};
 /// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
 /// pipeline guarantees them from the fixed preset. A release build never panics: a
 /// too-short slice leaves outputs unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// on [`pointwise_q_rows`]; both give the same bits.
 pub fn pointwise_q(
+    shape: Pointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !pointwise_q_fast(columns::DOT, shape, input, layer, output) {
+        pointwise_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// [`pointwise_q`] on the column fast path with the dot flavour `dot`; `false` (nothing
+/// written) when the layer is outside it.
+pub(super) fn pointwise_q_fast(
+    dot: Dot,
+    shape: Pointwise,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    if input.len() != shape.input_len() || shape.n == 0 {
+        return false;
+    }
+    let cols = Columns { input, in_vol: shape.n, taps: 1, npos: shape.n };
+    columns::run(dot, layer, cols, output, |p, offs| offs.fill(p))
+}
+
+/// [`pointwise_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
+/// the layers outside it.
+pub fn pointwise_q_rows(
     shape: Pointwise,
     input: &[i8],
     zx: i32,
@@ -145,7 +182,7 @@ mod tests {
     }
 
     fn random_shape(rng: &mut Rng) -> Pointwise {
-        Pointwise { cin: rng.range(1, 40), cout: rng.range(1, 12), n: rng.range(1, 200) }
+        Pointwise { cin: rng.range(1, 300), cout: rng.range(1, 70), n: rng.range(1, 100) }
     }
 
     #[test]
@@ -165,6 +202,15 @@ mod tests {
             let sum = sums(s, &x, case.zx, &w);
             let want: Vec<i8> = (0..s.output_len()).map(|i| case.out(i / s.n, sum[i])).collect();
             assert_eq!(got, want, "case {n}: {s:?}");
+            let mut rows = vec![0x55; s.output_len()];
+            pointwise_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut rows);
+            assert_eq!(rows, want, "case {n}: rows {s:?}");
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut fast = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                assert!(pointwise_q_fast(dot, s, &x, layer, &mut fast), "case {n}: {s:?}");
+                assert_eq!(fast, want, "case {n} {dot:?}: {s:?}");
+            }
 
             // linear on the features of position j is column j.
             let j = rng.range(0, s.n);

@@ -1,0 +1,384 @@
+//! The fast path of the conv-like int8 kernels: per output position an im2col column, then a
+//! dot product of that column with every output channel's weight row.
+//!
+//! The activations stay channel-first and the weights stay as the blob stores them
+//! (`[cout, cin_g, taps]`): a weight row is already contiguous along the reduction
+//! `K = cin_g x taps`, so the column is gathered in the same `(channel, tap)` order and both
+//! operands of the dot are contiguous. Nothing is reordered or packed in flash.
+//!
+//! # Arithmetic (the same bits as the row kernels)
+//! A tap in the padding is gathered as the input zero point `zx`, and the zero point is folded
+//! out of the reduction: `sum_k w_k (x_k - zx) = sum_k w_k x_k - zx sum_k w_k`, with
+//! `sum_k w_k` computed once per output channel and call. Both sides are exact integers
+//! (`K <= K_MAX`, `|x w| <= 2^14`: no i32 overflow), so the sum equals the row kernels' tap
+//! sum over the taps inside the input, whatever the order. The bias is then added with
+//! saturation and the result requantised exactly as [`super::requantize`] does.
+//!
+//! # Two dot products
+//! - [`Dot::Lanes`] (Cortex-M55 with Helium, the host): a plain `i8 x i8 -> i32` sum over the
+//!   contiguous column, four output channels at a time. LLVM makes it one `vmlava.s8` per 16
+//!   multiply-adds and channel on the M55 (`../shared/KERNELS.md`).
+//! - [`Dot::Packed`] (Cortex-M7 and the other cores without Helium): two output positions'
+//!   columns packed in one i32 word, `a + b * 2^23`, multiplied by each int8 weight into an i64
+//!   accumulator: one `smlal` does two multiply-adds. The low field is exact while its partial
+//!   sum stays within `[-2^22, 2^22)`: at most [`PACK_RUN`] = 255 terms of magnitude at most
+//!   `2^14` (`255 * 2^14 < 2^22` for any int8 weight and input), so the reduction is split in
+//!   runs of 255, each run's two fields taken apart (sign-extend the low 23 bits, the rest
+//!   shifted down) before the next.
+//!
+//! Which one the firmware uses is chosen at build time (`core/build.rs`: the packed one on an
+//! Arm target without Helium); both are portable Rust and tested against the row kernels on
+//! the host.
+
+use super::requant::{requantize, Multiplier, Requant};
+
+/// Longest reduction (`cin_g x taps`) of the fast path; a longer layer runs the row kernel.
+pub(super) const K_MAX: usize = 768;
+
+/// Most taps per input channel of the fast path (3 x 3 x 3, or a pool window of 8).
+pub(super) const T_MAX: usize = 27;
+
+/// Output channels per pass over the positions (their epilogue table lives on the stack). A
+/// wider layer gathers its columns once per block of this many channels.
+const C_BLOCK: usize = 32;
+
+/// Terms of one packed run: `255 * 2^14 < 2^22`, the low field cannot reach its neighbour.
+pub(super) const PACK_RUN: usize = 255;
+
+/// The dot-product flavour (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Dot {
+    /// Plain contiguous i8 dot products, four channels at a time.
+    Lanes,
+    /// Two positions packed per i32 word, `smlal` into i64.
+    Packed,
+}
+
+/// The flavour of this build (`core/build.rs`).
+pub(super) const DOT: Dot = if cfg!(o3n_dot_packed) { Dot::Packed } else { Dot::Lanes };
+
+/// A layer as the fast path sees it: `cout` weight rows of `k` values, the bias, the output
+/// stage, the input's zero point.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Layer<'a> {
+    /// `[cout, k]`.
+    pub weight: &'a [i8],
+    /// `cout`.
+    pub bias: &'a [i32],
+    /// `cout` multipliers, the output zero point and ReLU.
+    pub rq: Requant<'a>,
+    /// The input's zero point (also the value of a padded tap).
+    pub zx: i32,
+}
+
+/// Where the `taps` values of one input channel's part of a column come from: offsets into
+/// that channel's data, one per tap, `usize::MAX` for a tap in the padding (gathered as the
+/// zero point).
+pub(super) const PAD: usize = usize::MAX;
+
+/// One output channel's epilogue: `zx * sum(w)`, the bias and the multiplier.
+#[derive(Clone, Copy, Debug)]
+struct Chan {
+    zsum: i32,
+    bias: i32,
+    m: Multiplier,
+}
+
+impl Chan {
+    const NONE: Self = Self { zsum: 0, bias: 0, m: Multiplier::ZERO };
+}
+
+/// The epilogue of one output from its raw dot product `sum w x`.
+#[inline(always)]
+fn output(dot: i32, ch: &Chan, zero: i32, lo: i32) -> i8 {
+    requantize(ch.bias.saturating_add(dot.wrapping_sub(ch.zsum)), ch.m, zero, lo)
+}
+
+/// The input side of a layer on the fast path.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Columns<'a> {
+    /// The input channels the layer's (group's) columns read, `cin_g x in_vol`.
+    pub input: &'a [i8],
+    /// Values per input channel.
+    pub in_vol: usize,
+    /// Taps per input channel and column.
+    pub taps: usize,
+    /// Output positions.
+    pub npos: usize,
+}
+
+/// Runs a conv-like layer on the fast path with the dot flavour `dot` ([`DOT`] in the
+/// kernels, both in the tests):
+/// `out[o * npos + p] = requant(sat(bias[o] + sum_k w[o, k] (col_p[k] - zx)))`, where column
+/// `col_p` is, for each of the `cin_g` channels of `cols.input`, the values at the `taps`
+/// offsets `offsets(p, ..)` writes ([`PAD`] for the zero point).
+///
+/// Returns `false`, writing nothing, when the layer is outside the fast path (`k = cin_g taps`
+/// of 0 or above [`K_MAX`], `taps` above [`T_MAX`]) or the slice lengths do not match
+/// (`weight` `cout k`, `bias` `cout`, `rq` `cout` pairs, `input` `cin_g in_vol`, `output`
+/// `cout npos`): the caller then runs its row kernel, whose release-build behaviour on bad
+/// lengths is the contract.
+pub(super) fn run(
+    dot: Dot,
+    layer: Layer<'_>,
+    Columns { input, in_vol, taps, npos }: Columns<'_>,
+    output: &mut [i8],
+    mut offsets: impl FnMut(usize, &mut [usize]),
+) -> bool {
+    let cin_g = input.len().checked_div(in_vol).unwrap_or(0);
+    let k = cin_g * taps;
+    let cout = layer.bias.len();
+    let fits = k > 0
+        && k <= K_MAX
+        && taps <= T_MAX
+        && npos > 0
+        && cin_g * in_vol == input.len()
+        && layer.weight.len() == cout * k
+        && layer.rq.mult.len() == 2 * cout
+        && output.len() == cout * npos;
+    if !fits {
+        return false;
+    }
+    let (zero, lo) = (layer.rq.zero, layer.rq.floor());
+    let zx8 = layer.zx.clamp(-128, 127) as i8;
+    let blocks = layer.weight.chunks(C_BLOCK * k).zip(output.chunks_mut(C_BLOCK * npos));
+    for (b, (w_blk, out_blk)) in blocks.enumerate() {
+        let mut chans = [Chan::NONE; C_BLOCK];
+        for (j, (ch, w_o)) in chans.iter_mut().zip(w_blk.chunks_exact(k)).enumerate() {
+            let o = b * C_BLOCK + j;
+            let sum: i32 = w_o.iter().map(|&w| i32::from(w)).sum();
+            ch.zsum = layer.zx.wrapping_mul(sum);
+            ch.bias = layer.bias.get(o).copied().unwrap_or(0);
+            ch.m = layer.rq.multiplier(o);
+        }
+        let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
+        let mut gather = |p: usize, col: &mut [i8]| {
+            let mut offs = [PAD; T_MAX];
+            let offs = offs.get_mut(..taps).unwrap_or_default();
+            offsets(p, offs);
+            for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
+                for (c, &off) in part.iter_mut().zip(offs.iter()) {
+                    *c = x.get(off).copied().unwrap_or(zx8);
+                }
+            }
+        };
+        let ctx = Block { k, npos, w: w_blk, chans, zero, lo };
+        match dot {
+            Dot::Lanes => lanes(&ctx, out_blk, &mut gather),
+            Dot::Packed => packed(&ctx, out_blk, &mut gather),
+        }
+    }
+    true
+}
+
+/// One block of output channels.
+struct Block<'a> {
+    k: usize,
+    npos: usize,
+    /// `[chans.len(), k]`.
+    w: &'a [i8],
+    chans: &'a [Chan],
+    zero: i32,
+    lo: i32,
+}
+
+impl Block<'_> {
+    /// Stores output channel `o`'s value at position `p` from its raw dot product.
+    #[inline(always)]
+    fn store(&self, out: &mut [i8], o: usize, p: usize, dot: i32) {
+        if let (Some(y), Some(ch)) = (out.get_mut(o * self.npos + p), self.chans.get(o)) {
+            *y = output(dot, ch, self.zero, self.lo);
+        }
+    }
+}
+
+/// Four weight rows of `k` from a `4 k` chunk.
+#[inline(always)]
+fn rows4(w4: &[i8], k: usize) -> Option<[&[i8]; 4]> {
+    let (w0, r) = w4.split_at_checked(k)?;
+    let (w1, r) = r.split_at_checked(k)?;
+    let (w2, w3) = r.split_at_checked(k)?;
+    Some([w0, w1, w2, w3])
+}
+
+/// [`Dot::Lanes`]: one column per position, four channels per pass over it.
+fn lanes(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8])) {
+    let mut col = [0i8; K_MAX];
+    let col = col.get_mut(..b.k).unwrap_or_default();
+    for p in 0..b.npos {
+        gather(p, col);
+        let mut quads = b.w.chunks_exact(4 * b.k);
+        let mut o = 0;
+        for w4 in &mut quads {
+            if let Some(rows) = rows4(w4, b.k) {
+                let s = dot4(col, rows);
+                for (j, &s) in s.iter().enumerate() {
+                    b.store(out, o + j, p, s);
+                }
+            }
+            o += 4;
+        }
+        for w_o in quads.remainder().chunks_exact(b.k) {
+            b.store(out, o, p, dot1(col, w_o));
+            o += 1;
+        }
+    }
+}
+
+/// `sum x[i] w[i]`.
+#[inline(always)]
+pub(super) fn dot1(x: &[i8], w: &[i8]) -> i32 {
+    x.iter().zip(w).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w))
+}
+
+/// `sum x[i] w_j[i]` for four rows `w_j`.
+#[inline(always)]
+pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    for ((((&x, &v0), &v1), &v2), &v3) in x.iter().zip(w0).zip(w1).zip(w2).zip(w3) {
+        let x = i32::from(x);
+        a0 += x * i32::from(v0);
+        a1 += x * i32::from(v1);
+        a2 += x * i32::from(v2);
+        a3 += x * i32::from(v3);
+    }
+    [a0, a1, a2, a3]
+}
+
+/// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, three channels per pass.
+fn packed(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8])) {
+    let mut ca = [0i8; K_MAX];
+    let mut cb = [0i8; K_MAX];
+    let mut pk = [0i32; K_MAX];
+    let ca = ca.get_mut(..b.k).unwrap_or_default();
+    let cb = cb.get_mut(..b.k).unwrap_or_default();
+    let pk = pk.get_mut(..b.k).unwrap_or_default();
+    let mut p = 0;
+    while p < b.npos {
+        let two = p + 1 < b.npos;
+        gather(p, ca);
+        if two {
+            gather(p + 1, cb);
+        } else {
+            cb.fill(0);
+        }
+        for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
+            *d = i32::from(x) + (i32::from(y) << 23);
+        }
+        let mut triples = b.w.chunks_exact(3 * b.k);
+        let mut o = 0;
+        for w3 in &mut triples {
+            let mut rows = w3.chunks_exact(b.k);
+            if let (Some(w0), Some(w1), Some(w2)) = (rows.next(), rows.next(), rows.next()) {
+                let (lo, hi) = dot_packed3(pk, [w0, w1, w2]);
+                for j in 0..3 {
+                    b.store(out, o + j, p, lo[j]);
+                    if two {
+                        b.store(out, o + j, p + 1, hi[j]);
+                    }
+                }
+            }
+            o += 3;
+        }
+        for w_o in triples.remainder().chunks_exact(b.k) {
+            let (lo, hi) = dot_packed1(pk, w_o);
+            b.store(out, o, p, lo);
+            if two {
+                b.store(out, o, p + 1, hi);
+            }
+            o += 1;
+        }
+        p += 2;
+    }
+}
+
+/// The two fields of a packed run's sum `lo + hi 2^23`, `lo` in `[-2^22, 2^22)`.
+#[inline(always)]
+fn unpack(acc: i64) -> (i32, i32) {
+    let lo = (acc << 41) >> 41;
+    (lo as i32, ((acc - lo) >> 23) as i32)
+}
+
+/// `sum pk[i] w[i]` for three rows, as the two positions' sums.
+#[inline(always)]
+pub(super) fn dot_packed3(pk: &[i32], [w0, w1, w2]: [&[i8]; 3]) -> ([i32; 3], [i32; 3]) {
+    let (mut lo, mut hi) = ([0i32; 3], [0i32; 3]);
+    let runs = pk.chunks(PACK_RUN).zip(w0.chunks(PACK_RUN).zip(w1.chunks(PACK_RUN)));
+    for ((p, (v0, v1)), v2) in runs.zip(w2.chunks(PACK_RUN)) {
+        let (mut a0, mut a1, mut a2) = (0i64, 0i64, 0i64);
+        for (((&p, &x0), &x1), &x2) in p.iter().zip(v0).zip(v1).zip(v2) {
+            let p = i64::from(p);
+            a0 += i64::from(x0) * p;
+            a1 += i64::from(x1) * p;
+            a2 += i64::from(x2) * p;
+        }
+        for (j, a) in [a0, a1, a2].into_iter().enumerate() {
+            let (l, h) = unpack(a);
+            if let (Some(lo), Some(hi)) = (lo.get_mut(j), hi.get_mut(j)) {
+                *lo += l;
+                *hi += h;
+            }
+        }
+    }
+    (lo, hi)
+}
+
+/// `sum pk[i] w[i]` for one row, as the two positions' sums.
+#[inline(always)]
+pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
+    let (mut lo, mut hi) = (0i32, 0i32);
+    for (p, v) in pk.chunks(PACK_RUN).zip(w.chunks(PACK_RUN)) {
+        let a = p.iter().zip(v).fold(0i64, |a, (&p, &x)| a + i64::from(x) * i64::from(p));
+        let (l, h) = unpack(a);
+        lo += l;
+        hi += h;
+    }
+    (lo, hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qops::testutil::*;
+
+    #[test]
+    fn packed_runs_are_exact_at_the_extremes() {
+        // Every term at its largest (-128 * -128) or smallest (-128 * 127), in both fields.
+        for (x, w) in [(-128i8, -128i8), (-128, 127), (127, -128), (127, 127)] {
+            for len in [1, 254, 255, 256, 700, K_MAX] {
+                let pk = vec![i32::from(x) + (i32::from(x) << 23); len];
+                let ws = vec![w; len];
+                let want = len as i32 * i32::from(x) * i32::from(w);
+                assert_eq!(dot_packed1(&pk, &ws), (want, want), "{x} {w} {len}");
+                let (lo, hi) = dot_packed3(&pk, [&ws, &ws, &ws]);
+                assert_eq!((lo, hi), ([want; 3], [want; 3]), "{x} {w} {len}");
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn dots_match_on_random_vectors() {
+        let mut rng = Rng::new(77);
+        for _ in 0..2000 {
+            let k = rng.range(1, K_MAX + 1);
+            let (a, b) = (rng.i8s(k), rng.i8s(k));
+            let w: Vec<Vec<i8>> = (0..4).map(|_| rng.i8s(k)).collect();
+            let want: Vec<i32> = w
+                .iter()
+                .map(|w| a.iter().zip(w).map(|(&x, &v)| x as i32 * v as i32).sum())
+                .collect();
+            let want_b: Vec<i32> = w
+                .iter()
+                .map(|w| b.iter().zip(w).map(|(&x, &v)| x as i32 * v as i32).sum())
+                .collect();
+            assert_eq!(dot4(&a, [&w[0], &w[1], &w[2], &w[3]]).to_vec(), want);
+            assert_eq!(dot1(&a, &w[3]), want[3]);
+            let pk: Vec<i32> =
+                a.iter().zip(&b).map(|(&x, &y)| i32::from(x) + (i32::from(y) << 23)).collect();
+            let (lo, hi) = dot_packed3(&pk, [&w[0], &w[1], &w[2]]);
+            assert_eq!((lo.to_vec(), hi.to_vec()), (want[..3].to_vec(), want_b[..3].to_vec()));
+            assert_eq!(dot_packed1(&pk, &w[3]), (want[3], want_b[3]));
+        }
+    }
+}
