@@ -245,7 +245,9 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
     [a0, a1, a2, a3]
 }
 
-/// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, three channels per pass.
+/// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, two channels per pass
+/// (two i64 accumulators and three pointers leave the loop without spills on the Cortex-M7;
+/// three channels spill).
 fn packed(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8])) {
     let mut ca = [0i8; K_MAX];
     let mut cb = [0i8; K_MAX];
@@ -265,22 +267,21 @@ fn packed(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8
         for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
             *d = i32::from(x) + (i32::from(y) << 23);
         }
-        let mut triples = b.w.chunks_exact(3 * b.k);
+        let mut pairs = b.w.chunks_exact(2 * b.k);
         let mut o = 0;
-        for w3 in &mut triples {
-            let mut rows = w3.chunks_exact(b.k);
-            if let (Some(w0), Some(w1), Some(w2)) = (rows.next(), rows.next(), rows.next()) {
-                let (lo, hi) = dot_packed3(pk, [w0, w1, w2]);
-                for j in 0..3 {
+        for w2 in &mut pairs {
+            if let Some((w0, w1)) = w2.split_at_checked(b.k) {
+                let (lo, hi) = dot_packed2(pk, [w0, w1]);
+                for j in 0..2 {
                     b.store(out, o + j, p, lo[j]);
                     if two {
                         b.store(out, o + j, p + 1, hi[j]);
                     }
                 }
             }
-            o += 3;
+            o += 2;
         }
-        for w_o in triples.remainder().chunks_exact(b.k) {
+        for w_o in pairs.remainder().chunks_exact(b.k) {
             let (lo, hi) = dot_packed1(pk, w_o);
             b.store(out, o, p, lo);
             if two {
@@ -299,26 +300,21 @@ fn unpack(acc: i64) -> (i32, i32) {
     (lo as i32, ((acc - lo) >> 23) as i32)
 }
 
-/// `sum pk[i] w[i]` for three rows, as the two positions' sums.
+/// `sum pk[i] w[i]` for two rows, as the two positions' sums.
 #[inline(always)]
-pub(super) fn dot_packed3(pk: &[i32], [w0, w1, w2]: [&[i8]; 3]) -> ([i32; 3], [i32; 3]) {
-    let (mut lo, mut hi) = ([0i32; 3], [0i32; 3]);
+pub(super) fn dot_packed2(pk: &[i32], [w0, w1]: [&[i8]; 2]) -> ([i32; 2], [i32; 2]) {
+    let (mut lo, mut hi) = ([0i32; 2], [0i32; 2]);
     let runs = pk.chunks(PACK_RUN).zip(w0.chunks(PACK_RUN).zip(w1.chunks(PACK_RUN)));
-    for ((p, (v0, v1)), v2) in runs.zip(w2.chunks(PACK_RUN)) {
-        let (mut a0, mut a1, mut a2) = (0i64, 0i64, 0i64);
-        for (((&p, &x0), &x1), &x2) in p.iter().zip(v0).zip(v1).zip(v2) {
+    for (p, (v0, v1)) in runs {
+        let (mut a0, mut a1) = (0i64, 0i64);
+        for ((&p, &x0), &x1) in p.iter().zip(v0).zip(v1) {
             let p = i64::from(p);
             a0 += i64::from(x0) * p;
             a1 += i64::from(x1) * p;
-            a2 += i64::from(x2) * p;
         }
-        for (j, a) in [a0, a1, a2].into_iter().enumerate() {
-            let (l, h) = unpack(a);
-            if let (Some(lo), Some(hi)) = (lo.get_mut(j), hi.get_mut(j)) {
-                *lo += l;
-                *hi += h;
-            }
-        }
+        let ((l0, h0), (l1, h1)) = (unpack(a0), unpack(a1));
+        lo = [lo[0] + l0, lo[1] + l1];
+        hi = [hi[0] + h0, hi[1] + h1];
     }
     (lo, hi)
 }
@@ -336,6 +332,56 @@ pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
     (lo, hi)
 }
 
+/// The raw sums `sum_c w[o, c] (x[c] - zx)` of a linear layer on one vector, four rows at a
+/// time over the centred input (`x - zx` as i16: the zero point leaves the inner loop, which
+/// LLVM makes `vmlava.s16` on Helium), handed to `each(o, sum)` in row order. `false`, calling
+/// nothing, when `x` is longer than [`K_MAX`] or `weight` is not whole rows.
+pub(super) fn linear_sums(
+    x: &[i8],
+    zx: i32,
+    weight: &[i8],
+    mut each: impl FnMut(usize, i32),
+) -> bool {
+    let k = x.len();
+    if k == 0 || k > K_MAX || weight.len() % k != 0 {
+        return false;
+    }
+    let mut xc = [0i16; K_MAX];
+    let xc = xc.get_mut(..k).unwrap_or_default();
+    for (c, &v) in xc.iter_mut().zip(x) {
+        *c = (i32::from(v) - zx) as i16;
+    }
+    let mut quads = weight.chunks_exact(4 * k);
+    let mut o = 0;
+    for w4 in &mut quads {
+        if let Some(rows) = rows4(w4, k) {
+            for (j, s) in dot4_i16(xc, rows).into_iter().enumerate() {
+                each(o + j, s);
+            }
+        }
+        o += 4;
+    }
+    for w_o in quads.remainder().chunks_exact(k) {
+        each(o, xc.iter().zip(w_o).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w)));
+        o += 1;
+    }
+    true
+}
+
+/// `sum x[i] w_j[i]` for four rows `w_j`, `x` i16.
+#[inline(always)]
+fn dot4_i16(x: &[i16], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    for ((((&x, &v0), &v1), &v2), &v3) in x.iter().zip(w0).zip(w1).zip(w2).zip(w3) {
+        let x = i32::from(x);
+        a0 += x * i32::from(v0);
+        a1 += x * i32::from(v1);
+        a2 += x * i32::from(v2);
+        a3 += x * i32::from(v3);
+    }
+    [a0, a1, a2, a3]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -350,8 +396,8 @@ mod tests {
                 let ws = vec![w; len];
                 let want = len as i32 * i32::from(x) * i32::from(w);
                 assert_eq!(dot_packed1(&pk, &ws), (want, want), "{x} {w} {len}");
-                let (lo, hi) = dot_packed3(&pk, [&ws, &ws, &ws]);
-                assert_eq!((lo, hi), ([want; 3], [want; 3]), "{x} {w} {len}");
+                let (lo, hi) = dot_packed2(&pk, [&ws, &ws]);
+                assert_eq!((lo, hi), ([want; 2], [want; 2]), "{x} {w} {len}");
             }
         }
     }
@@ -376,8 +422,8 @@ mod tests {
             assert_eq!(dot1(&a, &w[3]), want[3]);
             let pk: Vec<i32> =
                 a.iter().zip(&b).map(|(&x, &y)| i32::from(x) + (i32::from(y) << 23)).collect();
-            let (lo, hi) = dot_packed3(&pk, [&w[0], &w[1], &w[2]]);
-            assert_eq!((lo.to_vec(), hi.to_vec()), (want[..3].to_vec(), want_b[..3].to_vec()));
+            let (lo, hi) = dot_packed2(&pk, [&w[0], &w[1]]);
+            assert_eq!((lo.to_vec(), hi.to_vec()), (want[..2].to_vec(), want_b[..2].to_vec()));
             assert_eq!(dot_packed1(&pk, &w[3]), (want[3], want_b[3]));
         }
     }

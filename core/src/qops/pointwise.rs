@@ -8,7 +8,7 @@
 pub use crate::ops::pointwise::Pointwise;
 
 use super::columns::{self, Columns, Dot, Layer};
-use super::requant::Requant;
+use super::requant::{requantize, Requant};
 use super::row::{finish, Stage, TILE};
 use super::{check_layer, check_zero, MAX_TAPS};
 
@@ -119,6 +119,16 @@ pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i
     debug_assert_eq!(weight.len(), cin * acc.len());
     debug_assert_eq!(bias.len(), acc.len());
     check_zero(zx);
+    if weight.len() == cin * acc.len() && bias.len() == acc.len() {
+        let fast = columns::linear_sums(input, zx, weight, |o, sum| {
+            if let (Some(a), Some(&b)) = (acc.get_mut(o), bias.get(o)) {
+                *a = b.saturating_add(sum);
+            }
+        });
+        if fast {
+            return;
+        }
+    }
     for ((a, w_row), &b) in acc.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias) {
         let mut sum = 0i32;
         for (&wt, &x) in w_row.iter().zip(input) {
@@ -150,6 +160,20 @@ pub fn linear_requant_q(
     let cin = input.len();
     check_layer(cin, output.len(), bias, &rq, zx);
     debug_assert_eq!(weight.len(), cin * output.len());
+    let exact = weight.len() == cin * output.len()
+        && bias.len() == output.len()
+        && rq.mult.len() == 2 * output.len();
+    if exact {
+        let (zero, lo) = (rq.zero, rq.floor());
+        let fast = columns::linear_sums(input, zx, weight, |o, sum| {
+            if let (Some(y), Some(&b)) = (output.get_mut(o), bias.get(o)) {
+                *y = requantize(b.saturating_add(sum), rq.multiplier(o), zero, lo);
+            }
+        });
+        if fast {
+            return;
+        }
+    }
     let rows = output.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias);
     for (o, ((y, w_row), &b)) in rows.enumerate() {
         let mut sum = 0i32;

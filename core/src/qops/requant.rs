@@ -21,10 +21,10 @@ pub fn srdhm(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
         return i32::MAX;
     }
-    let ab = i64::from(a) * i64::from(b);
-    let nudge = if ab >= 0 { 1i64 << 30 } else { 1 - (1i64 << 30) };
-    // |ab| <= 2^62 - 2^31 here, so the sum cannot overflow and the quotient fits an i32.
-    ((ab + nudge) / (1i64 << 31)) as i32
+    // The nudged truncating division is floor((a b + 2^30) / 2^31) for either sign of a b:
+    // for a b < 0, trunc((a b + 1 - 2^30) / 2^31) = floor((a b + 1 - 2^30 + 2^31 - 1) / 2^31).
+    // |a b| <= 2^62 - 2^31 here, so the sum cannot overflow and the quotient fits an i32.
+    ((i64::from(a) * i64::from(b) + (1i64 << 30)) >> 31) as i32
 }
 
 /// `RoundingDivideByPOT`: `x / 2^exponent` rounded to nearest with ties away from zero.
