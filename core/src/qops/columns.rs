@@ -127,45 +127,79 @@ pub(super) fn run(
 ) -> bool {
     let cin_g = input.len().checked_div(in_vol).unwrap_or(0);
     let k = cin_g * taps;
+    if taps > T_MAX || cin_g * in_vol != input.len() || output.len() != layer.bias.len() * npos {
+        return false;
+    }
+    let zx = layer.zx;
+    let zx8 = zx.clamp(-128, 127) as i8;
+    let gather = |p: usize, col: &mut [i8]| {
+        let mut offs = [PAD; T_MAX];
+        let offs = offs.get_mut(..taps).unwrap_or_default();
+        offsets(p, offs);
+        for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
+            for (c, &off) in part.iter_mut().zip(offs.iter()) {
+                *c = x.get(off).copied().unwrap_or(zx8);
+            }
+        }
+    };
+    let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
+    run_gather(dot, layer, Shape { k, npos, stride: npos }, output, zsum, gather)
+}
+
+/// The geometry of [`run_gather`]: the reduction length, the positions and the distance between
+/// two output channels' values in the output.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Shape {
+    /// Reduction length `K`.
+    pub k: usize,
+    /// Output positions.
+    pub npos: usize,
+    /// Output channel `o`'s position `p` is at `o * stride + p` (`stride >= npos`).
+    pub stride: usize,
+}
+
+/// The engine under [`run`], with the column given by `gather(p, col)` (`K` values, padded taps
+/// at their part's zero point) and the zero-point fold by `zsum(w_row)` (`sum_k w_k z_k`, the
+/// zero point of each tap's part):
+/// `out[o * stride + p] = requant(sat(bias[o] + sum_k w[o, k] col_p[k] - zsum(w[o])))`.
+///
+/// `false`, writing nothing, when `K` is 0 or above [`K_MAX`], `npos` is 0 or above `stride`, or
+/// the lengths do not match (`weight` `cout K`, `bias` `cout`, `rq` `cout` pairs, `output`
+/// `(cout - 1) stride + npos`).
+pub(super) fn run_gather(
+    dot: Dot,
+    layer: Layer<'_>,
+    Shape { k, npos, stride }: Shape,
+    output: &mut [i8],
+    zsum: impl Fn(&[i8]) -> i32,
+    mut gather: impl FnMut(usize, &mut [i8]),
+) -> bool {
     let cout = layer.bias.len();
     let fits = k > 0
         && k <= K_MAX
-        && taps <= T_MAX
         && npos > 0
-        && cin_g * in_vol == input.len()
+        && npos <= stride
+        && cout > 0
         && layer.weight.len() == cout * k
         && layer.rq.mult.len() == 2 * cout
-        && output.len() == cout * npos;
+        && output.len() == (cout - 1) * stride + npos;
     if !fits {
         return false;
     }
     let (zero, lo) = (layer.rq.zero, layer.rq.floor());
-    let zx8 = layer.zx.clamp(-128, 127) as i8;
-    let blocks = layer.weight.chunks(C_BLOCK * k).zip(output.chunks_mut(C_BLOCK * npos));
-    for (b, (w_blk, out_blk)) in blocks.enumerate() {
+    for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
+        let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];
         for (j, (ch, w_o)) in chans.iter_mut().zip(w_blk.chunks_exact(k)).enumerate() {
-            let o = b * C_BLOCK + j;
-            let sum: i32 = w_o.iter().map(|&w| i32::from(w)).sum();
-            ch.zsum = layer.zx.wrapping_mul(sum);
-            ch.bias = layer.bias.get(o).copied().unwrap_or(0);
-            ch.m = layer.rq.multiplier(o);
+            ch.zsum = zsum(w_o);
+            ch.bias = layer.bias.get(o0 + j).copied().unwrap_or(0);
+            ch.m = layer.rq.multiplier(o0 + j);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
-        let mut gather = |p: usize, col: &mut [i8]| {
-            let mut offs = [PAD; T_MAX];
-            let offs = offs.get_mut(..taps).unwrap_or_default();
-            offsets(p, offs);
-            for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
-                for (c, &off) in part.iter_mut().zip(offs.iter()) {
-                    *c = x.get(off).copied().unwrap_or(zx8);
-                }
-            }
-        };
-        let ctx = Block { k, npos, w: w_blk, chans, zero, lo };
+        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, zero, lo };
         match dot {
-            Dot::Lanes => lanes(&ctx, out_blk, &mut gather),
-            Dot::Packed => packed(&ctx, out_blk, &mut gather),
+            Dot::Lanes => lanes(&ctx, output, &mut gather),
+            Dot::Packed => packed(&ctx, output, &mut gather),
         }
     }
     true
@@ -175,6 +209,9 @@ pub(super) fn run(
 struct Block<'a> {
     k: usize,
     npos: usize,
+    stride: usize,
+    /// The block's first output channel.
+    o0: usize,
     /// `[chans.len(), k]`.
     w: &'a [i8],
     chans: &'a [Chan],
@@ -186,7 +223,9 @@ impl Block<'_> {
     /// Stores output channel `o`'s value at position `p` from its raw dot product.
     #[inline(always)]
     fn store(&self, out: &mut [i8], o: usize, p: usize, dot: i32) {
-        if let (Some(y), Some(ch)) = (out.get_mut(o * self.npos + p), self.chans.get(o)) {
+        if let (Some(y), Some(ch)) =
+            (out.get_mut((self.o0 + o) * self.stride + p), self.chans.get(o))
+        {
             *y = output(dot, ch, self.zero, self.lo);
         }
     }

@@ -265,7 +265,108 @@ impl UpConcatConv2dErp {
 /// Debug builds assert the slice lengths, even `h`, `w` with `w >= 2`, int8 zero points and
 /// `9 (c_deep + c_skip) <=` [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed
 /// preset. A release build never panics: a too-short slice leaves outputs unwritten.
+///
+/// Runs on the column fast path ([`super::columns`], one call per output row, the two parts'
+/// zero points folded out separately) when the slice lengths are exact, otherwise on
+/// [`conv2d_erp_up_concat_q_rows`]; both give the same bits.
 pub fn conv2d_erp_up_concat_q(
+    shape: UpConcatConv2dErp,
+    inputs: UpConcatQ<'_>,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    scratch: &mut [i8],
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx: inputs.z_deep };
+    if !up_concat_q_fast(columns::DOT, shape, inputs, layer, scratch, output) {
+        conv2d_erp_up_concat_q_rows(shape, inputs, weight, bias, rq, scratch, output);
+    }
+}
+
+/// [`conv2d_erp_up_concat_q`] on the column fast path with the dot flavour `dot` (`layer.zx` is
+/// unused: each part has its own zero point); `false` (nothing written) when the layer is
+/// outside it.
+pub(super) fn up_concat_q_fast(
+    dot: Dot,
+    shape: UpConcatConv2dErp,
+    UpConcatQ { deep, z_deep, skip, z_skip }: UpConcatQ<'_>,
+    layer: Layer<'_>,
+    scratch: &mut [i8],
+    output: &mut [i8],
+) -> bool {
+    let (h, w, cd) = (shape.h, shape.w, shape.c_deep);
+    let cin = shape.conv().cin;
+    let (dh, dw) = (h / 2, w / 2);
+    let k = 9 * cin;
+    let exact = h % 2 == 0
+        && w % 2 == 0
+        && deep.len() == shape.deep_len()
+        && skip.len() == shape.skip_len()
+        && scratch.len() == shape.scratch_len_q()
+        && output.len() == shape.conv().output_len()
+        && layer.bias.len() == shape.cout
+        && layer.weight.len() == shape.cout * k
+        && layer.rq.mult.len() == 2 * shape.cout
+        && k <= columns::K_MAX;
+    if !exact || any_zero([w, h, h * w, dh * dw, cin, shape.cout]) {
+        return false;
+    }
+    let (zd8, zs8) = (z_deep.clamp(-128, 127) as i8, z_skip.clamp(-128, 127) as i8);
+    let zsum = |w_o: &[i8]| {
+        let (wd, ws) = w_o.split_at(w_o.len().min(9 * cd));
+        let sum = |v: &[i8]| v.iter().map(|&x| i32::from(x)).sum::<i32>();
+        z_deep.wrapping_mul(sum(wd)).wrapping_add(z_skip.wrapping_mul(sum(ws)))
+    };
+    let plane = h * w;
+    let rows_len = (shape.cout - 1) * plane + w;
+    for i in 0..h {
+        // Rows i - 1, i, i + 1 of up2(deep) at slot (row mod 3) of each channel's three.
+        let first_new = if i == 0 { 0 } else { i + 1 };
+        for y in first_new..(i + 2).min(h) {
+            let maps = deep.chunks_exact(dh * dw).zip(scratch.chunks_exact_mut(3 * w));
+            for (x, rows) in maps.take(cd) {
+                if let Some(slot) = rows.chunks_exact_mut(w).nth(y % 3) {
+                    upsample_row_q(x, dh, dw, y, slot);
+                }
+            }
+        }
+        // Per tap row kh: the input row, or None in the zero padding.
+        let rows: [Option<usize>; 3] = core::array::from_fn(|kh| tap_row(i + kh, h));
+        let ups: &[i8] = scratch;
+        let gather = |j: usize, col: &mut [i8]| {
+            // Columns (j + kw - 1) mod w.
+            let cols = [if j == 0 { w - 1 } else { j - 1 }, j, if j + 1 == w { 0 } else { j + 1 }];
+            let (cdeep, cskip) = col.split_at_mut(col.len().min(9 * cd));
+            for (part, x) in cdeep.chunks_exact_mut(9).zip(ups.chunks_exact(3 * w)) {
+                for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
+                    let row = r.and_then(|r| x.get((r % 3) * w..(r % 3) * w + w));
+                    for (c, &q) in taps.iter_mut().zip(&cols) {
+                        *c = row.and_then(|row| row.get(q)).copied().unwrap_or(zd8);
+                    }
+                }
+            }
+            for (part, x) in cskip.chunks_exact_mut(9).zip(skip.chunks_exact(plane)) {
+                for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
+                    let row = r.and_then(|r| x.get(r * w..r * w + w));
+                    for (c, &q) in taps.iter_mut().zip(&cols) {
+                        *c = row.and_then(|row| row.get(q)).copied().unwrap_or(zs8);
+                    }
+                }
+            }
+        };
+        let Some(out) = output.get_mut(i * w..i * w + rows_len) else { return false };
+        let geometry = columns::Shape { k, npos: w, stride: plane };
+        if !columns::run_gather(dot, layer, geometry, out, zsum, gather) {
+            return false;
+        }
+    }
+    true
+}
+
+/// [`conv2d_erp_up_concat_q`] by rows of i32 accumulators: the oracle of the fast path, and the
+/// kernel of the layers outside it.
+pub fn conv2d_erp_up_concat_q_rows(
     shape: UpConcatConv2dErp,
     UpConcatQ { deep, z_deep, skip, z_skip }: UpConcatQ<'_>,
     weight: &[i8],
@@ -647,6 +748,43 @@ mod tests {
             let mut zs = vec![case.zx; s.c_deep];
             zs.resize(conv.cin, z_skip);
             assert_eq!(got, conv_oracle(conv, &concat, &zs, &wt, &case), "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn up_concat_q_fast_paths_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(108);
+        let mut shapes: Vec<_> = (0..150).map(|_| random_up_concat(&mut rng)).collect();
+        shapes.extend((0..40).map(|_| UpConcatConv2dErp {
+            c_deep: rng.range(1, 40),
+            c_skip: rng.range(1, 40),
+            cout: rng.range(1, 40),
+            ..random_up_concat(&mut rng)
+        }));
+        shapes.push(UpConcatConv2dErp { c_deep: 48, c_skip: 32, cout: 32, h: 4, w: 48 });
+        shapes.push(UpConcatConv2dErp { c_deep: 24, c_skip: 16, cout: 16, h: 6, w: 192 });
+        for (n, s) in shapes.into_iter().enumerate() {
+            let conv = s.conv();
+            let case = QCase::random(&mut rng, s.cout, 9 * conv.cin);
+            let z_skip = rng.zero();
+            let deep = rng.i8s(s.deep_len());
+            let skip = rng.i8s(s.skip_len());
+            let wt = rng.i8s(conv.weight_len());
+            let inputs = UpConcatQ { deep: &deep, z_deep: case.zx, skip: &skip, z_skip };
+            let mut scratch = vec![0x33; s.scratch_len_q()];
+            let mut want = vec![0x55; conv.output_len()];
+            let (b, rq) = (&case.bias, case.rq());
+            conv2d_erp_up_concat_q_rows(s, inputs, &wt, b, rq, &mut scratch, &mut want);
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = vec![0x11; conv.output_len()];
+                let layer = Layer { weight: &wt, bias: b, rq, zx: 0 };
+                let fast = up_concat_q_fast(dot, s, inputs, layer, &mut scratch, &mut got);
+                assert_eq!(fast, 9 * conv.cin <= columns::K_MAX, "case {n}: {s:?}");
+                if fast {
+                    assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
+                }
+            }
         }
     }
 
