@@ -143,7 +143,8 @@ pub(super) fn run(
         }
     };
     let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
-    run_gather(dot, layer, Shape { k, npos, stride: npos }, output, zsum, gather)
+    let shape = Shape { k, npos, stride: npos, span: npos };
+    run_gather(dot, layer, shape, output, zsum, gather, |p| p)
 }
 
 /// The geometry of [`run_gather`]: the reduction length, the positions and the distance between
@@ -154,35 +155,38 @@ pub(super) struct Shape {
     pub k: usize,
     /// Output positions.
     pub npos: usize,
-    /// Output channel `o`'s position `p` is at `o * stride + p` (`stride >= npos`).
+    /// Output channel `o`'s position `p` is at `o * stride + place(p)`.
     pub stride: usize,
+    /// Values of one output channel's part of the output: `place(p) < span <= stride`.
+    pub span: usize,
 }
 
 /// The engine under [`run`], with the column given by `gather(p, col)` (`K` values, padded taps
 /// at their part's zero point) and the zero-point fold by `zsum(w_row)` (`sum_k w_k z_k`, the
 /// zero point of each tap's part):
-/// `out[o * stride + p] = requant(sat(bias[o] + sum_k w[o, k] col_p[k] - zsum(w[o])))`.
+/// `out[o * stride + place(p)] = requant(sat(bias[o] + sum_k w[o, k] col_p[k] - zsum(w[o])))`.
 ///
-/// `false`, writing nothing, when `K` is 0 or above [`K_MAX`], `npos` is 0 or above `stride`, or
-/// the lengths do not match (`weight` `cout K`, `bias` `cout`, `rq` `cout` pairs, `output`
-/// `(cout - 1) stride + npos`).
+/// `false`, writing nothing, when `K` is 0 or above [`K_MAX`], `npos` is 0, `span` above
+/// `stride`, or the lengths do not match (`weight` `cout K`, `bias` `cout`, `rq` `cout` pairs,
+/// `output` `(cout - 1) stride + span`).
 pub(super) fn run_gather(
     dot: Dot,
     layer: Layer<'_>,
-    Shape { k, npos, stride }: Shape,
+    Shape { k, npos, stride, span }: Shape,
     output: &mut [i8],
     zsum: impl Fn(&[i8]) -> i32,
     mut gather: impl FnMut(usize, &mut [i8]),
+    place: impl Fn(usize) -> usize,
 ) -> bool {
     let cout = layer.bias.len();
     let fits = k > 0
         && k <= K_MAX
         && npos > 0
-        && npos <= stride
+        && span <= stride
         && cout > 0
         && layer.weight.len() == cout * k
         && layer.rq.mult.len() == 2 * cout
-        && output.len() == (cout - 1) * stride + npos;
+        && output.len() == (cout - 1) * stride + span;
     if !fits {
         return false;
     }
@@ -196,7 +200,7 @@ pub(super) fn run_gather(
             ch.m = layer.rq.multiplier(o0 + j);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
-        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, zero, lo };
+        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, zero, lo, place: &place };
         match dot {
             Dot::Lanes => lanes(&ctx, output, &mut gather),
             Dot::Packed => packed(&ctx, output, &mut gather),
@@ -206,7 +210,7 @@ pub(super) fn run_gather(
 }
 
 /// One block of output channels.
-struct Block<'a> {
+struct Block<'a, P> {
     k: usize,
     npos: usize,
     stride: usize,
@@ -217,14 +221,15 @@ struct Block<'a> {
     chans: &'a [Chan],
     zero: i32,
     lo: i32,
+    place: &'a P,
 }
 
-impl Block<'_> {
+impl<P: Fn(usize) -> usize> Block<'_, P> {
     /// Stores output channel `o`'s value at position `p` from its raw dot product.
     #[inline(always)]
     fn store(&self, out: &mut [i8], o: usize, p: usize, dot: i32) {
         if let (Some(y), Some(ch)) =
-            (out.get_mut((self.o0 + o) * self.stride + p), self.chans.get(o))
+            (out.get_mut((self.o0 + o) * self.stride + (self.place)(p)), self.chans.get(o))
         {
             *y = output(dot, ch, self.zero, self.lo);
         }
@@ -241,7 +246,11 @@ fn rows4(w4: &[i8], k: usize) -> Option<[&[i8]; 4]> {
 }
 
 /// [`Dot::Lanes`]: one column per position, four channels per pass over it.
-fn lanes(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8])) {
+fn lanes<P: Fn(usize) -> usize>(
+    b: &Block<'_, P>,
+    out: &mut [i8],
+    gather: &mut impl FnMut(usize, &mut [i8]),
+) {
     let mut col = [0i8; K_MAX];
     let col = col.get_mut(..b.k).unwrap_or_default();
     for p in 0..b.npos {
@@ -287,7 +296,11 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
 /// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, two channels per pass
 /// (two i64 accumulators and three pointers leave the loop without spills on the Cortex-M7;
 /// three channels spill).
-fn packed(b: &Block<'_>, out: &mut [i8], gather: &mut impl FnMut(usize, &mut [i8])) {
+fn packed<P: Fn(usize) -> usize>(
+    b: &Block<'_, P>,
+    out: &mut [i8],
+    gather: &mut impl FnMut(usize, &mut [i8]),
+) {
     let mut ca = [0i8; K_MAX];
     let mut cb = [0i8; K_MAX];
     let mut pk = [0i32; K_MAX];

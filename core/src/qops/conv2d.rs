@@ -356,8 +356,8 @@ pub(super) fn up_concat_q_fast(
             }
         };
         let Some(out) = output.get_mut(i * w..i * w + rows_len) else { return false };
-        let geometry = columns::Shape { k, npos: w, stride: plane };
-        if !columns::run_gather(dot, layer, geometry, out, zsum, gather) {
+        let geometry = columns::Shape { k, npos: w, stride: plane, span: w };
+        if !columns::run_gather(dot, layer, geometry, out, zsum, gather, |j| j) {
             return false;
         }
     }

@@ -8,6 +8,7 @@
 
 pub use crate::ops::conv_transpose3d::ConvTranspose3dX2;
 
+use super::columns::{self, Dot, Layer, PAD};
 use super::requant::Requant;
 use super::row::{tiles3, Stage, TILE};
 use super::{any_zero, check_layer};
@@ -36,7 +37,151 @@ fn source(t: usize, k: usize, n: usize) -> Option<usize> {
 /// [`super::MAX_TAPS`] (at most `8 cin` taps land on one output); the pipeline guarantees them
 /// from the fixed preset. A release build never panics: a too-short slice leaves outputs
 /// unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// on [`conv_transpose3d_x2_q_rows`]; both give the same bits.
 pub fn conv_transpose3d_x2_q(
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !conv_transpose3d_x2_q_fast(columns::DOT, shape, input, layer, output) {
+        conv_transpose3d_x2_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// Bytes of the stack buffer the fast path repacks one parity class's weights into.
+const REPACK: usize = 4096;
+
+/// [`conv_transpose3d_x2_q`] on the column fast path with the dot flavour `dot`: per parity
+/// class of the output (even or odd along each axis), a gather conv over the 1 or 2 taps per
+/// axis that land there, its weights repacked to `[o][c][tap]` on the stack for a block of
+/// output channels at a time; `false` (nothing written) when the layer is outside it.
+pub(super) fn conv_transpose3d_x2_q_fast(
+    dot: Dot,
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    Layer { weight, bias, rq, zx }: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    let [nx, ny, nz] = shape.size;
+    let (cin, cout) = (shape.cin, shape.cout);
+    let in_vol = nx * ny * nz;
+    let out_vol = 8 * in_vol;
+    let exact = input.len() == shape.input_len()
+        && weight.len() == shape.weight_len()
+        && output.len() == shape.output_len()
+        && bias.len() == cout
+        && rq.mult.len() == 2 * cout
+        && 8 * cin <= REPACK;
+    if !exact || any_zero([in_vol, cin, cout, ny * nz, nz]) {
+        return false;
+    }
+    let (oy, oz) = (2 * ny, 2 * nz);
+    let zx8 = zx.clamp(-128, 127) as i8;
+    for class in 0..8 {
+        let par = [class >> 2, (class >> 1) & 1, class & 1];
+        // The kernel taps along each axis that land on outputs of this parity: k = 1 on even
+        // outputs (input m), k = 0 (input m + 1) and k = 2 (input m) on odd ones.
+        let ks = |a: usize| -> &'static [usize] {
+            if par[a] == 0 {
+                &[1]
+            } else {
+                &[0, 2]
+            }
+        };
+        let (kxs, kys, kzs) = (ks(0), ks(1), ks(2));
+        let taps = kxs.len() * kys.len() * kzs.len();
+        let k = cin * taps;
+        let chunk = (REPACK / k).min(cout).max(1);
+        let mut o_start = 0;
+        while o_start < cout {
+            let o_end = (o_start + chunk).min(cout);
+            let mut wk = [0i8; REPACK];
+            let mut dst = wk.iter_mut();
+            for o in o_start..o_end {
+                for c in 0..cin {
+                    let base = (c * cout + o) * 27;
+                    for &kx in kxs {
+                        for &ky in kys {
+                            for &kz in kzs {
+                                if let Some(d) = dst.next() {
+                                    *d = weight
+                                        .get(base + (kx * 3 + ky) * 3 + kz)
+                                        .copied()
+                                        .unwrap_or(0);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let n_o = o_end - o_start;
+            let w_blk = wk.get(..n_o * k).unwrap_or_default();
+            let (Some(b), Some(mult)) =
+                (bias.get(o_start..o_end), rq.mult.get(2 * o_start..2 * o_end))
+            else {
+                return false;
+            };
+            let layer = Layer { weight: w_blk, bias: b, rq: Requant { mult, ..rq }, zx };
+            let Some(out) = output.get_mut(o_start * out_vol..o_end * out_vol) else {
+                return false;
+            };
+            let src = |m: usize, kk: usize, n: usize| match kk {
+                0 if m + 1 < n => m + 1,
+                0 => PAD,
+                _ => m,
+            };
+            let gather = |p: usize, col: &mut [i8]| {
+                let (mx, my, mz) = (p / (ny * nz), p / nz % ny, p % nz);
+                let mut offs = [PAD; 8];
+                let mut t = offs.iter_mut();
+                for &kx in kxs {
+                    let ix = src(mx, kx, nx);
+                    for &ky in kys {
+                        let iy = src(my, ky, ny);
+                        for &kz in kzs {
+                            let iz = src(mz, kz, nz);
+                            if let Some(o) = t.next() {
+                                *o = if ix == PAD || iy == PAD || iz == PAD {
+                                    PAD
+                                } else {
+                                    (ix * ny + iy) * nz + iz
+                                };
+                            }
+                        }
+                    }
+                }
+                let offs = offs.get(..taps).unwrap_or_default();
+                for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
+                    for (c, &off) in part.iter_mut().zip(offs) {
+                        *c = x.get(off).copied().unwrap_or(zx8);
+                    }
+                }
+            };
+            let place = |p: usize| {
+                let (mx, my, mz) = (p / (ny * nz), p / nz % ny, p % nz);
+                ((2 * mx + par[0]) * oy + 2 * my + par[1]) * oz + 2 * mz + par[2]
+            };
+            let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
+            let geometry = columns::Shape { k, npos: in_vol, stride: out_vol, span: out_vol };
+            if !columns::run_gather(dot, layer, geometry, out, zsum, gather, place) {
+                return false;
+            }
+            o_start = o_end;
+        }
+    }
+    true
+}
+
+/// [`conv_transpose3d_x2_q`] by tiles of i32 accumulators: the oracle of the fast path, and the
+/// kernel of the layers outside it.
+pub fn conv_transpose3d_x2_q_rows(
     shape: ConvTranspose3dX2,
     input: &[i8],
     zx: i32,
@@ -176,6 +321,36 @@ mod tests {
             let mut got = vec![0x55; s.output_len()];
             conv_transpose3d_x2_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn fast_paths_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(503);
+        let mut shapes: Vec<_> = (0..200).map(|_| random_shape(&mut rng)).collect();
+        shapes.extend((0..40).map(|_| ConvTranspose3dX2 {
+            cin: rng.range(1, 70),
+            cout: rng.range(1, 40),
+            size: [rng.range(1, 4), rng.range(1, 4), rng.range(1, 5)],
+        }));
+        shapes.extend([
+            ConvTranspose3dX2 { cin: 64, cout: 32, size: [2, 2, 1] },
+            ConvTranspose3dX2 { cin: 32, cout: 16, size: [4, 4, 2] },
+            ConvTranspose3dX2 { cin: 16, cout: 8, size: [6, 6, 4] },
+        ]);
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, 8 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut want = vec![0x55; s.output_len()];
+            conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                assert!(conv_transpose3d_x2_q_fast(dot, s, &x, layer, &mut got), "case {n}");
+                assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
+            }
         }
     }
 
