@@ -30,7 +30,7 @@
 //! Arm target without Helium); both are portable Rust and tested against the row kernels on
 //! the host.
 
-use super::requant::{requantize, Multiplier, Requant};
+use super::requant::{Multiplier, Requant, Requantizer};
 
 /// Longest reduction (`cin_g x taps`) of the fast path; a longer layer runs the row kernel.
 pub(super) const K_MAX: usize = 768;
@@ -81,17 +81,17 @@ pub(super) const PAD: usize = usize::MAX;
 struct Chan {
     zsum: i32,
     bias: i32,
-    m: Multiplier,
+    q: Requantizer,
 }
 
 impl Chan {
-    const NONE: Self = Self { zsum: 0, bias: 0, m: Multiplier::ZERO };
-}
+    const NONE: Self = Self { zsum: 0, bias: 0, q: Requantizer::new(Multiplier::ZERO, 0, -128) };
 
-/// The epilogue of one output from its raw dot product `sum w x`.
-#[inline(always)]
-fn output(dot: i32, ch: &Chan, zero: i32, lo: i32) -> i8 {
-    requantize(ch.bias.saturating_add(dot.wrapping_sub(ch.zsum)), ch.m, zero, lo)
+    /// The epilogue of one output from its raw dot product `sum w x`.
+    #[inline(always)]
+    fn output(&self, dot: i32) -> i8 {
+        self.q.apply(self.bias.saturating_add(dot.wrapping_sub(self.zsum)))
+    }
 }
 
 /// The input side of a layer on the fast path.
@@ -197,10 +197,10 @@ pub(super) fn run_gather(
         for (j, (ch, w_o)) in chans.iter_mut().zip(w_blk.chunks_exact(k)).enumerate() {
             ch.zsum = zsum(w_o);
             ch.bias = layer.bias.get(o0 + j).copied().unwrap_or(0);
-            ch.m = layer.rq.multiplier(o0 + j);
+            ch.q = Requantizer::new(layer.rq.multiplier(o0 + j), zero, lo);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
-        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, zero, lo, place: &place };
+        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place };
         match dot {
             Dot::Lanes => lanes(&ctx, output, &mut gather),
             Dot::Packed => packed(&ctx, output, &mut gather),
@@ -219,8 +219,6 @@ struct Block<'a, P> {
     /// `[chans.len(), k]`.
     w: &'a [i8],
     chans: &'a [Chan],
-    zero: i32,
-    lo: i32,
     place: &'a P,
 }
 
@@ -231,7 +229,7 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
         if let (Some(y), Some(ch)) =
             (out.get_mut((self.o0 + o) * self.stride + (self.place)(p)), self.chans.get(o))
         {
-            *y = output(dot, ch, self.zero, self.lo);
+            *y = ch.output(dot);
         }
     }
 }

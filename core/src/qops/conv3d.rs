@@ -9,7 +9,7 @@
 pub use crate::ops::conv3d::Conv3d;
 
 use super::columns::{self, Columns, Dot, Layer, PAD, T_MAX};
-use super::requant::Requant;
+use super::requant::{Multiplier, Requant, Requantizer};
 use super::row::{mac_zero, tiles3, Stage, TILE};
 use super::{any_zero, check_layer};
 
@@ -124,6 +124,10 @@ pub(super) fn conv3d_q_fast(
             }
         }
     };
+    if cin_g == 1 && cout_g == 1 && groups > 1 {
+        let layer = Layer { weight, bias, rq, zx };
+        return depthwise(layer, input, [in_vol, taps], [ox, oy, oz], output, offsets);
+    }
     let per_group = input
         .chunks_exact(cin_g * in_vol)
         .zip(weight.chunks_exact(cout_g * k))
@@ -138,6 +142,71 @@ pub(super) fn conv3d_q_fast(
     }
     true
 }
+
+/// The depthwise fast path: per output position the taps inside the input once (offsets and
+/// tap indices), then for every channel `sum over those taps w[t] (x[off] - zx)`: the taps in
+/// the padding are skipped (they add 0), so at the borders of a small volume with a large
+/// dilation most of the 27 are. The channels' epilogues are built once, [`DW_BLOCK`] at a time.
+fn depthwise(
+    Layer { weight, bias, rq, zx }: Layer<'_>,
+    input: &[i8],
+    [in_vol, taps]: [usize; 2],
+    [ox, oy, oz]: [usize; 3],
+    output: &mut [i8],
+    offsets: impl Fn(usize, &mut [usize]),
+) -> bool {
+    let npos = ox * oy * oz;
+    let c = bias.len();
+    let fits = taps <= T_MAX && weight.len() == taps * c && input.len() == c * in_vol;
+    if npos == 0 || c == 0 || taps == 0 || in_vol == 0 || !fits {
+        return false;
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut qs = [Requantizer::new(Multiplier::ZERO, 0, -128); DW_BLOCK];
+    let blocks = input
+        .chunks(DW_BLOCK * in_vol)
+        .zip(weight.chunks(DW_BLOCK * taps))
+        .zip(output.chunks_mut(DW_BLOCK * npos));
+    for (blk, ((input, weight), output)) in blocks.enumerate() {
+        let c0 = blk * DW_BLOCK;
+        for (j, q) in qs.iter_mut().enumerate() {
+            *q = Requantizer::new(rq.multiplier(c0 + j), zero, lo);
+        }
+        let bias = bias.get(c0..).unwrap_or_default();
+        for p in 0..npos {
+            let mut offs = [PAD; T_MAX];
+            let offs_t = offs.get_mut(..taps).unwrap_or_default();
+            offsets(p, offs_t);
+            // The taps inside: (offset, tap) pairs, compacted.
+            let mut inside = [(0usize, 0usize); T_MAX];
+            let mut n = 0;
+            for (t, &off) in offs_t.iter().enumerate() {
+                if off < in_vol {
+                    if let Some(slot) = inside.get_mut(n) {
+                        *slot = (off, t);
+                        n += 1;
+                    }
+                }
+            }
+            let inside = inside.get(..n).unwrap_or_default();
+            let per_channel = input.chunks_exact(in_vol).zip(weight.chunks_exact(taps));
+            for (ch, ((x, w), (q, &b))) in per_channel.zip(qs.iter().zip(bias)).enumerate() {
+                let mut acc = 0i32;
+                for &(off, t) in inside {
+                    let xv = x.get(off).map_or(0, |&v| i32::from(v) - zx);
+                    acc += w.get(t).map_or(0, |&v| i32::from(v)) * xv;
+                }
+                if let Some(y) = output.get_mut(ch * npos + p) {
+                    *y = q.apply(b.saturating_add(acc));
+                }
+            }
+        }
+    }
+    true
+}
+
+/// Channels per block of the depthwise fast path.
+const DW_BLOCK: usize = 32;
 
 /// [`conv3d_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of the
 /// layers outside it.

@@ -44,7 +44,9 @@ mod row;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use requant::{add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Multiplier, QParams, Requant};
+pub use requant::{
+    add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Multiplier, QParams, Requant, Requantizer,
+};
 
 /// Most multiply-adds per output of any int8 kernel: with `|q_x - z_x| <= 255` and
 /// `|q_w| <= 128` their i32 sum cannot overflow (`MAX_TAPS * 255 * 128 <= i32::MAX`).

@@ -139,6 +139,47 @@ pub fn requantize(acc: i32, m: Multiplier, zero: i32, lo: i32) -> i8 {
     zero.saturating_add(m.apply(acc)).max(lo).min(127) as i8
 }
 
+/// [`requantize`] with one channel's constants worked out once: the shifts, the rounding mask
+/// and half of it (a kernel's epilogue builds one per output channel and call).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Requantizer {
+    m: i32,
+    left: u32,
+    right: u32,
+    mask: i32,
+    half: i32,
+    zero: i32,
+    lo: i32,
+}
+
+impl Requantizer {
+    /// The requantisation of channel multiplier `m` to zero point `zero` with lower clamp `lo`.
+    pub const fn new(m: Multiplier, zero: i32, lo: i32) -> Self {
+        let shift = if m.shift < Multiplier::MIN_SHIFT {
+            Multiplier::MIN_SHIFT
+        } else if m.shift > Multiplier::MAX_SHIFT {
+            Multiplier::MAX_SHIFT
+        } else {
+            m.shift
+        };
+        let (left, right) = if shift >= 0 { (shift as u32, 0) } else { (0, (-shift) as u32) };
+        let mask = ((1u32 << right) - 1) as i32;
+        Self { m: m.m, left, right, mask, half: mask >> 1, zero, lo }
+    }
+
+    /// `requantize(acc, m, zero, lo)`, the same bits for every input.
+    #[inline(always)]
+    pub fn apply(&self, acc: i32) -> i8 {
+        let x = if self.left == 0 { acc } else { acc.saturating_mul(1 << self.left) };
+        // srdhm: floor((x m + 2^30) / 2^31); only x = m = i32::MIN gives 2^31, saturated.
+        let v = (i64::from(x) * i64::from(self.m) + (1i64 << 30)) >> 31;
+        let v = v.min(i64::from(i32::MAX)) as i32;
+        // rdbpot(v, right).
+        let r = (v >> self.right) + i32::from((v & self.mask) > self.half + i32::from(v < 0));
+        self.zero.saturating_add(r).max(self.lo).min(127) as i8
+    }
+}
+
 /// The output stage of a conv-like int8 kernel: per output channel multipliers, the output
 /// zero point and the fused ReLU.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -518,6 +559,33 @@ mod tests {
         assert_eq!(q, [10, 11, 9]);
         shifted.dequantize_slice(&q, &mut r);
         assert_eq!(r, [0.0, 0.5, -0.5]);
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn requantizer_is_requantize() {
+        let mut rng = Rng::new(6);
+        let edges = [i32::MIN, i32::MIN + 1, -(1 << 30), -3, -1, 0, 1, 3, 1 << 30, i32::MAX];
+        for shift in -40..=40 {
+            for _ in 0..400 {
+                let m = match rng.range(0, 4) {
+                    0 => rng.pick(&edges),
+                    1 => rng.i32(),
+                    _ => rng.range(1 << 30, 1 << 31) as i32,
+                };
+                let m = Multiplier { m, shift };
+                let (zero, lo) = (rng.int(-200, 200) as i32, rng.int(-200, 200) as i32);
+                let q = Requantizer::new(m, zero, lo);
+                for _ in 0..8 {
+                    let acc = if rng.range(0, 4) == 0 {
+                        rng.pick(&edges)
+                    } else {
+                        rng.i32() >> rng.range(0, 31)
+                    };
+                    assert_eq!(q.apply(acc), requantize(acc, m, zero, lo), "{m:?} {acc}");
+                }
+            }
+        }
     }
 
     #[test]
