@@ -76,6 +76,12 @@ pub(super) struct Layer<'a> {
 /// zero point).
 pub(super) const PAD: usize = usize::MAX;
 
+/// `(a / b, a mod b)`, `(0, 0)` for `b = 0` (no division panic for the compiler to keep).
+#[inline(always)]
+pub(super) fn div_rem(a: usize, b: usize) -> (usize, usize) {
+    (a.checked_div(b).unwrap_or(0), a.checked_rem(b).unwrap_or(0))
+}
+
 /// One output channel's epilogue: `zx * sum(w)`, the bias and the multiplier.
 #[derive(Clone, Copy, Debug)]
 struct Chan {
@@ -136,7 +142,8 @@ pub(super) fn run(
         let mut offs = [PAD; T_MAX];
         let offs = offs.get_mut(..taps).unwrap_or_default();
         offsets(p, offs);
-        for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
+        let parts = col.chunks_exact_mut(taps.max(1)).zip(input.chunks_exact(in_vol.max(1)));
+        for (part, x) in parts {
             for (c, &off) in part.iter_mut().zip(offs.iter()) {
                 *c = x.get(off).copied().unwrap_or(zx8);
             }

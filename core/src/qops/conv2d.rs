@@ -96,7 +96,7 @@ pub(super) fn conv2d_erp_q_fast(
         return false;
     }
     let offsets = |p: usize, offs: &mut [usize]| {
-        let (i, j) = (p / ow, p % ow);
+        let (i, j) = columns::div_rem(p, ow);
         let mut t = offs.iter_mut();
         for kh in 0..3 {
             let row = tap_row(s * i + kh, h);
@@ -338,7 +338,7 @@ pub(super) fn up_concat_q_fast(
             // Columns (j + kw - 1) mod w.
             let cols = [if j == 0 { w - 1 } else { j - 1 }, j, if j + 1 == w { 0 } else { j + 1 }];
             let (cdeep, cskip) = col.split_at_mut(col.len().min(9 * cd));
-            for (part, x) in cdeep.chunks_exact_mut(9).zip(ups.chunks_exact(3 * w)) {
+            for (part, x) in cdeep.chunks_exact_mut(9).zip(ups.chunks_exact((3 * w).max(1))) {
                 for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
                     let row = r.and_then(|r| x.get((r % 3) * w..(r % 3) * w + w));
                     for (c, &q) in taps.iter_mut().zip(&cols) {
@@ -346,7 +346,7 @@ pub(super) fn up_concat_q_fast(
                     }
                 }
             }
-            for (part, x) in cskip.chunks_exact_mut(9).zip(skip.chunks_exact(plane)) {
+            for (part, x) in cskip.chunks_exact_mut(9).zip(skip.chunks_exact(plane.max(1))) {
                 for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
                     let row = r.and_then(|r| x.get(r * w..r * w + w));
                     for (c, &q) in taps.iter_mut().zip(&cols) {

@@ -98,7 +98,8 @@ pub(super) fn conv3d_q_fast(
     let pad = [shape.pad(0), shape.pad(1), shape.pad(2)];
     // Tap offsets of output position p: per axis the input index of each tap or PAD.
     let offsets = |p: usize, offs: &mut [usize]| {
-        let (i, j, kk) = (p / (oy * oz), p / oz % oy, p % oz);
+        let (i, rest) = columns::div_rem(p, oy * oz);
+        let (j, kk) = columns::div_rem(rest, oz);
         let axis = |o: usize, n_taps: usize, s: usize, d: usize, pd: usize, n: usize| {
             let mut at = [PAD; 3];
             for (t, a) in at.iter_mut().enumerate().take(n_taps) {
@@ -129,10 +130,10 @@ pub(super) fn conv3d_q_fast(
         return depthwise(layer, input, [in_vol, taps], [ox, oy, oz], output, offsets);
     }
     let per_group = input
-        .chunks_exact(cin_g * in_vol)
-        .zip(weight.chunks_exact(cout_g * k))
-        .zip(output.chunks_exact_mut(cout_g * npos))
-        .zip(bias.chunks_exact(cout_g).zip(rq.mult.chunks_exact(2 * cout_g)));
+        .chunks_exact((cin_g * in_vol).max(1))
+        .zip(weight.chunks_exact((cout_g * k).max(1)))
+        .zip(output.chunks_exact_mut((cout_g * npos).max(1)))
+        .zip(bias.chunks_exact(cout_g.max(1)).zip(rq.mult.chunks_exact((2 * cout_g).max(1))));
     for (((x, w), out), (b, mult)) in per_group {
         let layer = Layer { weight: w, bias: b, rq: Requant { mult, ..rq }, zx };
         let cols = Columns { input: x, in_vol, taps, npos };
@@ -164,9 +165,9 @@ fn depthwise(
     let (zero, lo) = (rq.zero, rq.floor());
     let mut qs = [Requantizer::new(Multiplier::ZERO, 0, -128); DW_BLOCK];
     let blocks = input
-        .chunks(DW_BLOCK * in_vol)
-        .zip(weight.chunks(DW_BLOCK * taps))
-        .zip(output.chunks_mut(DW_BLOCK * npos));
+        .chunks((DW_BLOCK * in_vol).max(1))
+        .zip(weight.chunks((DW_BLOCK * taps).max(1)))
+        .zip(output.chunks_mut((DW_BLOCK * npos).max(1)));
     for (blk, ((input, weight), output)) in blocks.enumerate() {
         let c0 = blk * DW_BLOCK;
         for (j, q) in qs.iter_mut().enumerate() {
@@ -189,7 +190,8 @@ fn depthwise(
                 }
             }
             let inside = inside.get(..n).unwrap_or_default();
-            let per_channel = input.chunks_exact(in_vol).zip(weight.chunks_exact(taps));
+            let per_channel =
+                input.chunks_exact(in_vol.max(1)).zip(weight.chunks_exact(taps.max(1)));
             for (ch, ((x, w), (q, &b))) in per_channel.zip(qs.iter().zip(bias)).enumerate() {
                 let mut acc = 0i32;
                 for &(off, t) in inside {

@@ -98,7 +98,7 @@ pub(super) fn conv_transpose3d_x2_q_fast(
         let (kxs, kys, kzs) = (ks(0), ks(1), ks(2));
         let taps = kxs.len() * kys.len() * kzs.len();
         let k = cin * taps;
-        let chunk = (REPACK / k).min(cout).max(1);
+        let chunk = REPACK.checked_div(k).unwrap_or(1).min(cout).max(1);
         let mut o_start = 0;
         while o_start < cout {
             let o_end = (o_start + chunk).min(cout);
@@ -138,7 +138,8 @@ pub(super) fn conv_transpose3d_x2_q_fast(
                 _ => m,
             };
             let gather = |p: usize, col: &mut [i8]| {
-                let (mx, my, mz) = (p / (ny * nz), p / nz % ny, p % nz);
+                let (mx, rest) = columns::div_rem(p, ny * nz);
+                let (my, mz) = columns::div_rem(rest, nz);
                 let mut offs = [PAD; 8];
                 let mut t = offs.iter_mut();
                 for &kx in kxs {
@@ -158,14 +159,17 @@ pub(super) fn conv_transpose3d_x2_q_fast(
                     }
                 }
                 let offs = offs.get(..taps).unwrap_or_default();
-                for (part, x) in col.chunks_exact_mut(taps).zip(input.chunks_exact(in_vol)) {
+                let parts =
+                    col.chunks_exact_mut(taps.max(1)).zip(input.chunks_exact(in_vol.max(1)));
+                for (part, x) in parts {
                     for (c, &off) in part.iter_mut().zip(offs) {
                         *c = x.get(off).copied().unwrap_or(zx8);
                     }
                 }
             };
             let place = |p: usize| {
-                let (mx, my, mz) = (p / (ny * nz), p / nz % ny, p % nz);
+                let (mx, rest) = columns::div_rem(p, ny * nz);
+                let (my, mz) = columns::div_rem(rest, nz);
                 ((2 * mx + par[0]) * oy + 2 * my + par[1]) * oz + 2 * mz + par[2]
             };
             let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
