@@ -10,6 +10,7 @@ use core::ops::Range;
 
 pub use crate::ops::conv_transpose3d::ConvTranspose3dX2;
 
+use super::columns::{self, Dot, Layer, PAD};
 use super::requant::Requant;
 use super::row::{tiles3, Stage, Tile3, TILE};
 use super::{any_zero, check_layer};
@@ -38,6 +39,9 @@ fn source(t: usize, k: usize, n: usize) -> Option<usize> {
 /// [`super::MAX_TAPS`] (at most `8 cin` taps land on one output); the pipeline guarantees them
 /// from the fixed preset. A release build never panics: a too-short slice leaves outputs
 /// unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// on [`conv_transpose3d_x2_q_rows`]; both give the same bits.
 pub fn conv_transpose3d_x2_q(
     shape: ConvTranspose3dX2,
     input: &[i8],
@@ -56,12 +60,167 @@ pub fn conv_transpose3d_x2_q(
 ///
 /// # Shapes
 /// As [`conv_transpose3d_x2_q`], but `output` (with its `planes`): `cout x planes.len() x 2Y
-/// x 2Z`, plane `x` of
-/// the whole output at `x - planes.start`; `planes` within `0 .. 2X`.
+/// x 2Z`, plane `x` of the whole output at `x - planes.start`; `planes` within `0 .. 2X`.
 ///
 /// # Panics
 /// As [`conv_transpose3d_x2_q`]; debug builds also assert the planes.
 pub fn conv_transpose3d_x2_planes_q(
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    (planes, output): (Range<usize>, &mut [i8]),
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !conv_transpose3d_x2_q_fast(columns::DOT, shape, input, layer, (planes.clone(), output)) {
+        conv_transpose3d_x2_q_rows(shape, input, zx, weight, bias, rq, (planes, output));
+    }
+}
+
+/// Bytes of the stack buffer the fast path repacks one parity class's weights into.
+const REPACK: usize = 4096;
+
+/// [`conv_transpose3d_x2_planes_q`] on the column fast path with the dot flavour `dot`: per
+/// parity class of the output (even or odd along each axis), a gather conv over the 1 or 2 taps
+/// per axis that land there, for the input x planes whose outputs of that class fall in
+/// `planes`, its weights repacked to `[o][c][tap]` on the stack for a block of output channels
+/// at a time; `false` (nothing written) when the layer is outside it.
+pub(super) fn conv_transpose3d_x2_q_fast(
+    dot: Dot,
+    shape: ConvTranspose3dX2,
+    input: &[i8],
+    Layer { weight, bias, rq, zx }: Layer<'_>,
+    (planes, output): (Range<usize>, &mut [i8]),
+) -> bool {
+    let [nx, ny, nz] = shape.size;
+    let (cin, cout) = (shape.cin, shape.cout);
+    let in_vol = nx * ny * nz;
+    let (oy, oz) = (2 * ny, 2 * nz);
+    let slab_vol = planes.len() * oy * oz;
+    let exact = input.len() == shape.input_len()
+        && weight.len() == shape.weight_len()
+        && planes.end <= 2 * nx
+        && output.len() == cout * slab_vol
+        && bias.len() == cout
+        && rq.mult.len() == 2 * cout
+        && 8 * cin <= REPACK;
+    if !exact || any_zero([in_vol, cin, cout, ny * nz, nz, slab_vol]) {
+        return false;
+    }
+    let zx8 = zx.clamp(-128, 127) as i8;
+    let first = planes.start * oy * oz;
+    for class in 0..8 {
+        let par = [class >> 2, (class >> 1) & 1, class & 1];
+        // The input x planes m whose outputs 2m + par[0] of this class lie in `planes`.
+        let m_lo = planes.start.saturating_sub(par[0]).div_ceil(2);
+        let m_hi = planes.end.checked_sub(1 + par[0]).map_or(0, |t| t / 2 + 1).min(nx);
+        if m_lo >= m_hi {
+            continue;
+        }
+        let (p0, npos) = (m_lo * ny * nz, (m_hi - m_lo) * ny * nz);
+        // The kernel taps along each axis that land on outputs of this parity: k = 1 on even
+        // outputs (input m), k = 0 (input m + 1) and k = 2 (input m) on odd ones.
+        let ks = |a: usize| -> &'static [usize] {
+            if par[a] == 0 {
+                &[1]
+            } else {
+                &[0, 2]
+            }
+        };
+        let (kxs, kys, kzs) = (ks(0), ks(1), ks(2));
+        let taps = kxs.len() * kys.len() * kzs.len();
+        let k = cin * taps;
+        let chunk = REPACK.checked_div(k).unwrap_or(1).min(cout).max(1);
+        let mut o_start = 0;
+        while o_start < cout {
+            let o_end = (o_start + chunk).min(cout);
+            let mut wk = [0i8; REPACK];
+            let mut dst = wk.iter_mut();
+            for o in o_start..o_end {
+                for c in 0..cin {
+                    let base = (c * cout + o) * 27;
+                    for &kx in kxs {
+                        for &ky in kys {
+                            for &kz in kzs {
+                                if let Some(d) = dst.next() {
+                                    *d = weight
+                                        .get(base + (kx * 3 + ky) * 3 + kz)
+                                        .copied()
+                                        .unwrap_or(0);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let n_o = o_end - o_start;
+            let w_blk = wk.get(..n_o * k).unwrap_or_default();
+            let (Some(b), Some(mult)) =
+                (bias.get(o_start..o_end), rq.mult.get(2 * o_start..2 * o_end))
+            else {
+                return false;
+            };
+            let layer = Layer { weight: w_blk, bias: b, rq: Requant { mult, ..rq }, zx };
+            let Some(out) = output.get_mut(o_start * slab_vol..o_end * slab_vol) else {
+                return false;
+            };
+            let src = |m: usize, kk: usize, n: usize| match kk {
+                0 if m + 1 < n => m + 1,
+                0 => PAD,
+                _ => m,
+            };
+            let gather = |p: usize, col: &mut [i8]| {
+                let (mx, rest) = columns::div_rem(p + p0, ny * nz);
+                let (my, mz) = columns::div_rem(rest, nz);
+                let mut offs = [PAD; 8];
+                let mut t = offs.iter_mut();
+                for &kx in kxs {
+                    let ix = src(mx, kx, nx);
+                    for &ky in kys {
+                        let iy = src(my, ky, ny);
+                        for &kz in kzs {
+                            let iz = src(mz, kz, nz);
+                            if let Some(o) = t.next() {
+                                *o = if ix == PAD || iy == PAD || iz == PAD {
+                                    PAD
+                                } else {
+                                    (ix * ny + iy) * nz + iz
+                                };
+                            }
+                        }
+                    }
+                }
+                let offs = offs.get(..taps).unwrap_or_default();
+                let parts =
+                    col.chunks_exact_mut(taps.max(1)).zip(input.chunks_exact(in_vol.max(1)));
+                for (part, x) in parts {
+                    for (c, &off) in part.iter_mut().zip(offs) {
+                        *c = x.get(off).copied().unwrap_or(zx8);
+                    }
+                }
+            };
+            let place = |p: usize| {
+                let (mx, rest) = columns::div_rem(p + p0, ny * nz);
+                let (my, mz) = columns::div_rem(rest, nz);
+                (((2 * mx + par[0]) * oy + 2 * my + par[1]) * oz + 2 * mz + par[2])
+                    .wrapping_sub(first)
+            };
+            let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
+            let geometry = columns::Shape { k, npos, stride: slab_vol, span: slab_vol };
+            if !columns::run_gather(dot, layer, geometry, out, zsum, gather, place) {
+                return false;
+            }
+            o_start = o_end;
+        }
+    }
+    true
+}
+
+/// [`conv_transpose3d_x2_planes_q`] by tiles of i32 accumulators: the oracle of the fast path,
+/// and the kernel of the layers outside it.
+pub fn conv_transpose3d_x2_q_rows(
     shape: ConvTranspose3dX2,
     input: &[i8],
     zx: i32,
@@ -223,14 +382,57 @@ mod tests {
             let step = rng.range(1, ox + 1);
             for x0 in (0..ox).step_by(step) {
                 let x1 = (x0 + step).min(ox);
-                let mut slab = vec![0x55i8; s.cout * (x1 - x0) * plane];
-                let out = (x0..x1, &mut slab[..]);
-                conv_transpose3d_x2_planes_q(s, &x, case.zx, &w, &case.bias, case.rq(), out);
-                for o in 0..s.cout {
-                    let want = &whole[(o * ox + x0) * plane..(o * ox + x1) * plane];
-                    let got = &slab[o * (x1 - x0) * plane..(o + 1) * (x1 - x0) * plane];
-                    assert_eq!(got, want, "{s:?} planes {x0}..{x1} channel {o}");
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                for kernel in ["dispatch", "rows", "lanes", "packed"] {
+                    let mut slab = vec![0x55i8; s.cout * (x1 - x0) * plane];
+                    let out = (x0..x1, &mut slab[..]);
+                    let (b, rq) = (&case.bias, case.rq());
+                    match kernel {
+                        "dispatch" => conv_transpose3d_x2_planes_q(s, &x, case.zx, &w, b, rq, out),
+                        "rows" => conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, b, rq, out),
+                        "lanes" => {
+                            assert!(conv_transpose3d_x2_q_fast(Dot::Lanes, s, &x, layer, out))
+                        }
+                        _ => assert!(conv_transpose3d_x2_q_fast(Dot::Packed, s, &x, layer, out)),
+                    }
+                    for o in 0..s.cout {
+                        let want = &whole[(o * ox + x0) * plane..(o * ox + x1) * plane];
+                        let got = &slab[o * (x1 - x0) * plane..(o + 1) * (x1 - x0) * plane];
+                        assert_eq!(got, want, "{s:?} {kernel} planes {x0}..{x1} channel {o}");
+                    }
                 }
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn fast_paths_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(503);
+        let mut shapes: Vec<_> = (0..200).map(|_| random_shape(&mut rng)).collect();
+        shapes.extend((0..40).map(|_| ConvTranspose3dX2 {
+            cin: rng.range(1, 70),
+            cout: rng.range(1, 40),
+            size: [rng.range(1, 4), rng.range(1, 4), rng.range(1, 5)],
+        }));
+        shapes.extend([
+            ConvTranspose3dX2 { cin: 64, cout: 32, size: [2, 2, 1] },
+            ConvTranspose3dX2 { cin: 32, cout: 16, size: [4, 4, 2] },
+            ConvTranspose3dX2 { cin: 16, cout: 8, size: [6, 6, 4] },
+        ]);
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, 8 * s.cin);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut want = vec![0x55; s.output_len()];
+            let whole = (0..s.out_size()[0], &mut want[..]);
+            conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), whole);
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                let whole = (0..s.out_size()[0], &mut got[..]);
+                assert!(conv_transpose3d_x2_q_fast(dot, s, &x, layer, whole), "case {n}");
+                assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
             }
         }
     }

@@ -7,7 +7,8 @@
 
 pub use crate::ops::pointwise::Pointwise;
 
-use super::requant::Requant;
+use super::columns::{self, Columns, Dot, Layer};
+use super::requant::{requantize, Requant};
 use super::row::{finish, Stage, TILE};
 use super::{check_layer, check_zero, MAX_TAPS};
 
@@ -27,7 +28,43 @@ use super::{check_layer, check_zero, MAX_TAPS};
 /// Debug builds assert the slice lengths, int8 zero points and `cin <=` [`MAX_TAPS`]; the
 /// pipeline guarantees them from the fixed preset. A release build never panics: a
 /// too-short slice leaves outputs unwritten.
+///
+/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// on [`pointwise_q_rows`]; both give the same bits.
 pub fn pointwise_q(
+    shape: Pointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !pointwise_q_fast(columns::DOT, shape, input, layer, output) {
+        pointwise_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// [`pointwise_q`] on the column fast path with the dot flavour `dot`; `false` (nothing
+/// written) when the layer is outside it.
+pub(super) fn pointwise_q_fast(
+    dot: Dot,
+    shape: Pointwise,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    if input.len() != shape.input_len() || shape.n == 0 {
+        return false;
+    }
+    let cols = Columns { input, in_vol: shape.n, taps: 1, npos: shape.n };
+    columns::run(dot, layer, cols, output, |p, offs| offs.fill(p))
+}
+
+/// [`pointwise_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
+/// the layers outside it.
+pub fn pointwise_q_rows(
     shape: Pointwise,
     input: &[i8],
     zx: i32,
@@ -82,6 +119,16 @@ pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i
     debug_assert_eq!(weight.len(), cin * acc.len());
     debug_assert_eq!(bias.len(), acc.len());
     check_zero(zx);
+    if weight.len() == cin * acc.len() && bias.len() == acc.len() {
+        let fast = columns::linear_sums(input, zx, weight, |o, sum| {
+            if let (Some(a), Some(&b)) = (acc.get_mut(o), bias.get(o)) {
+                *a = b.saturating_add(sum);
+            }
+        });
+        if fast {
+            return;
+        }
+    }
     for ((a, w_row), &b) in acc.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias) {
         let mut sum = 0i32;
         for (&wt, &x) in w_row.iter().zip(input) {
@@ -113,6 +160,20 @@ pub fn linear_requant_q(
     let cin = input.len();
     check_layer(cin, output.len(), bias, &rq, zx);
     debug_assert_eq!(weight.len(), cin * output.len());
+    let exact = weight.len() == cin * output.len()
+        && bias.len() == output.len()
+        && rq.mult.len() == 2 * output.len();
+    if exact {
+        let (zero, lo) = (rq.zero, rq.floor());
+        let fast = columns::linear_sums(input, zx, weight, |o, sum| {
+            if let (Some(y), Some(&b)) = (output.get_mut(o), bias.get(o)) {
+                *y = requantize(b.saturating_add(sum), rq.multiplier(o), zero, lo);
+            }
+        });
+        if fast {
+            return;
+        }
+    }
     let rows = output.iter_mut().zip(weight.chunks_exact(cin.max(1))).zip(bias);
     for (o, ((y, w_row), &b)) in rows.enumerate() {
         let mut sum = 0i32;
@@ -145,7 +206,7 @@ mod tests {
     }
 
     fn random_shape(rng: &mut Rng) -> Pointwise {
-        Pointwise { cin: rng.range(1, 40), cout: rng.range(1, 12), n: rng.range(1, 200) }
+        Pointwise { cin: rng.range(1, 300), cout: rng.range(1, 70), n: rng.range(1, 100) }
     }
 
     #[test]
@@ -165,6 +226,15 @@ mod tests {
             let sum = sums(s, &x, case.zx, &w);
             let want: Vec<i8> = (0..s.output_len()).map(|i| case.out(i / s.n, sum[i])).collect();
             assert_eq!(got, want, "case {n}: {s:?}");
+            let mut rows = vec![0x55; s.output_len()];
+            pointwise_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut rows);
+            assert_eq!(rows, want, "case {n}: rows {s:?}");
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut fast = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                assert!(pointwise_q_fast(dot, s, &x, layer, &mut fast), "case {n}: {s:?}");
+                assert_eq!(fast, want, "case {n} {dot:?}: {s:?}");
+            }
 
             // linear on the features of position j is column j.
             let j = rng.range(0, s.n);
