@@ -42,6 +42,9 @@ pub(super) const T_MAX: usize = 27;
 /// wider layer gathers its columns once per block of this many channels.
 const C_BLOCK: usize = 32;
 
+/// The column buffers' length for the layers of `K` up to this (most of the pass's).
+const SMALL_K: usize = 256;
+
 /// Terms of one packed run: `255 * 2^14 < 2^22`, the low field cannot reach its neighbour.
 pub(super) const PACK_RUN: usize = 255;
 
@@ -208,9 +211,13 @@ pub(super) fn run_gather(
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
         let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place };
-        match dot {
-            Dot::Lanes => lanes(&ctx, output, &mut gather),
-            Dot::Packed => packed(&ctx, output, &mut gather),
+        // The column buffers sized to the layer's K (zeroing K_MAX bytes per call would cost
+        // more than a small layer's dots).
+        match (dot, k) {
+            (Dot::Lanes, 0..=SMALL_K) => lanes::<_, SMALL_K>(&ctx, output, &mut gather),
+            (Dot::Lanes, _) => lanes::<_, K_MAX>(&ctx, output, &mut gather),
+            (Dot::Packed, 0..=SMALL_K) => packed::<_, SMALL_K>(&ctx, output, &mut gather),
+            (Dot::Packed, _) => packed::<_, K_MAX>(&ctx, output, &mut gather),
         }
     }
     true
@@ -251,12 +258,12 @@ fn rows4(w4: &[i8], k: usize) -> Option<[&[i8]; 4]> {
 }
 
 /// [`Dot::Lanes`]: one column per position, four channels per pass over it.
-fn lanes<P: Fn(usize) -> usize>(
+fn lanes<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
-    let mut col = [0i8; K_MAX];
+    let mut col = [0i8; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
     for p in 0..b.npos {
         gather(p, col);
@@ -301,14 +308,14 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
 /// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, two channels per pass
 /// (two i64 accumulators and three pointers leave the loop without spills on the Cortex-M7;
 /// three channels spill).
-fn packed<P: Fn(usize) -> usize>(
+fn packed<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
-    let mut ca = [0i8; K_MAX];
-    let mut cb = [0i8; K_MAX];
-    let mut pk = [0i32; K_MAX];
+    let mut ca = [0i8; N];
+    let mut cb = [0i8; N];
+    let mut pk = [0i32; N];
     let ca = ca.get_mut(..b.k).unwrap_or_default();
     let cb = cb.get_mut(..b.k).unwrap_or_default();
     let pk = pk.get_mut(..b.k).unwrap_or_default();
@@ -393,17 +400,32 @@ pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
 /// time over the centred input (`x - zx` as i16: the zero point leaves the inner loop, which
 /// LLVM makes `vmlava.s16` on Helium), handed to `each(o, sum)` in row order. `false`, calling
 /// nothing, when `x` is longer than [`K_MAX`] or `weight` is not whole rows.
-pub(super) fn linear_sums(
-    x: &[i8],
-    zx: i32,
-    weight: &[i8],
-    mut each: impl FnMut(usize, i32),
-) -> bool {
+pub(super) fn linear_sums(x: &[i8], zx: i32, weight: &[i8], each: impl FnMut(usize, i32)) -> bool {
     let k = x.len();
     if k == 0 || k > K_MAX || weight.len() % k != 0 {
         return false;
     }
-    let mut xc = [0i16; K_MAX];
+    // The centred copy sized to the layer (the per-position MLPs' K is 8 to 64).
+    if k <= LINEAR_SMALL_K {
+        linear_sums_in::<LINEAR_SMALL_K>(x, zx, weight, each);
+    } else {
+        linear_sums_in::<K_MAX>(x, zx, weight, each);
+    }
+    true
+}
+
+/// The centred copy's length in [`linear_sums`] for `K` up to this.
+const LINEAR_SMALL_K: usize = 64;
+
+/// [`linear_sums`] with a centred copy of `N >= K` values.
+fn linear_sums_in<const N: usize>(
+    x: &[i8],
+    zx: i32,
+    weight: &[i8],
+    mut each: impl FnMut(usize, i32),
+) {
+    let k = x.len();
+    let mut xc = [0i16; N];
     let xc = xc.get_mut(..k).unwrap_or_default();
     for (c, &v) in xc.iter_mut().zip(x) {
         *c = (i32::from(v) - zx) as i16;
@@ -422,7 +444,6 @@ pub(super) fn linear_sums(
         each(o, xc.iter().zip(w_o).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w)));
         o += 1;
     }
-    true
 }
 
 /// `sum x[i] w_j[i]` for four rows `w_j`, `x` i16.

@@ -127,6 +127,9 @@ pub(super) fn conv3d_q_fast(
     };
     if cin_g == 1 && cout_g == 1 && groups > 1 {
         let layer = Layer { weight, bias, rq, zx };
+        if depthwise_planes(layer, shape, input, output) {
+            return true;
+        }
         return depthwise(layer, input, [in_vol, taps], [ox, oy, oz], output, offsets);
     }
     let per_group = input
@@ -201,6 +204,95 @@ fn depthwise(
                 if let Some(y) = output.get_mut(ch * npos + p) {
                     *y = q.apply(b.saturating_add(acc));
                 }
+            }
+        }
+    }
+    true
+}
+
+/// Accumulators of one output x plane (`Y x Z`) of [`depthwise_planes`].
+const DW_PLANE: usize = 512;
+
+/// Centred input values of one input x plane, z padded (`Y x (Z + 2 pad_z)`), of
+/// [`depthwise_planes`].
+const DW_PADDED: usize = 1024;
+
+/// The depthwise 3 x 3 x 3 conv of stride 1 (ASPP's, any dilation) by x planes: per channel and
+/// output plane an i32 accumulator plane; per x tap the input plane it reads, centred (`x - zx`)
+/// into i16 rows padded along z with zeros (a padded tap adds 0, as in the row kernel); per y tap
+/// every output row inside gets its three z taps in one pass. The same exact sums as the row
+/// kernel over the taps inside the input, in another order. `false` (nothing written) for any
+/// other layer or a plane above [`DW_PLANE`] / [`DW_PADDED`].
+fn depthwise_planes(
+    Layer { weight, bias, rq, zx }: Layer<'_>,
+    shape: Conv3d,
+    input: &[i8],
+    output: &mut [i8],
+) -> bool {
+    let c = shape.cin;
+    let [nx, ny, nz] = shape.size;
+    let [dx, dy, dz] = shape.dilation;
+    let (plane, zrow) = (ny * nz, nz + 2 * dz);
+    let fits = shape.kernel == [3; 3]
+        && shape.stride == [1; 3]
+        && shape.groups == c
+        && shape.cout == c
+        && plane <= DW_PLANE
+        && ny * zrow <= DW_PADDED
+        && weight.len() == 27 * c
+        && bias.len() == c
+        && input.len() == c * nx * plane
+        && output.len() == input.len();
+    if !fits || any_zero([c, nx, plane]) {
+        return false;
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut acc = [0i32; DW_PLANE];
+    let mut padded = [0i16; DW_PADDED];
+    let acc = acc.get_mut(..plane).unwrap_or_default();
+    // The z borders stay 0; each row's middle is rewritten per input plane.
+    let padded = padded.get_mut(..ny * zrow).unwrap_or_default();
+    let vol = nx * plane;
+    let channels =
+        input.chunks_exact(vol).zip(weight.chunks_exact(27)).zip(output.chunks_exact_mut(vol));
+    for (ch, ((x, w), out)) in channels.enumerate() {
+        let q = Requantizer::new(rq.multiplier(ch), zero, lo);
+        let b = bias.get(ch).copied().unwrap_or(0);
+        for (i, out_plane) in out.chunks_exact_mut(plane).enumerate() {
+            acc.fill(0);
+            for tx in 0..3 {
+                let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
+                let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
+                for (row, s_row) in padded.chunks_exact_mut(zrow).zip(src.chunks_exact(nz)) {
+                    let mid = row.get_mut(dz..dz + nz).unwrap_or_default();
+                    for (d, &v) in mid.iter_mut().zip(s_row) {
+                        *d = (i32::from(v) - zx) as i16;
+                    }
+                }
+                for ty in 0..3 {
+                    let wt = |tz: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
+                    let (w0, w1, w2) = (wt(0), wt(1), wt(2));
+                    // Output rows j read input row j + ty dy - dy when inside.
+                    let (j0, y0) =
+                        if ty * dy >= dy { (0, ty * dy - dy) } else { (dy - ty * dy, 0) };
+                    let rows =
+                        acc.chunks_exact_mut(nz).skip(j0).zip(padded.chunks_exact(zrow).skip(y0));
+                    for (a_row, p_row) in rows {
+                        let (Some(r0), Some(r1), Some(r2)) = (
+                            p_row.get(..nz),
+                            p_row.get(dz..dz + nz),
+                            p_row.get(2 * dz..2 * dz + nz),
+                        ) else {
+                            continue;
+                        };
+                        for (((a, &v0), &v1), &v2) in a_row.iter_mut().zip(r0).zip(r1).zip(r2) {
+                            *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                        }
+                    }
+                }
+            }
+            for (y, &a) in out_plane.iter_mut().zip(acc.iter()) {
+                *y = q.apply(b.saturating_add(a));
             }
         }
     }
@@ -429,6 +521,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn depthwise_planes_match_rows_bit_for_bit() {
+        let mut rng = Rng::new(404);
+        let mut shapes: Vec<_> = (0..200)
+            .map(|_| {
+                let c = rng.range(1, 6);
+                let size = [rng.range(1, 7), rng.range(1, 12), rng.range(1, 10)];
+                let d = [rng.range(1, 5), rng.range(1, 5), rng.range(1, 5)];
+                Conv3d { dilation: d, ..Conv3d::depthwise(c, size, 1) }
+            })
+            .collect();
+        // ASPP's on the OCA level, the largest plane.
+        shapes.extend((1..4).map(|d| Conv3d::depthwise(8, [32, 32, 4], d)));
+        shapes.push(Conv3d::depthwise(2, [3, 32, 16], 2));
+        for (n, s) in shapes.into_iter().enumerate() {
+            let case = QCase::random(&mut rng, s.cout, 27);
+            let x = rng.i8s(s.input_len());
+            let w = rng.i8s(s.weight_len());
+            let mut want = vec![0x55; s.output_len()];
+            conv3d_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
+            let mut got = vec![0x33; s.output_len()];
+            let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+            assert!(depthwise_planes(layer, s, &x, &mut got), "case {n}: {s:?}");
+            assert_eq!(got, want, "case {n}: {s:?}");
+        }
+        // Outside it: a plane above DW_PLANE.
+        let case = QCase::random(&mut rng, 1, 27);
+        let layer = Layer { weight: &[0; 27], bias: &case.bias, rq: case.rq(), zx: 0 };
+        let big = Conv3d::depthwise(1, [1, 33, 16], 1);
+        let mut out = vec![0; big.output_len()];
+        assert!(!depthwise_planes(layer, big, &vec![0; big.input_len()], &mut out));
     }
 
     #[test]

@@ -6,7 +6,7 @@
 
 pub use crate::ops::polar::PolarDw3x3;
 
-use super::requant::Requant;
+use super::requant::{Requant, Requantizer};
 use super::row::{finish, mac_wrap, Stage, TILE};
 use super::{any_zero, check_layer};
 
@@ -23,7 +23,95 @@ use super::{any_zero, check_layer};
 /// Debug builds assert the slice lengths, `stride` in {1, 2}, `r >= 1`,
 /// `1 <= dilation < p` and int8 zero points; the pipeline guarantees them from the fixed preset.
 /// A release build never panics: a too-short slice leaves outputs unwritten.
+///
+/// Runs [`polar_fast`] when the rings fit it, otherwise [`polar_dw3x3_q_rows`]; both give the
+/// same bits.
 pub fn polar_dw3x3_q(
+    shape: PolarDw3x3,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    if !polar_fast(shape, input, zx, (weight, bias, rq), output) {
+        polar_dw3x3_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// Longest wrap-padded ring (`P + 2 d`) of [`polar_fast`].
+const RING_MAX: usize = 512;
+
+/// [`polar_dw3x3_q`] one output ring at a time: its three input rings (clamped) centred
+/// (`x - zx`) into i16 rows wrap-padded by `d` bins either side, then every output bin gets the
+/// row's three taps in one pass. The same exact sums as the row kernel, in another order;
+/// `false` (nothing written) when the lengths are not exact or a padded ring is above
+/// [`RING_MAX`].
+fn polar_fast(
+    shape: PolarDw3x3,
+    input: &[i8],
+    zx: i32,
+    (weight, bias, rq): (&[i8], &[i32], Requant<'_>),
+    output: &mut [i8],
+) -> bool {
+    let (r, p, d, s) = (shape.r, shape.p, shape.dilation, shape.stride);
+    let (out_r, out_p) = (shape.out_r(), shape.out_p());
+    let exact = input.len() == shape.input_len()
+        && weight.len() == shape.weight_len()
+        && output.len() == shape.output_len()
+        && bias.len() == shape.c
+        && rq.mult.len() == 2 * shape.c
+        && (s == 1 || s == 2)
+        && d >= 1
+        && d < p
+        && p + 2 * d <= RING_MAX;
+    if !exact || any_zero([out_r, out_p, r, p]) {
+        return false;
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut rows = [[0i16; RING_MAX]; 3];
+    let mut acc = [0i32; RING_MAX];
+    let acc = acc.get_mut(..out_p).unwrap_or_default();
+    let last = r - 1;
+    let per_channel = output
+        .chunks_exact_mut(out_r * out_p)
+        .zip(input.chunks_exact(r * p))
+        .zip(weight.chunks_exact(9));
+    for (c, ((out_c, x), wk)) in per_channel.enumerate() {
+        let q = Requantizer::new(rq.multiplier(c), zero, lo);
+        let b = bias.get(c).copied().unwrap_or(0);
+        for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
+            acc.fill(0);
+            for (dr, (wrow, row)) in wk.chunks_exact(3).zip(rows.iter_mut()).enumerate() {
+                let ring = (s * i + d * dr).saturating_sub(d).min(last);
+                let src = x.get(ring * p..(ring + 1) * p).unwrap_or_default();
+                // Padded bin b holds bin (b - d) mod P.
+                let (tail, head) = (src.get(p - d..).unwrap_or_default(), src.get(..d));
+                let wrapped = tail.iter().chain(src).chain(head.unwrap_or_default());
+                for (dst, &v) in row.iter_mut().zip(wrapped) {
+                    *dst = (i32::from(v) - zx) as i16;
+                }
+                let w = |k: usize| wrow.get(k).map_or(0, |&v| i32::from(v));
+                let (w0, w1, w2) = (w(0), w(1), w(2));
+                let (r0, r1, r2) = (row.iter(), row.get(d..).unwrap_or_default(), row.get(2 * d..));
+                let r2 = r2.unwrap_or_default();
+                let taps = r0.step_by(s).zip(r1.iter().step_by(s)).zip(r2.iter().step_by(s));
+                for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps) {
+                    *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                }
+            }
+            for (y, &a) in out_row.iter_mut().zip(acc.iter()) {
+                *y = q.apply(b.saturating_add(a));
+            }
+        }
+    }
+    true
+}
+
+/// [`polar_dw3x3_q`] by tiles of i32 accumulators: the oracle of [`polar_fast`], and the kernel
+/// of the layers outside it.
+pub fn polar_dw3x3_q_rows(
     shape: PolarDw3x3,
     input: &[i8],
     zx: i32,
@@ -144,6 +232,11 @@ mod tests {
             let mut got = vec![0x55; s.output_len()];
             polar_dw3x3_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+            let mut rows = vec![0x33; s.output_len()];
+            polar_dw3x3_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut rows);
+            assert_eq!(rows, got, "case {n}: {s:?}");
+            let fits = polar_fast(s, &x, case.zx, (&w, &case.bias, case.rq()), &mut rows);
+            assert!(fits, "case {n}: {s:?}");
         }
     }
 

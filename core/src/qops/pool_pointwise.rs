@@ -8,9 +8,10 @@
 
 pub use crate::ops::pool_pointwise::{PoolAxes, PoolPointwise};
 
-use super::check_layer;
-use super::requant::Requant;
+use super::columns::div_rem;
+use super::requant::{Multiplier, Requant, Requantizer};
 use super::row::{mac_zero, tiles3, Stage, TILE};
+use super::{any_zero, check_layer};
 
 /// `Conv1x1(AvgPool(x))` in int8 as one strided tap conv:
 /// `acc[o, p] = sat(bias[o] + sum_c sum_{t in window(p)} (x[c, t] - zx) * w[o, c])`, then
@@ -27,7 +28,89 @@ use super::row::{mac_zero, tiles3, Stage, TILE};
 /// Debug builds assert the slice lengths, int8 zero points and `cin taps <=`
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
 /// never panics: a too-short slice leaves outputs unwritten.
+///
+/// Runs [`pool_fast`] (the window sums first, then the 1x1 on them) when the layer fits it,
+/// otherwise [`pool_pointwise_q_rows`]; both give the same bits.
 pub fn pool_pointwise_q(
+    shape: PoolPointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    if !pool_fast(shape, input, zx, (weight, bias, rq), output) {
+        pool_pointwise_q_rows(shape, input, zx, weight, bias, rq, output);
+    }
+}
+
+/// Most input channels and output channels of [`pool_fast`].
+const POOL_MAX_C: usize = 64;
+
+/// [`pool_pointwise_q`] per output position: each channel's window sum of `x - zx` (at most 8
+/// taps: within i16), then every output channel's dot product with those sums. The same exact
+/// integer sum as the row kernel (`sum_c w sum_t (x - zx)`), regrouped; `false` (nothing
+/// written) when the lengths are not exact or a channel count is above [`POOL_MAX_C`].
+fn pool_fast(
+    shape: PoolPointwise,
+    input: &[i8],
+    zx: i32,
+    (weight, bias, rq): (&[i8], &[i32], Requant<'_>),
+    output: &mut [i8],
+) -> bool {
+    let (cin, cout) = (shape.cin, shape.cout);
+    let [nx, ny, nz] = shape.size;
+    let [fx, fy, fz] = shape.axes.factors();
+    let [ox, oy, oz] = shape.out_size();
+    let (in_vol, out_vol) = (nx * ny * nz, ox * oy * oz);
+    let exact = input.len() == shape.input_len()
+        && weight.len() == cin * cout
+        && output.len() == cout * out_vol
+        && bias.len() == cout
+        && rq.mult.len() == 2 * cout
+        && cin <= POOL_MAX_C
+        && cout <= POOL_MAX_C
+        && fx * fy * fz <= 8;
+    if !exact || any_zero([cin, cout, in_vol, out_vol, oy * oz, oz]) {
+        return false;
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut qs = [Requantizer::new(Multiplier::ZERO, 0, -128); POOL_MAX_C];
+    for (o, q) in qs.iter_mut().enumerate().take(cout) {
+        *q = Requantizer::new(rq.multiplier(o), zero, lo);
+    }
+    let taps_zx = (fx * fy * fz) as i32 * zx;
+    let mut col = [0i16; POOL_MAX_C];
+    let col = col.get_mut(..cin).unwrap_or_default();
+    for p in 0..out_vol {
+        let (i, rest) = div_rem(p, oy * oz);
+        let (j, k) = div_rem(rest, oz);
+        for (cv, x) in col.iter_mut().zip(input.chunks_exact(in_vol)) {
+            let mut sum = 0i32;
+            for tx in 0..fx {
+                for ty in 0..fy {
+                    let at = ((fx * i + tx) * ny + fy * j + ty) * nz + fz * k;
+                    let run = x.get(at..at + fz).unwrap_or_default();
+                    sum += run.iter().map(|&v| i32::from(v)).sum::<i32>();
+                }
+            }
+            *cv = (sum - taps_zx) as i16;
+        }
+        let outs = weight.chunks_exact(cin).zip(bias).zip(&qs).enumerate();
+        for (o, ((w_o, &b), q)) in outs {
+            let acc = col.iter().zip(w_o).fold(0i32, |a, (&c, &w)| a + i32::from(c) * i32::from(w));
+            if let Some(y) = output.get_mut(o * out_vol + p) {
+                *y = q.apply(b.saturating_add(acc));
+            }
+        }
+    }
+    true
+}
+
+/// [`pool_pointwise_q`] by rows of i32 accumulators: the oracle of [`pool_fast`], and the
+/// kernel of the layers outside it.
+pub fn pool_pointwise_q_rows(
     shape: PoolPointwise,
     input: &[i8],
     zx: i32,
@@ -146,6 +229,11 @@ mod tests {
             let mut got = vec![0x55; s.output_len()];
             pool_pointwise_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
+            let mut rows = vec![0x33; s.output_len()];
+            pool_pointwise_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut rows);
+            assert_eq!(rows, got, "case {n}: {s:?}");
+            let fits = pool_fast(s, &x, case.zx, (&w, &case.bias, case.rq()), &mut rows);
+            assert_eq!(fits, s.out_size().iter().all(|&v| v > 0), "case {n}: {s:?}");
         }
     }
 
