@@ -213,16 +213,18 @@ fn depthwise(
 /// Accumulators of one output x plane (`Y x Z`) of [`depthwise_planes`].
 const DW_PLANE: usize = 512;
 
-/// Centred input values of one input x plane, z padded (`Y x (Z + 2 pad_z)`), of
+/// Centred input values of one input x plane, transposed and y padded (`Z x (Y + 2 pad_y)`), of
 /// [`depthwise_planes`].
 const DW_PADDED: usize = 1024;
 
-/// The depthwise 3 x 3 x 3 conv of stride 1 (ASPP's, any dilation) by x planes: per channel and
-/// output plane an i32 accumulator plane; per x tap the input plane it reads, centred (`x - zx`)
-/// into i16 rows padded along z with zeros (a padded tap adds 0, as in the row kernel); per y tap
-/// every output row inside gets its three z taps in one pass. The same exact sums as the row
-/// kernel over the taps inside the input, in another order. `false` (nothing written) for any
-/// other layer or a plane above [`DW_PLANE`] / [`DW_PADDED`].
+/// The depthwise 3 x 3 x 3 conv of stride 1 (ASPP's, any dilation) by x planes, along y: per
+/// channel and output plane an i32 accumulator plane kept transposed (`Z x Y`, so a run is the
+/// 32 values of a y line rather than the 4 of a z row); per x tap the input plane it reads,
+/// centred (`x - zx`) and transposed into i16 lines padded along y with zeros (a padded tap adds
+/// 0, as in the row kernel); per z tap every output line inside gets its three y taps in one
+/// pass. The same exact sums as the row kernel over the taps inside the input, in another
+/// order. `false` (nothing written) for any other layer or a plane above [`DW_PLANE`] /
+/// [`DW_PADDED`].
 fn depthwise_planes(
     Layer { weight, bias, rq, zx }: Layer<'_>,
     shape: Conv3d,
@@ -232,26 +234,26 @@ fn depthwise_planes(
     let c = shape.cin;
     let [nx, ny, nz] = shape.size;
     let [dx, dy, dz] = shape.dilation;
-    let (plane, zrow) = (ny * nz, nz + 2 * dz);
+    let (plane, yrow) = (ny * nz, ny + 2 * dy);
     let fits = shape.kernel == [3; 3]
         && shape.stride == [1; 3]
         && shape.groups == c
         && shape.cout == c
         && plane <= DW_PLANE
-        && ny * zrow <= DW_PADDED
+        && nz * yrow <= DW_PADDED
         && weight.len() == 27 * c
         && bias.len() == c
         && input.len() == c * nx * plane
         && output.len() == input.len();
-    if !fits || any_zero([c, nx, plane]) {
+    if !fits || any_zero([c, nx, ny, nz]) {
         return false;
     }
     let (zero, lo) = (rq.zero, rq.floor());
     let mut acc = [0i32; DW_PLANE];
     let mut padded = [0i16; DW_PADDED];
     let acc = acc.get_mut(..plane).unwrap_or_default();
-    // The z borders stay 0; each row's middle is rewritten per input plane.
-    let padded = padded.get_mut(..ny * zrow).unwrap_or_default();
+    // The y borders stay 0; each line's middle is rewritten per input plane.
+    let padded = padded.get_mut(..nz * yrow).unwrap_or_default();
     let vol = nx * plane;
     let channels =
         input.chunks_exact(vol).zip(weight.chunks_exact(27)).zip(output.chunks_exact_mut(vol));
@@ -263,36 +265,40 @@ fn depthwise_planes(
             for tx in 0..3 {
                 let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
                 let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
-                for (row, s_row) in padded.chunks_exact_mut(zrow).zip(src.chunks_exact(nz)) {
-                    let mid = row.get_mut(dz..dz + nz).unwrap_or_default();
-                    for (d, &v) in mid.iter_mut().zip(s_row) {
-                        *d = (i32::from(v) - zx) as i16;
+                for (j, s_row) in src.chunks_exact(nz).enumerate() {
+                    for (line, &v) in padded.chunks_exact_mut(yrow).zip(s_row) {
+                        if let Some(d) = line.get_mut(dy + j) {
+                            *d = (i32::from(v) - zx) as i16;
+                        }
                     }
                 }
-                for ty in 0..3 {
-                    let wt = |tz: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
+                for tz in 0..3 {
+                    let wt = |ty: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
                     let (w0, w1, w2) = (wt(0), wt(1), wt(2));
-                    // Output rows j read input row j + ty dy - dy when inside.
-                    let (j0, y0) =
-                        if ty * dy >= dy { (0, ty * dy - dy) } else { (dy - ty * dy, 0) };
-                    let rows =
-                        acc.chunks_exact_mut(nz).skip(j0).zip(padded.chunks_exact(zrow).skip(y0));
-                    for (a_row, p_row) in rows {
+                    // Output z k reads input z k + tz dz - dz when inside.
+                    let (k0, kk0) =
+                        if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
+                    let lines =
+                        acc.chunks_exact_mut(ny).skip(k0).zip(padded.chunks_exact(yrow).skip(kk0));
+                    for (a_line, p_line) in lines {
                         let (Some(r0), Some(r1), Some(r2)) = (
-                            p_row.get(..nz),
-                            p_row.get(dz..dz + nz),
-                            p_row.get(2 * dz..2 * dz + nz),
+                            p_line.get(..ny),
+                            p_line.get(dy..dy + ny),
+                            p_line.get(2 * dy..2 * dy + ny),
                         ) else {
                             continue;
                         };
-                        for (((a, &v0), &v1), &v2) in a_row.iter_mut().zip(r0).zip(r1).zip(r2) {
+                        for (((a, &v0), &v1), &v2) in a_line.iter_mut().zip(r0).zip(r1).zip(r2) {
                             *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
                         }
                     }
                 }
             }
-            for (y, &a) in out_plane.iter_mut().zip(acc.iter()) {
-                *y = q.apply(b.saturating_add(a));
+            for (j, out_row) in out_plane.chunks_exact_mut(nz).enumerate() {
+                let column = acc.iter().skip(j).step_by(ny);
+                for (y, &a) in out_row.iter_mut().zip(column) {
+                    *y = q.apply(b.saturating_add(a));
+                }
             }
         }
     }
@@ -537,7 +543,7 @@ mod tests {
             .collect();
         // ASPP's on the OCA level, the largest plane.
         shapes.extend((1..4).map(|d| Conv3d::depthwise(8, [32, 32, 4], d)));
-        shapes.push(Conv3d::depthwise(2, [3, 32, 16], 2));
+        shapes.push(Conv3d::depthwise(2, [3, 16, 32], 2));
         for (n, s) in shapes.into_iter().enumerate() {
             let case = QCase::random(&mut rng, s.cout, 27);
             let x = rng.i8s(s.input_len());
@@ -552,7 +558,7 @@ mod tests {
         // Outside it: a plane above DW_PLANE.
         let case = QCase::random(&mut rng, 1, 27);
         let layer = Layer { weight: &[0; 27], bias: &case.bias, rq: case.rq(), zx: 0 };
-        let big = Conv3d::depthwise(1, [1, 33, 16], 1);
+        let big = Conv3d::depthwise(1, [1, 16, 33], 1);
         let mut out = vec![0; big.output_len()];
         assert!(!depthwise_planes(layer, big, &vec![0; big.input_len()], &mut out));
     }

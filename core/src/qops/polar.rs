@@ -86,19 +86,33 @@ fn polar_fast(
             for (dr, (wrow, row)) in wk.chunks_exact(3).zip(rows.iter_mut()).enumerate() {
                 let ring = (s * i + d * dr).saturating_sub(d).min(last);
                 let src = x.get(ring * p..(ring + 1) * p).unwrap_or_default();
-                // Padded bin b holds bin (b - d) mod P.
-                let (tail, head) = (src.get(p - d..).unwrap_or_default(), src.get(..d));
-                let wrapped = tail.iter().chain(src).chain(head.unwrap_or_default());
-                for (dst, &v) in row.iter_mut().zip(wrapped) {
-                    *dst = (i32::from(v) - zx) as i16;
+                // Padded bin b holds bin (b - d) mod P: the last d bins, the ring, the first d.
+                let parts = [src.get(p - d..), Some(src), src.get(..d)];
+                let mut dst = row.iter_mut();
+                for part in parts.into_iter().flatten() {
+                    // (The part first: zip stops on it without taking a slot of `dst`.)
+                    for (&v, o) in part.iter().zip(&mut dst) {
+                        *o = (i32::from(v) - zx) as i16;
+                    }
                 }
                 let w = |k: usize| wrow.get(k).map_or(0, |&v| i32::from(v));
                 let (w0, w1, w2) = (w(0), w(1), w(2));
-                let (r0, r1, r2) = (row.iter(), row.get(d..).unwrap_or_default(), row.get(2 * d..));
-                let r2 = r2.unwrap_or_default();
-                let taps = r0.step_by(s).zip(r1.iter().step_by(s)).zip(r2.iter().step_by(s));
-                for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps) {
-                    *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                let n = s * (out_p - 1) + 1;
+                let (Some(r0), Some(r1), Some(r2)) =
+                    (row.get(..n), row.get(d..d + n), row.get(2 * d..2 * d + n))
+                else {
+                    continue;
+                };
+                if s == 1 {
+                    for (((a, &v0), &v1), &v2) in acc.iter_mut().zip(r0).zip(r1).zip(r2) {
+                        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                    }
+                } else {
+                    let taps = r0.iter().step_by(s).zip(r1.iter().step_by(s));
+                    for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps.zip(r2.iter().step_by(s)))
+                    {
+                        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                    }
                 }
             }
             for (y, &a) in out_row.iter_mut().zip(acc.iter()) {
