@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (.ci/run calls exactly this). It installs what it needs
-# (the Cortex-M rustup targets; qemu-system-arm and gcc for the firmware; cmake,
-# gcc-arm-none-eabi and newlib for the C API's example) and never needs PyTorch: the golden
-# fixtures are committed.
+# (the Cortex-M and aarch64 rustup targets; qemu-system-arm and gcc for the firmware; cmake,
+# gcc-arm-none-eabi and newlib for the C API's example; qemu-user and the aarch64 cross gcc
+# and glibc for the int8 suite on aarch64) and never needs PyTorch: the golden fixtures are
+# committed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
 step "rustup targets"
-rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf
+rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf aarch64-unknown-linux-gnu
 
-step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin), and for the C API: cmake, g++, gcc-arm-none-eabi with newlib"
+step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin), and for the C API: cmake, g++, gcc-arm-none-eabi with newlib; for aarch64: qemu-user (qemu-aarch64), gcc-aarch64-linux-gnu and its glibc"
 missing=()
 command -v qemu-system-arm >/dev/null || missing+=(qemu-system-arm)
 command -v gcc >/dev/null || missing+=(gcc libc6-dev)
@@ -19,6 +20,9 @@ command -v g++ >/dev/null || missing+=(g++)
 command -v cmake >/dev/null || missing+=(cmake)
 command -v arm-none-eabi-gcc >/dev/null || missing+=(gcc-arm-none-eabi)
 [ -e /usr/lib/arm-none-eabi/newlib/librdimon.a ] || missing+=(libnewlib-arm-none-eabi)
+command -v qemu-aarch64 >/dev/null || missing+=(qemu-user)
+command -v aarch64-linux-gnu-gcc >/dev/null || missing+=(gcc-aarch64-linux-gnu)
+[ -e /usr/aarch64-linux-gnu/lib/crt1.o ] || missing+=(libc6-dev-arm64-cross)
 if [ ${#missing[@]} -gt 0 ]; then
   sudo=(); [ "$(id -u)" -eq 0 ] || sudo=(sudo)
   "${sudo[@]}" apt-get update
@@ -27,6 +31,8 @@ fi
 qemu-system-arm --version | head -1
 arm-none-eabi-gcc --version | head -1
 cmake --version | head -1
+qemu-aarch64 --version | head -1
+aarch64-linux-gnu-gcc --version | head -1
 
 step "rustfmt"
 cargo fmt --all --check
@@ -39,6 +45,14 @@ cargo test --workspace --locked
 
 step "int8 bit-exactness in the release profile (the same committed hashes)"
 cargo test --release --locked -p o3n-tests --test golden_int8
+
+step "int8 bit-exactness on aarch64-unknown-linux-gnu (Cortex-A Linux): golden_int8 cross-compiled with aarch64-linux-gnu-gcc and run under qemu-aarch64 (user mode) on the int8 model the step above calibrated; the same committed hashes (docs/ARCHITECTURE.md, \"Targets\")"
+# Linker and runner here, not in a checked-in .cargo/config.toml: they are Debian's cross
+# packages installed above, and a config would also apply on a native aarch64 host.
+O3N_INT8_MODEL="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp/golden-int8/model.o3n" \
+  CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
+  CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
+  cargo test --release --locked -p o3n-tests --test golden_int8 --target aarch64-unknown-linux-gnu
 
 step "o3n-core for Cortex-M7 (thumbv7em-none-eabihf, no alloc); the C API's bare-metal code (its panic handler) through clippy"
 cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf

@@ -5,7 +5,15 @@
 //! The hashes in `tests/int8-hashes.json` (beside, not inside, the reference's fixtures) were written by this same code; they pin the
 //! behaviour, they do not prove it right (`o3n compare` measures int8 against f32). Regenerate
 //! them after an intended change with `O3N_BLESS=1 cargo test -p o3n-tests --test golden_int8`.
+//!
+//! The int8 model is calibrated here, as `o3n convert --int8` does it: two f32 passes over each
+//! of the 32 committed scenes, most of the suite's time (about 50 s on an x86 core, some 20
+//! minutes under qemu-user). Each run writes the model it made to `golden-int8/model.o3n` in the
+//! target directory's `tmp/`; with `O3N_INT8_MODEL=<file>` the suite reads that blob instead of
+//! calibrating, as `tests/run-all.sh` does for its aarch64 run under qemu-aarch64. The hash test
+//! checks the blob against the committed `model_sha256` either way.
 
+use std::path::Path;
 use std::sync::OnceLock;
 
 use o3n_core::plan::{qplan, QARENA_BYTES};
@@ -17,15 +25,25 @@ use o3n_firmware_sim::report::{sha256, LogitHash};
 use o3n_host::blob::Aligned;
 use o3n_tests::{case_calibration, case_dirs, case_vocab, checkpoint_bytes, golden_dir, hex};
 
-/// The int8 model of the reference checkpoint, calibrated on the committed scenes (once).
+/// The int8 model of the reference checkpoint, calibrated on the committed scenes (once), or
+/// the blob `O3N_INT8_MODEL` names (module doc).
 fn model() -> &'static Aligned {
     static M: OnceLock<Aligned> = OnceLock::new();
     M.get_or_init(|| {
+        if let Some(path) = std::env::var_os("O3N_INT8_MODEL") {
+            let path = Path::new(&path);
+            let blob = std::fs::read(path)
+                .unwrap_or_else(|e| panic!("O3N_INT8_MODEL={}: {e}", path.display()));
+            return Aligned::from_bytes(&blob);
+        }
         let blob = o3n_host::quantize::convert_int8(
             &checkpoint_bytes(),
             &golden_dir().join("calib-scenes"),
         )
         .expect("int8 conversion");
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("golden-int8");
+        std::fs::create_dir_all(&dir).expect("golden-int8 folder");
+        std::fs::write(dir.join("model.o3n"), &blob).expect("write golden-int8/model.o3n");
         Aligned::from_bytes(&blob)
     })
 }
@@ -37,12 +55,12 @@ struct Out {
     arena_bytes: usize,
 }
 
-fn run(case: &std::path::Path) -> Out {
+fn run(case: &Path) -> Out {
     run_with(case, 0)
 }
 
 /// As [`run`], with `extra` novel entries appended to the case's vocabulary.
-fn run_with(case: &std::path::Path, extra: usize) -> Out {
+fn run_with(case: &Path, extra: usize) -> Out {
     const PATTERN: u8 = 0x5A;
     let m = model();
     let weights = QWeights::parse(m.bytes()).expect("int8 model");
@@ -86,7 +104,7 @@ fn run_with(case: &std::path::Path, extra: usize) -> Out {
 
 #[test]
 fn int8_outputs_match_the_committed_hashes() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("int8-hashes.json");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("int8-hashes.json");
     let mut got = serde_json::Map::new();
     got.insert("model_sha256".into(), hex(&sha256(model().bytes())).into());
     for case in case_dirs() {
