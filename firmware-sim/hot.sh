@@ -7,7 +7,8 @@
 # --test firmware -- --ignored) on CASE (default a-default) in QEMU with the block-counting
 # plugin (plugin/hot.c), and prints the TOP (default 40) functions by executed instructions,
 # inlined code counted in the function it was inlined into. With O3N_HOT_LINES=1 it prints the
-# hottest source lines instead (addr2line's innermost inlined frame, slower).
+# hottest source lines instead, each with the function it was inlined into (addr2line's
+# innermost inlined frame; slower).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 board=${1:?m7 or m55}
@@ -60,7 +61,10 @@ if os.path.exists(path):
             fn = line
         else:
             if first:
-                where[line.split(" (")[0] + "  " + fn[:60]] += blocks[cur]
+                i = bisect.bisect_right(addrs, cur) - 1
+                outer = syms[i][1] if i >= 0 else "?"
+                src = line.split(" (")[0].split("/library/")[-1].split("/src/")[-1]
+                where[f"{outer[:70]}  <-  {src}  {fn[:50]}"] += blocks[cur]
                 first = False
             fn = None
 else:

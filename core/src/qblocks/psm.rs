@@ -341,17 +341,29 @@ impl<'b> Gate<'b> {
                     }
                 }
             }
+            // Away from the azimuth seam each dilation's three taps of a ring are one slice
+            // of the window row, read at fixed steps (no per-tap range check); the same terms
+            // in the same order as the 27 offsets.
+            let interior = p >= 5 && p + 5 < pp;
+            let starts = taps.map(|row| [row[0], row[3], row[6]]);
             let per_ch =
                 y.iter_mut().zip(h.chunks_exact(window)).zip(self.u.chunks_exact(l)).zip(w.ssm.d);
             for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
                 let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
                 let mut hf = 0.0f32;
-                for (kw, at) in [k1, k3, k5].into_iter().zip(&taps) {
-                    let mut acc = 0.0f32;
-                    for (&kv, &i) in kw.iter().zip(at) {
-                        acc += kv * hrow.get(i).copied().unwrap_or(0.0);
+                if interior {
+                    let [s1, s3, s5] = starts;
+                    hf += taps9::<1>(k1, hrow, s1);
+                    hf += taps9::<3>(k3, hrow, s3);
+                    hf += taps9::<5>(k5, hrow, s5);
+                } else {
+                    for (kw, at) in [k1, k3, k5].into_iter().zip(&taps) {
+                        let mut acc = 0.0f32;
+                        for (&kv, &i) in kw.iter().zip(at) {
+                            acc += kv * hrow.get(i).copied().unwrap_or(0.0);
+                        }
+                        hf += acc;
                     }
-                    hf += acc;
                 }
                 *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
             }
@@ -369,6 +381,29 @@ impl<'b> Gate<'b> {
         }
         Ok(())
     }
+}
+
+/// One dilation's 3 x 3 taps of the state fusion away from the azimuth seam:
+/// `sum_(r, j) kw[3 r + j] h[starts[r] + D j]`, accumulated in that order from 0 (the general
+/// loop's order), a tap outside `hrow` read as 0 as there.
+#[inline(always)]
+fn taps9<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> f32 {
+    let mut acc = 0.0f32;
+    for (k3, s) in kw.chunks_exact(3).zip(starts) {
+        let at = |i: usize| hrow.get(i).copied().unwrap_or(0.0);
+        let (a, b, c) = match hrow.get(s..=s + 2 * D) {
+            Some(row) => {
+                let v = |x: Option<&f32>| x.copied().unwrap_or(0.0);
+                (v(row.first()), v(row.get(D)), v(row.last()))
+            }
+            None => (at(s), at(s + D), at(s + 2 * D)),
+        };
+        let k = |j: usize| k3.get(j).copied().unwrap_or(0.0);
+        acc += k(0) * a;
+        acc += k(1) * b;
+        acc += k(2) * c;
+    }
+    acc
 }
 
 /// `x = x + MLP(LN2(x))` per position (LN an f32 island, fc1, GELU as a table, fc2 int8), in

@@ -237,14 +237,35 @@ struct Block<'a, P> {
 }
 
 impl<P: Fn(usize) -> usize> Block<'_, P> {
-    /// Stores output channel `o`'s value at position `p` from its raw dot product.
+    /// Requantises the raw dot products of the tile's first `n` positions (from position `p0`)
+    /// into the output, channel by channel: one channel's constants stay in registers over
+    /// its row of the tile (the lean epilogue; per output the work of
+    /// [`Requantizer::apply`] and one store).
     #[inline(always)]
-    fn store(&self, out: &mut [i8], o: usize, p: usize, dot: i32) {
-        if let (Some(y), Some(ch)) =
-            (out.get_mut((self.o0 + o) * self.stride + (self.place)(p)), self.chans.get(o))
-        {
-            *y = ch.output(dot);
+    fn flush(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
+        for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
+            let ch = *ch;
+            let base = (self.o0 + o) * self.stride;
+            for (t, &dot) in row.iter().take(n).enumerate() {
+                if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
+                    *y = ch.output(dot);
+                }
+            }
         }
+    }
+}
+
+/// Positions per tile of raw dot products (even: the packed dot fills two at a time).
+const TILE_POS: usize = 16;
+
+/// One block's raw dot products over a tile of positions, `[channel][position]` (2 KiB).
+type Tile = [[i32; TILE_POS]; C_BLOCK];
+
+/// Stores `v` at `tile[o][t]` (nothing outside the tile).
+#[inline(always)]
+fn put(tile: &mut Tile, o: usize, t: usize, v: i32) {
+    if let Some(a) = tile.get_mut(o).and_then(|row| row.get_mut(t)) {
+        *a = v;
     }
 }
 
@@ -257,7 +278,8 @@ fn rows4(w4: &[i8], k: usize) -> Option<[&[i8]; 4]> {
     Some([w0, w1, w2, w3])
 }
 
-/// [`Dot::Lanes`]: one column per position, four channels per pass over it.
+/// [`Dot::Lanes`]: one column per position, four channels per pass over it; the raw sums of
+/// [`TILE_POS`] positions, then their epilogue.
 fn lanes<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
@@ -265,23 +287,29 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
 ) {
     let mut col = [0i8; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
-    for p in 0..b.npos {
-        gather(p, col);
-        let mut quads = b.w.chunks_exact(4 * b.k);
-        let mut o = 0;
-        for w4 in &mut quads {
-            if let Some(rows) = rows4(w4, b.k) {
-                let s = dot4(col, rows);
-                for (j, &s) in s.iter().enumerate() {
-                    b.store(out, o + j, p, s);
+    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
+    let mut p0 = 0;
+    while p0 < b.npos {
+        let n = TILE_POS.min(b.npos - p0);
+        for t in 0..n {
+            gather(p0 + t, col);
+            let mut quads = b.w.chunks_exact(4 * b.k);
+            let mut o = 0;
+            for w4 in &mut quads {
+                if let Some(rows) = rows4(w4, b.k) {
+                    for (j, s) in dot4(col, rows).into_iter().enumerate() {
+                        put(&mut tile, o + j, t, s);
+                    }
                 }
+                o += 4;
             }
-            o += 4;
+            for w_o in quads.remainder().chunks_exact(b.k) {
+                put(&mut tile, o, t, dot1(col, w_o));
+                o += 1;
+            }
         }
-        for w_o in quads.remainder().chunks_exact(b.k) {
-            b.store(out, o, p, dot1(col, w_o));
-            o += 1;
-        }
+        b.flush(out, p0, n, &tile);
+        p0 += n;
     }
 }
 
@@ -307,7 +335,7 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
 
 /// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, two channels per pass
 /// (two i64 accumulators and three pointers leave the loop without spills on the Cortex-M7;
-/// three channels spill).
+/// three channels spill); the raw sums of [`TILE_POS`] positions, then their epilogue.
 fn packed<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
@@ -319,41 +347,42 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
     let ca = ca.get_mut(..b.k).unwrap_or_default();
     let cb = cb.get_mut(..b.k).unwrap_or_default();
     let pk = pk.get_mut(..b.k).unwrap_or_default();
-    let mut p = 0;
-    while p < b.npos {
-        let two = p + 1 < b.npos;
-        gather(p, ca);
-        if two {
-            gather(p + 1, cb);
-        } else {
-            cb.fill(0);
-        }
-        for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
-            *d = i32::from(x) + (i32::from(y) << 23);
-        }
-        let mut pairs = b.w.chunks_exact(2 * b.k);
-        let mut o = 0;
-        for w2 in &mut pairs {
-            if let Some((w0, w1)) = w2.split_at_checked(b.k) {
-                let (lo, hi) = dot_packed2(pk, [w0, w1]);
-                for j in 0..2 {
-                    b.store(out, o + j, p, lo[j]);
-                    if two {
-                        b.store(out, o + j, p + 1, hi[j]);
+    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
+    let mut p0 = 0;
+    while p0 < b.npos {
+        let n = TILE_POS.min(b.npos - p0);
+        // Pairs of positions (t, t + 1) of the tile; an odd last one pairs with zeros.
+        for t in (0..n).step_by(2) {
+            gather(p0 + t, ca);
+            if t + 1 < n {
+                gather(p0 + t + 1, cb);
+            } else {
+                cb.fill(0);
+            }
+            for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
+                *d = i32::from(x) + (i32::from(y) << 23);
+            }
+            let mut pairs = b.w.chunks_exact(2 * b.k);
+            let mut o = 0;
+            for w2 in &mut pairs {
+                if let Some((w0, w1)) = w2.split_at_checked(b.k) {
+                    let (lo, hi) = dot_packed2(pk, [w0, w1]);
+                    for j in 0..2 {
+                        put(&mut tile, o + j, t, lo[j]);
+                        put(&mut tile, o + j, t + 1, hi[j]);
                     }
                 }
+                o += 2;
             }
-            o += 2;
-        }
-        for w_o in pairs.remainder().chunks_exact(b.k) {
-            let (lo, hi) = dot_packed1(pk, w_o);
-            b.store(out, o, p, lo);
-            if two {
-                b.store(out, o, p + 1, hi);
+            for w_o in pairs.remainder().chunks_exact(b.k) {
+                let (lo, hi) = dot_packed1(pk, w_o);
+                put(&mut tile, o, t, lo);
+                put(&mut tile, o, t + 1, hi);
+                o += 1;
             }
-            o += 1;
         }
-        p += 2;
+        b.flush(out, p0, n, &tile);
+        p0 += n;
     }
 }
 
@@ -396,20 +425,33 @@ pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
     (lo, hi)
 }
 
-/// The raw sums `sum_c w[o, c] (x[c] - zx)` of a linear layer on one vector, four rows at a
-/// time over the centred input (`x - zx` as i16: the zero point leaves the inner loop, which
-/// LLVM makes `vmlava.s16` on Helium), handed to `each(o, sum)` in row order. `false`, calling
-/// nothing, when `x` is longer than [`K_MAX`] or `weight` is not whole rows.
+/// The raw sums `sum_c w[o, c] (x[c] - zx)` of a linear layer on one vector over the centred
+/// input (`x - zx` as i16: the zero point leaves the inner loop, which LLVM makes
+/// `vmlava.s16` on Helium), handed to `each(o, sum)` in row order: four rows at a time in the
+/// [`DOT`] flavour [`Dot::Lanes`], two in [`Dot::Packed`] (on the Cortex-M7 four rows spill
+/// registers in the unrolled loop; two do not). `false`, calling nothing, when `x` is longer
+/// than [`K_MAX`] or `weight` is not whole rows.
 pub(super) fn linear_sums(x: &[i8], zx: i32, weight: &[i8], each: impl FnMut(usize, i32)) -> bool {
+    linear_sums_with(DOT, x, zx, weight, each)
+}
+
+/// [`linear_sums`] in the flavour `dot` (both tested on the host).
+fn linear_sums_with(
+    dot: Dot,
+    x: &[i8],
+    zx: i32,
+    weight: &[i8],
+    each: impl FnMut(usize, i32),
+) -> bool {
     let k = x.len();
     if k == 0 || k > K_MAX || weight.len() % k != 0 {
         return false;
     }
     // The centred copy sized to the layer (the per-position MLPs' K is 8 to 64).
     if k <= LINEAR_SMALL_K {
-        linear_sums_in::<LINEAR_SMALL_K>(x, zx, weight, each);
+        linear_sums_in::<LINEAR_SMALL_K>(dot, x, zx, weight, each);
     } else {
-        linear_sums_in::<K_MAX>(x, zx, weight, each);
+        linear_sums_in::<K_MAX>(dot, x, zx, weight, each);
     }
     true
 }
@@ -419,6 +461,7 @@ const LINEAR_SMALL_K: usize = 64;
 
 /// [`linear_sums`] with a centred copy of `N >= K` values.
 fn linear_sums_in<const N: usize>(
+    dot: Dot,
     x: &[i8],
     zx: i32,
     weight: &[i8],
@@ -430,19 +473,36 @@ fn linear_sums_in<const N: usize>(
     for (c, &v) in xc.iter_mut().zip(x) {
         *c = (i32::from(v) - zx) as i16;
     }
-    let mut quads = weight.chunks_exact(4 * k);
-    let mut o = 0;
-    for w4 in &mut quads {
-        if let Some(rows) = rows4(w4, k) {
-            for (j, s) in dot4_i16(xc, rows).into_iter().enumerate() {
-                each(o + j, s);
+    let rest = match dot {
+        Dot::Lanes => {
+            let mut quads = weight.chunks_exact(4 * k);
+            for (q, w4) in (&mut quads).enumerate() {
+                if let Some(rows) = rows4(w4, k) {
+                    for (j, s) in dot4_i16(xc, rows).into_iter().enumerate() {
+                        each(4 * q + j, s);
+                    }
+                }
             }
+            quads.remainder()
         }
-        o += 4;
-    }
-    for w_o in quads.remainder().chunks_exact(k) {
-        each(o, xc.iter().zip(w_o).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w)));
-        o += 1;
+        Dot::Packed => {
+            let mut pairs = weight.chunks_exact(2 * k);
+            for (q, w2) in (&mut pairs).enumerate() {
+                if let Some((w0, w1)) = w2.split_at_checked(k) {
+                    let [s0, s1] = dot2_i16(xc, [w0, w1]);
+                    each(2 * q, s0);
+                    each(2 * q + 1, s1);
+                }
+            }
+            pairs.remainder()
+        }
+    };
+    let done = (weight.len() - rest.len()) / k;
+    for (i, w_o) in rest.chunks_exact(k).enumerate() {
+        each(
+            done + i,
+            xc.iter().zip(w_o).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w)),
+        );
     }
 }
 
@@ -458,6 +518,18 @@ fn dot4_i16(x: &[i16], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
         a3 += x * i32::from(v3);
     }
     [a0, a1, a2, a3]
+}
+
+/// `sum x[i] w_j[i]` for two rows `w_j`, `x` i16.
+#[inline(always)]
+fn dot2_i16(x: &[i16], [w0, w1]: [&[i8]; 2]) -> [i32; 2] {
+    let (mut a0, mut a1) = (0i32, 0i32);
+    for ((&x, &v0), &v1) in x.iter().zip(w0).zip(w1) {
+        let x = i32::from(x);
+        a0 += x * i32::from(v0);
+        a1 += x * i32::from(v1);
+    }
+    [a0, a1]
 }
 
 #[cfg(test)]
@@ -476,6 +548,27 @@ mod tests {
                 assert_eq!(dot_packed1(&pk, &ws), (want, want), "{x} {w} {len}");
                 let (lo, hi) = dot_packed2(&pk, [&ws, &ws]);
                 assert_eq!((lo, hi), ([want; 2], [want; 2]), "{x} {w} {len}");
+            }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn linear_sums_agree_in_both_flavours() {
+        let mut rng = Rng::new(78);
+        for _ in 0..500 {
+            let (k, rows) = (rng.range(1, K_MAX + 1), rng.range(1, 12));
+            let (x, w) = (rng.i8s(k), rng.i8s(k * rows));
+            let zx = rng.range(0, 256) as i32 - 128;
+            let want: Vec<(usize, i32)> = w
+                .chunks_exact(k)
+                .enumerate()
+                .map(|(o, w)| (o, x.iter().zip(w).map(|(&x, &v)| (x as i32 - zx) * v as i32).sum()))
+                .collect();
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut got = Vec::new();
+                assert!(linear_sums_with(dot, &x, zx, &w, |o, s| got.push((o, s))));
+                assert_eq!(got, want, "{dot:?} k {k} rows {rows}");
             }
         }
     }
