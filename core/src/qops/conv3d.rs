@@ -252,21 +252,26 @@ fn depthwise_planes(
     let mut acc = [0i32; DW_PLANE];
     let mut padded = [0i16; DW_PADDED];
     let acc = acc.get_mut(..plane).unwrap_or_default();
-    // The y borders stay 0; each line's middle is rewritten per input plane.
+    // The y borders stay 0; each line's middle is rewritten per input plane. (Chunk sizes
+    // floored at 1: nonzero after the check above, but not visibly so to the compiler.)
     let padded = padded.get_mut(..nz * yrow).unwrap_or_default();
     let vol = nx * plane;
-    let channels =
-        input.chunks_exact(vol).zip(weight.chunks_exact(27)).zip(output.chunks_exact_mut(vol));
-    for (ch, ((x, w), out)) in channels.enumerate() {
+    for (ch, w) in weight.chunks_exact(27).enumerate() {
+        // (Slices by index, not a zip of chunks: LLVM outlined that zip with its division.)
+        let (Some(x), Some(out)) =
+            (input.get(ch * vol..(ch + 1) * vol), output.get_mut(ch * vol..(ch + 1) * vol))
+        else {
+            break;
+        };
         let q = Requantizer::new(rq.multiplier(ch), zero, lo);
         let b = bias.get(ch).copied().unwrap_or(0);
-        for (i, out_plane) in out.chunks_exact_mut(plane).enumerate() {
+        for (i, out_plane) in out.chunks_exact_mut(plane.max(1)).enumerate() {
             acc.fill(0);
             for tx in 0..3 {
                 let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
                 let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
-                for (j, s_row) in src.chunks_exact(nz).enumerate() {
-                    for (line, &v) in padded.chunks_exact_mut(yrow).zip(s_row) {
+                for (j, s_row) in src.chunks_exact(nz.max(1)).enumerate() {
+                    for (line, &v) in padded.chunks_exact_mut(yrow.max(1)).zip(s_row) {
                         if let Some(d) = line.get_mut(dy + j) {
                             *d = (i32::from(v) - zx) as i16;
                         }
@@ -278,8 +283,10 @@ fn depthwise_planes(
                     // Output z k reads input z k + tz dz - dz when inside.
                     let (k0, kk0) =
                         if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
-                    let lines =
-                        acc.chunks_exact_mut(ny).skip(k0).zip(padded.chunks_exact(yrow).skip(kk0));
+                    let lines = acc
+                        .chunks_exact_mut(ny.max(1))
+                        .skip(k0)
+                        .zip(padded.chunks_exact(yrow.max(1)).skip(kk0));
                     for (a_line, p_line) in lines {
                         let (Some(r0), Some(r1), Some(r2)) = (
                             p_line.get(..ny),
@@ -294,7 +301,7 @@ fn depthwise_planes(
                     }
                 }
             }
-            for (j, out_row) in out_plane.chunks_exact_mut(nz).enumerate() {
+            for (j, out_row) in out_plane.chunks_exact_mut(nz.max(1)).enumerate() {
                 let column = acc.iter().skip(j).step_by(ny);
                 for (y, &a) in out_row.iter_mut().zip(column) {
                     *y = q.apply(b.saturating_add(a));

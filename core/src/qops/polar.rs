@@ -75,8 +75,8 @@ fn polar_fast(
     let acc = acc.get_mut(..out_p).unwrap_or_default();
     let last = r - 1;
     let per_channel = output
-        .chunks_exact_mut(out_r * out_p)
-        .zip(input.chunks_exact(r * p))
+        .chunks_exact_mut((out_r * out_p).max(1))
+        .zip(input.chunks_exact((r * p).max(1)))
         .zip(weight.chunks_exact(9));
     for (c, ((out_c, x), wk)) in per_channel.enumerate() {
         let q = Requantizer::new(rq.multiplier(c), zero, lo);
@@ -149,8 +149,8 @@ pub fn polar_dw3x3_q_rows(
     let last = r as isize - 1;
     let mut tile = [0i32; TILE];
     let per_channel = output
-        .chunks_exact_mut(out_r * out_p)
-        .zip(input.chunks_exact(r * p))
+        .chunks_exact_mut((out_r * out_p).max(1))
+        .zip(input.chunks_exact((r * p).max(1)))
         .zip(weight.chunks_exact(9));
     for (c, ((out_c, x), wk)) in per_channel.enumerate() {
         for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
