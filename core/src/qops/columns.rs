@@ -201,6 +201,7 @@ pub(super) fn run_gather(
         return false;
     }
     let (zero, lo) = (layer.rq.zero, layer.rq.floor());
+    let dense = (0..npos).all(|p| place(p) == p);
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
         let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];
@@ -210,7 +211,7 @@ pub(super) fn run_gather(
             ch.q = Requantizer::new(layer.rq.multiplier(o0 + j), zero, lo);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
-        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place };
+        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place, dense };
         // The column buffers sized to the layer's K (zeroing K_MAX bytes per call would cost
         // more than a small layer's dots).
         match (dot, k) {
@@ -234,21 +235,35 @@ struct Block<'a, P> {
     w: &'a [i8],
     chans: &'a [Chan],
     place: &'a P,
+    /// `place` is the identity on `0..npos`: a channel's tile row is one output slice.
+    dense: bool,
 }
 
 impl<P: Fn(usize) -> usize> Block<'_, P> {
     /// Requantises the raw dot products of the tile's first `n` positions (from position `p0`)
     /// into the output, channel by channel: one channel's constants stay in registers over
-    /// its row of the tile (the lean epilogue; per output the work of
-    /// [`Requantizer::apply`] and one store).
+    /// its row of the tile (the lean epilogue: [`Requantizer::apply_lean`] where it gives
+    /// the same bits, and the row written as one slice where `place` is the identity).
     #[inline(always)]
     fn flush(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
             let ch = *ch;
+            let row = row.get(..n).unwrap_or_default();
             let base = (self.o0 + o) * self.stride;
-            for (t, &dot) in row.iter().take(n).enumerate() {
-                if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
-                    *y = ch.output(dot);
+            let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
+            match dense {
+                Some(dst) if ch.q.is_lean() => {
+                    let (zsum, bias) = (ch.zsum, ch.bias);
+                    for (y, &dot) in dst.iter_mut().zip(row) {
+                        *y = ch.q.apply_lean(bias.saturating_add(dot.wrapping_sub(zsum)));
+                    }
+                }
+                _ => {
+                    for (t, &dot) in row.iter().enumerate() {
+                        if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
+                            *y = ch.output(dot);
+                        }
+                    }
                 }
             }
         }

@@ -167,14 +167,45 @@ impl Requantizer {
         Self { m: m.m, left, right, mask, half: mask >> 1, zero, lo }
     }
 
-    /// `requantize(acc, m, zero, lo)`, the same bits for every input.
+    /// `requantize(acc, m, zero, lo)`, the same bits for every input: the lean form unless the
+    /// mantissa is `i32::MIN` (a loop-invariant branch the compiler can hoist out of a
+    /// kernel's output loop).
     #[inline(always)]
     pub fn apply(&self, acc: i32) -> i8 {
+        if self.is_lean() {
+            self.apply_lean(acc)
+        } else {
+            self.apply_saturating(acc)
+        }
+    }
+
+    /// [`Requantizer::apply`] with the saturation of the high multiply (the general form).
+    #[inline(always)]
+    fn apply_saturating(&self, acc: i32) -> i8 {
         let x = if self.left == 0 { acc } else { acc.saturating_mul(1 << self.left) };
         // srdhm: floor((x m + 2^30) / 2^31); only x = m = i32::MIN gives 2^31, saturated.
         let v = (i64::from(x) * i64::from(self.m) + (1i64 << 30)) >> 31;
         let v = v.min(i64::from(i32::MAX)) as i32;
         // rdbpot(v, right).
+        let r = (v >> self.right) + i32::from((v & self.mask) > self.half + i32::from(v < 0));
+        self.zero.saturating_add(r).max(self.lo).min(127) as i8
+    }
+
+    /// Whether [`Requantizer::apply_lean`] gives [`Requantizer::apply`]'s bits: a mantissa
+    /// other than `i32::MIN` (every valid multiplier's), so that the doubling high multiply
+    /// cannot saturate (`|x m| <= 2^62 - 2^31`, its rounded `/ 2^31` fits an i32).
+    #[inline(always)]
+    pub const fn is_lean(&self) -> bool {
+        self.m != i32::MIN
+    }
+
+    /// [`Requantizer::apply`] without the saturation of the high multiply, which only
+    /// `m = i32::MIN` can reach: the same bits whenever [`Requantizer::is_lean`] (a kernel's
+    /// epilogue checks it once per channel).
+    #[inline(always)]
+    pub fn apply_lean(&self, acc: i32) -> i8 {
+        let x = if self.left == 0 { acc } else { acc.saturating_mul(1 << self.left) };
+        let v = ((i64::from(x) * i64::from(self.m) + (1i64 << 30)) >> 31) as i32;
         let r = (v >> self.right) + i32::from((v & self.mask) > self.half + i32::from(v < 0));
         self.zero.saturating_add(r).max(self.lo).min(127) as i8
     }
@@ -583,6 +614,10 @@ mod tests {
                         rng.i32() >> rng.range(0, 31)
                     };
                     assert_eq!(q.apply(acc), requantize(acc, m, zero, lo), "{m:?} {acc}");
+                    assert_eq!(q.apply_saturating(acc), requantize(acc, m, zero, lo), "{m:?}");
+                    if q.is_lean() {
+                        assert_eq!(q.apply_lean(acc), requantize(acc, m, zero, lo), "{m:?}");
+                    }
                 }
             }
         }
