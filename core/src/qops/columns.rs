@@ -253,9 +253,10 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
             match dense {
                 Some(dst) if ch.q.is_lean() => {
-                    let (zsum, bias) = (ch.zsum, ch.bias);
-                    for (y, &dot) in dst.iter_mut().zip(row) {
-                        *y = ch.q.apply_lean(bias.saturating_add(dot.wrapping_sub(zsum)));
+                    if ch.q.shifts_left() {
+                        lean_row::<true>(&ch, dst, row);
+                    } else {
+                        lean_row::<false>(&ch, dst, row);
                     }
                 }
                 _ => {
@@ -267,6 +268,16 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                 }
             }
         }
+    }
+}
+
+/// One channel's tile row through the lean epilogue, `LEFT` its
+/// [`Requantizer::shifts_left`].
+#[inline(always)]
+fn lean_row<const LEFT: bool>(ch: &Chan, dst: &mut [i8], row: &[i32]) {
+    let (zsum, bias, q) = (ch.zsum, ch.bias, ch.q);
+    for (y, &dot) in dst.iter_mut().zip(row) {
+        *y = q.apply_lean_with::<LEFT>(bias.saturating_add(dot.wrapping_sub(zsum)));
     }
 }
 

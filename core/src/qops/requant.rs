@@ -204,7 +204,26 @@ impl Requantizer {
     /// epilogue checks it once per channel).
     #[inline(always)]
     pub fn apply_lean(&self, acc: i32) -> i8 {
-        let x = if self.left == 0 { acc } else { acc.saturating_mul(1 << self.left) };
+        if self.left == 0 {
+            self.apply_lean_with::<false>(acc)
+        } else {
+            self.apply_lean_with::<true>(acc)
+        }
+    }
+
+    /// Whether the multiplier shifts the accumulator left (`shift > 0`) before the high
+    /// multiply; a kernel's epilogue picks [`Requantizer::apply_lean_with`] by it once per
+    /// channel.
+    #[inline(always)]
+    pub const fn shifts_left(&self) -> bool {
+        self.left != 0
+    }
+
+    /// [`Requantizer::apply_lean`] with the left shift known: `LEFT` must be
+    /// [`Requantizer::shifts_left`] (with `LEFT = false` and a left shift the result is wrong).
+    #[inline(always)]
+    pub fn apply_lean_with<const LEFT: bool>(&self, acc: i32) -> i8 {
+        let x = if LEFT { acc.saturating_mul(1 << self.left) } else { acc };
         let v = ((i64::from(x) * i64::from(self.m) + (1i64 << 30)) >> 31) as i32;
         let r = (v >> self.right) + i32::from((v & self.mask) > self.half + i32::from(v < 0));
         self.zero.saturating_add(r).max(self.lo).min(127) as i8
@@ -616,7 +635,14 @@ mod tests {
                     assert_eq!(q.apply(acc), requantize(acc, m, zero, lo), "{m:?} {acc}");
                     assert_eq!(q.apply_saturating(acc), requantize(acc, m, zero, lo), "{m:?}");
                     if q.is_lean() {
-                        assert_eq!(q.apply_lean(acc), requantize(acc, m, zero, lo), "{m:?}");
+                        let want = requantize(acc, m, zero, lo);
+                        assert_eq!(q.apply_lean(acc), want, "{m:?}");
+                        let with = if q.shifts_left() {
+                            q.apply_lean_with::<true>(acc)
+                        } else {
+                            q.apply_lean_with::<false>(acc)
+                        };
+                        assert_eq!(with, want, "{m:?}");
                     }
                 }
             }
