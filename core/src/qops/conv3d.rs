@@ -302,10 +302,7 @@ fn depthwise_planes(
                 }
             }
             for (j, out_row) in out_plane.chunks_exact_mut(nz.max(1)).enumerate() {
-                let column = acc.iter().skip(j).step_by(ny);
-                for (y, &a) in out_row.iter_mut().zip(column) {
-                    *y = q.apply(b.saturating_add(a));
-                }
+                q.apply_row(b, acc.iter().skip(j).step_by(ny), out_row);
             }
         }
     }

@@ -115,9 +115,7 @@ fn polar_fast(
                     }
                 }
             }
-            for (y, &a) in out_row.iter_mut().zip(acc.iter()) {
-                *y = q.apply(b.saturating_add(a));
-            }
+            q.apply_row(b, acc.iter(), out_row);
         }
     }
     true
