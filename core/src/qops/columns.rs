@@ -205,7 +205,8 @@ pub(super) fn run_gather(
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
         let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];
-        for (j, (ch, w_o)) in chans.iter_mut().zip(w_blk.chunks_exact(k)).enumerate() {
+        // (k > 0 above; floored so that the compiler sees it too.)
+        for (j, (ch, w_o)) in chans.iter_mut().zip(w_blk.chunks_exact(k.max(1))).enumerate() {
             ch.zsum = zsum(w_o);
             ch.bias = layer.bias.get(o0 + j).copied().unwrap_or(0);
             ch.q = Requantizer::new(layer.rq.multiplier(o0 + j), zero, lo);
@@ -319,7 +320,7 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
         let n = TILE_POS.min(b.npos - p0);
         for t in 0..n {
             gather(p0 + t, col);
-            let mut quads = b.w.chunks_exact(4 * b.k);
+            let mut quads = b.w.chunks_exact((4 * b.k).max(1));
             let mut o = 0;
             for w4 in &mut quads {
                 if let Some(rows) = rows4(w4, b.k) {
@@ -329,7 +330,7 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
                 }
                 o += 4;
             }
-            for w_o in quads.remainder().chunks_exact(b.k) {
+            for w_o in quads.remainder().chunks_exact(b.k.max(1)) {
                 put(&mut tile, o, t, dot1(col, w_o));
                 o += 1;
             }
@@ -388,7 +389,7 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
             for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
                 *d = i32::from(x) + (i32::from(y) << 23);
             }
-            let mut pairs = b.w.chunks_exact(2 * b.k);
+            let mut pairs = b.w.chunks_exact((2 * b.k).max(1));
             let mut o = 0;
             for w2 in &mut pairs {
                 if let Some((w0, w1)) = w2.split_at_checked(b.k) {
@@ -400,7 +401,7 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
                 }
                 o += 2;
             }
-            for w_o in pairs.remainder().chunks_exact(b.k) {
+            for w_o in pairs.remainder().chunks_exact(b.k.max(1)) {
                 let (lo, hi) = dot_packed1(pk, w_o);
                 put(&mut tile, o, t, lo);
                 put(&mut tile, o, t + 1, hi);
