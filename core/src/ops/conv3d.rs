@@ -8,6 +8,8 @@
 
 use super::activation::Act;
 use super::row::axpy_zero;
+use super::taps::{Cursor, Steps, TapList, MAX_K};
+use super::tile::{exact, run};
 
 /// Geometry of a [`conv3d`]. Axes are ordered `[x, y, z]` (z fastest in memory).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -115,11 +117,46 @@ fn tap_index(
 /// - `weight`: `[cout, cin / groups, kx, ky, kz]`; `bias`: `cout`, or `None`
 /// - `output`: `cout x X' x Y' x Z'` with the sizes of [`Conv3d::out_size`]
 ///
+/// At stride 1, dense and depthwise layers run in register tiles (`ops::tile`: the row
+/// kernel's bits; a bias of `-0.0` or a weight that is not finite takes the row kernel); the
+/// others run [`conv3d_rows`].
+///
 /// # Panics
 /// Debug builds assert the slice lengths, odd kernels, nonzero strides and dilations and that
 /// `groups` divides both channel counts; the pipeline guarantees them from the fixed preset. A
-/// release build with a too-short slice panics on an out-of-bounds index.
+/// release build with a too-short slice panics on an out-of-bounds index in the row kernel; the
+/// tiled path skips what does not fit.
 pub fn conv3d(
+    shape: Conv3d,
+    input: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    output: &mut [f32],
+) {
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    debug_assert!(bias.is_none_or(|b| b.len() == shape.cout));
+    let Some(taps) = tap_list(&shape).filter(|_| exact(bias, weight)) else {
+        return conv3d_rows(shape, input, weight, bias, act, output);
+    };
+    if shape.groups == 1 && shape.cin * shape.taps() <= WP_MAX {
+        dense_tiles(&shape, &taps, (input, weight, bias), act, output);
+    } else if shape.groups == shape.cin && shape.cin == shape.cout {
+        depthwise_tiles(&shape, &taps, (input, weight, bias), act, output);
+    } else {
+        conv3d_rows(shape, input, weight, bias, act, output);
+    }
+}
+
+/// [`conv3d`] by rows: per output and input channel and tap, a row update along Z. The oracle
+/// of the tiled path, and the kernel of the layers outside it (strided, grouped other than
+/// depthwise).
+///
+/// # Panics
+/// As [`conv3d`]; a release build with a too-short slice panics on an out-of-bounds index.
+pub fn conv3d_rows(
     shape: Conv3d,
     input: &[f32],
     weight: &[f32],
@@ -178,6 +215,135 @@ pub fn conv3d(
             }
         }
         act.apply_slice(out_c);
+    }
+}
+
+/// Output positions per tile of a dense layer (with [`OC`] channels: eight SSE2 registers).
+const L: usize = 8;
+/// Output channels per tile of a dense layer.
+const OC: usize = 4;
+/// Output positions per tile of a depthwise layer (one channel: four independent registers).
+const LDW: usize = 16;
+/// Packed weights of a dense tiled layer on the stack: at most this many `[f32; OC]` (16 KiB).
+/// A layer whose `cin x taps` is longer runs the row kernel; one whose blocks of [`OC`] output
+/// channels do not all fit is computed a group of blocks at a time.
+const WP_MAX: usize = 1024;
+
+/// The taps of a stride-1 layer, row-major (the row kernel's order), or `None` outside the
+/// tiled path (a stride other than 1, more than 3 taps along an axis, an empty volume).
+fn tap_list(s: &Conv3d) -> Option<TapList> {
+    let fits = s.kernel.iter().all(|&k| k <= MAX_K);
+    if s.stride != [1; 3] || !fits || s.size.contains(&0) || s.groups == 0 {
+        return None;
+    }
+    let mut d = [[0isize; MAX_K]; 3];
+    for (a, da) in d.iter_mut().enumerate() {
+        for (t, v) in da.iter_mut().enumerate() {
+            *v = (t * s.dilation[a]) as isize - s.pad(a) as isize;
+        }
+    }
+    let mut list = TapList::new(s.size, d);
+    let [kx, ky, kz] = s.kernel;
+    for tx in 0..kx {
+        for ty in 0..ky {
+            for tz in 0..kz {
+                list.push((tx * ky + ty) * kz + tz, [tx, ty, tz]);
+            }
+        }
+    }
+    Some(list)
+}
+
+/// The input, weights and bias of a layer.
+type Operands<'a> = (&'a [f32], &'a [f32], Option<&'a [f32]>);
+
+/// Dense stride-1 [`conv3d`] in `OC x L` tiles: the weights of a group of blocks of [`OC`]
+/// output channels packed `[block][c][tap][oc]`, per tile of [`L`] consecutive output
+/// positions the lanes each tap reaches (shared by the group's blocks); per block the
+/// reduction over input channels, then taps, in the row kernel's order.
+fn dense_tiles(
+    s: &Conv3d,
+    taps: &TapList,
+    (input, weight, bias): Operands<'_>,
+    act: Act,
+    output: &mut [f32],
+) {
+    let vol = s.size[0] * s.size[1] * s.size[2];
+    let kt = s.taps();
+    let k_len = s.cin * kt;
+    if vol == 0 || k_len == 0 {
+        return;
+    }
+    let group = (WP_MAX / k_len).max(1);
+    let mut wp = [[0.0f32; OC]; WP_MAX];
+    let mut steps = Steps::<L>::new();
+    let mut o0 = 0;
+    for out_group in output.chunks_mut(group * OC * vol) {
+        let oc = out_group.len() / vol;
+        // Pack; the last block's missing channels get zero weights and are never stored.
+        for (b, wb) in wp.chunks_exact_mut(k_len).take(oc.div_ceil(OC)).enumerate() {
+            for (i, w_o) in
+                (0..OC).map(|i| weight.chunks_exact(k_len).nth(o0 + b * OC + i)).enumerate()
+            {
+                for (k, p) in wb.iter_mut().enumerate() {
+                    if let Some(v) = p.get_mut(i) {
+                        *v = w_o.and_then(|w| w.get(k)).copied().unwrap_or(0.0);
+                    }
+                }
+            }
+        }
+        let mut cursor = Cursor::new(s.size);
+        for p0 in (0..vol).step_by(L) {
+            let coords = cursor.take::<L>();
+            steps.set(taps, p0, &coords);
+            let blocks = out_group.chunks_mut(OC * vol).zip(wp.chunks_exact(k_len));
+            for (b, (out_block, wb)) in blocks.enumerate() {
+                let ob = o0 + b * OC;
+                let mut acc: [[f32; L]; OC] = core::array::from_fn(|i| {
+                    [bias.and_then(|b| b.get(ob + i)).copied().unwrap_or(0.0); L]
+                });
+                for (x_c, w_c) in input.chunks_exact(vol).zip(wb.chunks_exact(kt)) {
+                    acc = run(acc, x_c, w_c, steps.steps(), &steps.keep);
+                }
+                for (out_c, a) in out_block.chunks_exact_mut(vol).zip(&acc) {
+                    for (y, &v) in out_c.iter_mut().skip(p0).zip(a) {
+                        *y = act.apply(v);
+                    }
+                }
+            }
+        }
+        o0 += oc;
+    }
+}
+
+/// Depthwise stride-1 [`conv3d`] in tiles of [`LDW`] positions of one channel: the lanes each
+/// tap reaches found once per tile and shared by every channel.
+fn depthwise_tiles(
+    s: &Conv3d,
+    taps: &TapList,
+    (input, weight, bias): Operands<'_>,
+    act: Act,
+    output: &mut [f32],
+) {
+    let vol = s.size[0] * s.size[1] * s.size[2];
+    let kt = s.taps();
+    if vol == 0 || kt == 0 {
+        return;
+    }
+    let mut steps = Steps::<LDW>::new();
+    let mut cursor = Cursor::new(s.size);
+    for p0 in (0..vol).step_by(LDW) {
+        let coords = cursor.take::<LDW>();
+        steps.set(taps, p0, &coords);
+        let channels = input.chunks_exact(vol).zip(weight.chunks_exact(kt));
+        for (c, ((x_c, w_c), out_c)) in channels.zip(output.chunks_exact_mut(vol)).enumerate() {
+            let acc = [[bias.and_then(|b| b.get(c)).copied().unwrap_or(0.0); LDW]];
+            let w_c: &[[f32; 1]] = bytemuck::cast_slice(w_c);
+            let acc = run(acc, x_c, w_c, steps.steps(), &steps.keep);
+            for (y, &v) in out_c.iter_mut().skip(p0).zip(&acc[0]) {
+                *y = act.apply(v);
+            }
+        }
     }
 }
 
@@ -298,6 +464,82 @@ mod tests {
         }
         assert_eq!(shapes[1].out_size(), [32, 32, 2]);
         assert_eq!(shapes[2].out_size(), [16, 16, 2]);
+    }
+
+    /// Bits of a slice, for exact comparisons that tell `-0.0` from `0.0` and match NaNs.
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The tiled path against the row kernel, bit for bit: stride-1 dense and depthwise layers
+    /// of random sizes, kernels, dilations, with and without bias, and some exact zeros and
+    /// negative zeros in the inputs, weights and bias.
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn tiles_equal_rows_bit_for_bit() {
+        let mut rng = Rng::new(53);
+        for case in 0..600 {
+            let mut s = random_shape(&mut rng);
+            s.stride = [1; 3];
+            if rng.range(0, 4) == 0 {
+                // Wider dense layers: more than one block of output channels, tails.
+                s.groups = 1;
+                s.cin = rng.range(1, 20);
+                s.cout = rng.range(1, 11);
+            }
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let mut spiky = |n: usize| {
+                let mut v = rng.vec(n, -1.0, 1.0);
+                for x in v.iter_mut() {
+                    let r = rng.range(0, 16);
+                    if r == 0 {
+                        *x = 0.0;
+                    } else if r == 1 {
+                        *x = -0.0;
+                    }
+                }
+                v
+            };
+            let x = spiky(s.input_len());
+            let w = spiky(s.weight_len());
+            let b = spiky(s.cout);
+            let bias = if rng.range(0, 2) == 0 { None } else { Some(&b[..]) };
+            let mut got = vec![f32::NAN; s.output_len()];
+            conv3d(s, &x, &w, bias, act, &mut got);
+            let mut want = vec![f32::NAN; s.output_len()];
+            conv3d_rows(s, &x, &w, bias, act, &mut want);
+            assert_eq!(bits(&got), bits(&want), "case {case}: {s:?} {act:?}");
+        }
+    }
+
+    /// The preset's tiled layers against the row kernel, bit for bit, with a bias of `-0.0`
+    /// (a padding lane must leave it `-0.0`, as the row kernel's skipped tap does).
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn preset_tiles_equal_rows() {
+        let mut rng = Rng::new(54);
+        let l1 = [32, 32, 4];
+        for s in [
+            Conv3d::dense(16, 16, l1, [3, 3, 3]),
+            Conv3d::dense(1, 8, l1, [3, 3, 3]),
+            Conv3d::dense(8, 1, l1, [3, 3, 3]),
+            Conv3d::depthwise(16, l1, 3),
+            Conv3d::along(4, l1, 2, 2, 1),
+            Conv3d::along(16, [8, 8, 1], 0, 3, 1),
+        ] {
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let mut w = rng.vec(s.weight_len(), -1.0, 1.0);
+            w.iter_mut().step_by(7).for_each(|v| *v = -0.0);
+            let b = vec![-0.0f32; s.cout];
+            let zeros = vec![0.0f32; s.input_len()];
+            for input in [&x, &zeros] {
+                let mut got = vec![0.0; s.output_len()];
+                conv3d(s, input, &w, Some(&b), Act::Identity, &mut got);
+                let mut want = vec![0.0; s.output_len()];
+                conv3d_rows(s, input, &w, Some(&b), Act::Identity, &mut want);
+                assert_eq!(bits(&got), bits(&want), "{s:?}");
+            }
+        }
     }
 
     #[test]

@@ -7,6 +7,8 @@
 //! land and needs no parity bookkeeping.
 
 use super::activation::Act;
+use super::taps::{Cursor, Steps, TapList, MAX_K};
+use super::tile::{exact, run};
 
 /// Geometry of a [`conv_transpose3d_x2`]: k 3, stride 2, padding 1, output padding 1 per axis.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,10 +61,136 @@ fn landing(k: usize, n: usize) -> (core::ops::Range<usize>, usize) {
 /// - `weight`: `[cin, cout, 3, 3, 3]` (PyTorch's ConvTranspose layout); `bias`: `cout`, or `None`
 /// - `output`: `cout x 2X x 2Y x 2Z`
 ///
+/// Computed in gather form, per output parity class in register tiles (`ops::tile`: the
+/// scatter kernel's bits; a bias of `-0.0` or a weight that is not finite takes
+/// [`conv_transpose3d_x2_rows`]).
+///
+/// # Panics
+/// Debug builds assert the slice lengths; the pipeline guarantees them from the fixed preset.
+/// The tiled path skips what does not fit; the row kernel panics on an out-of-bounds index.
+pub fn conv_transpose3d_x2(
+    shape: ConvTranspose3dX2,
+    input: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    output: &mut [f32],
+) {
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(weight.len(), shape.weight_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    debug_assert!(bias.is_none_or(|b| b.len() == shape.cout));
+    let k_len = shape.cin * 8;
+    if !exact(bias, weight) || k_len > WP_MAX || shape.size.contains(&0) {
+        return conv_transpose3d_x2_rows(shape, input, weight, bias, act, output);
+    }
+    for class in 0..8 {
+        let parity = [class >> 2, (class >> 1) & 1, class & 1];
+        class_tiles(&shape, parity, (input, weight, bias), act, output);
+    }
+}
+
+/// Output positions per tile (with [`OC`] channels: eight SSE2 registers).
+const L: usize = 8;
+/// Output channels per tile.
+const OC: usize = 4;
+/// Packed weights on the stack: at most this many `[f32; OC]` (16 KiB); more input channels
+/// than `WP_MAX / 8` take the row kernel.
+const WP_MAX: usize = 1024;
+
+/// One output parity class `parity` (per axis, outputs `t = 2 m + parity`) of
+/// [`conv_transpose3d_x2`] as a stride-1 gather over the input grid `m`: along an axis, an even
+/// output takes tap 1 of input `m`, an odd one tap 0 of input `m + 1` (inside the input) then
+/// tap 2 of input `m`. The taps in that order, row-major over the axes, are the scatter
+/// kernel's per output; tiles of [`L`] consecutive `m`, [`OC`] output channels.
+fn class_tiles(
+    s: &ConvTranspose3dX2,
+    parity: [usize; 3],
+    (input, weight, bias): (&[f32], &[f32], Option<&[f32]>),
+    act: Act,
+    output: &mut [f32],
+) {
+    let [nx, ny, nz] = s.size;
+    let vol = nx * ny * nz;
+    let [_, my, mz] = s.out_size();
+    // Per axis: the kernel taps and their input offsets.
+    let axis = |p: usize| if p == 0 { ([1, 0], [0, 0], 1) } else { ([0, 2], [1, 0], 2) };
+    let axes = parity.map(axis);
+    let d: [[isize; MAX_K]; 3] = axes.map(|(_, d, _)| [d[0], d[1], 0]);
+    let mut taps = TapList::new(s.size, d);
+    // Packed tap index and kernel tap of each class tap.
+    let mut kernel_tap = [0usize; 8];
+    let mut nt = 0;
+    let [(kx, _, nxk), (ky, _, nyk), (kz, _, nzk)] = axes;
+    for (jx, tx) in kx.iter().enumerate().take(nxk) {
+        for (jy, ty) in ky.iter().enumerate().take(nyk) {
+            for (jz, tz) in kz.iter().enumerate().take(nzk) {
+                if let Some(slot) = kernel_tap.get_mut(nt) {
+                    *slot = (tx * 3 + ty) * 3 + tz;
+                    taps.push(nt, [jx, jy, jz]);
+                    nt += 1;
+                }
+            }
+        }
+    }
+    let k_len = s.cin * nt;
+    let group = (WP_MAX / k_len.max(1)).max(1);
+    let mut wp = [[0.0f32; OC]; WP_MAX];
+    let mut steps = Steps::<L>::new();
+    let out_vol = 8 * vol;
+    for g0 in (0..s.cout).step_by(group * OC) {
+        let g1 = (g0 + group * OC).min(s.cout);
+        // Pack [block][c][class tap][oc]; a block's missing channels get zeros, never stored.
+        for (b, wb) in wp.chunks_exact_mut(k_len.max(1)).take((g1 - g0).div_ceil(OC)).enumerate() {
+            for (k, p) in wb.iter_mut().enumerate() {
+                let (c, j) = (k / nt.max(1), k % nt.max(1));
+                let kt = kernel_tap.get(j).copied().unwrap_or(0);
+                for (i, v) in p.iter_mut().enumerate() {
+                    let o = g0 + b * OC + i;
+                    let w = (o < g1).then(|| weight.get((c * s.cout + o) * 27 + kt)).flatten();
+                    *v = w.copied().unwrap_or(0.0);
+                }
+            }
+        }
+        let mut cursor = Cursor::new(s.size);
+        for p0 in (0..vol).step_by(L) {
+            let coords = cursor.take::<L>();
+            steps.set(&taps, p0, &coords);
+            // Each lane's output position in a channel (`None`: past the input).
+            let at: [Option<usize>; L] = core::array::from_fn(|l| {
+                let [x, y, z] = coords[l];
+                (x < nx).then(|| {
+                    ((2 * x + parity[0]) * my + 2 * y + parity[1]) * mz + 2 * z + parity[2]
+                })
+            });
+            for (b, wb) in wp.chunks_exact(k_len.max(1)).take((g1 - g0).div_ceil(OC)).enumerate() {
+                let ob = g0 + b * OC;
+                let mut acc: [[f32; L]; OC] = core::array::from_fn(|i| {
+                    [bias.and_then(|b| b.get(ob + i)).copied().unwrap_or(0.0); L]
+                });
+                for (x_c, w_c) in input.chunks_exact(vol).zip(wb.chunks_exact(nt.max(1))) {
+                    acc = run(acc, x_c, w_c, steps.steps(), &steps.keep);
+                }
+                let outs = output.chunks_exact_mut(out_vol).skip(ob).take(g1 - ob);
+                for (out_c, a) in outs.zip(&acc) {
+                    for (&i, &v) in at.iter().zip(a) {
+                        if let Some(y) = i.and_then(|i| out_c.get_mut(i)) {
+                            *y = act.apply(v);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`conv_transpose3d_x2`] in scatter form, a row update per input channel, tap and input row:
+/// the oracle of the tiled path, and the kernel of the layers outside it.
+///
 /// # Panics
 /// Debug builds assert the slice lengths; the pipeline guarantees them from the fixed preset. A
 /// release build with a too-short slice panics on an out-of-bounds index.
-pub fn conv_transpose3d_x2(
+pub fn conv_transpose3d_x2_rows(
     shape: ConvTranspose3dX2,
     input: &[f32],
     weight: &[f32],
@@ -187,6 +315,52 @@ mod tests {
                 2e-6 * (s.cin as f32) * 8.0,
                 &std::format!("case {case}: {s:?}"),
             );
+        }
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The tiled gather against the scatter kernel, bit for bit, on random and preset shapes
+    /// (some exact zeros and negative zeros among the values).
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn tiles_equal_rows_bit_for_bit() {
+        let mut rng = Rng::new(62);
+        let preset = [
+            ConvTranspose3dX2 { cin: 16, cout: 8, size: [32, 32, 4] },
+            ConvTranspose3dX2 { cin: 64, cout: 32, size: [8, 8, 1] },
+            ConvTranspose3dX2 { cin: 32, cout: 16, size: [16, 16, 2] },
+            ConvTranspose3dX2 { cin: 130, cout: 3, size: [2, 3, 2] },
+        ];
+        for case in 0..300 {
+            let s = preset.get(case).copied().unwrap_or_else(|| ConvTranspose3dX2 {
+                cin: rng.range(1, 12),
+                cout: rng.range(1, 11),
+                size: [rng.range(1, 6), rng.range(1, 6), rng.range(1, 7)],
+            });
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let mut spiky = |n: usize| {
+                let mut v = rng.vec(n, -1.0, 1.0);
+                for x in v.iter_mut() {
+                    match rng.range(0, 16) {
+                        0 => *x = 0.0,
+                        1 => *x = -0.0,
+                        _ => {}
+                    }
+                }
+                v
+            };
+            let x = spiky(s.input_len());
+            let w = spiky(s.weight_len());
+            let b = rng.vec(s.cout, -1.0, 1.0);
+            let bias = if rng.range(0, 2) == 0 { None } else { Some(&b[..]) };
+            let mut got = vec![f32::NAN; s.output_len()];
+            conv_transpose3d_x2(s, &x, &w, bias, act, &mut got);
+            let mut want = vec![f32::NAN; s.output_len()];
+            conv_transpose3d_x2_rows(s, &x, &w, bias, act, &mut want);
+            assert_eq!(bits(&got), bits(&want), "case {case}: {s:?} {act:?}");
         }
     }
 

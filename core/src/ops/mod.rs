@@ -26,6 +26,8 @@ pub mod polar;
 pub mod pool_pointwise;
 
 mod row;
+mod taps;
+mod tile;
 
 #[cfg(test)]
 pub(crate) mod testutil;
