@@ -9,6 +9,7 @@
 
 use super::activation::Act;
 use super::row::axpy_wrap;
+use super::tile::outer;
 
 /// Geometry of a 3x3 [`conv2d_erp`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,11 +67,39 @@ impl Conv2dErp {
 /// - `weight`: `[cout, cin, 3, 3]` (PyTorch layout); `bias`: `cout`, or `None`
 /// - `output`: `cout x h/s x w/s`
 ///
+/// Computed in register tiles over panels of padded input rows ([`erp_tiles`]): the bits of
+/// [`conv2d_erp_rows`], for any input. A stride other than 1 or 2, an odd width at stride 2 or
+/// a layer whose panel of one channel does not fit the stack buffers runs the row kernel.
+///
 /// # Panics
 /// Debug builds assert the slice lengths, `stride` in {1, 2}, even `h` and `w` for stride 2 and
-/// `w >= 2`; the pipeline guarantees them from the fixed preset. A release build with a too-short
-/// slice panics on an out-of-bounds index.
+/// `w >= 2`; the pipeline guarantees them from the fixed preset. With a too-short slice a
+/// release build skips what does not fit in the tiled path and panics on an out-of-bounds index
+/// in the row kernel.
 pub fn conv2d_erp(
+    shape: Conv2dErp,
+    input: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    output: &mut [f32],
+) {
+    check(&shape, weight, bias);
+    debug_assert_eq!(input.len(), shape.input_len());
+    debug_assert_eq!(output.len(), shape.output_len());
+    if !tiled(&shape) {
+        return conv2d_erp_rows(shape, input, weight, bias, act, output);
+    }
+    let src = Concat { deep: &[], c_deep: 0, skip: input, h: shape.h, w: shape.w };
+    erp_tiles(shape, &src, (weight, bias), act, output);
+}
+
+/// [`conv2d_erp`] by rows: per output and input channel, output row and kernel row, a row
+/// update. The oracle of the tiled path, and the kernel of the layers outside it.
+///
+/// # Panics
+/// As [`conv2d_erp`]; a release build with a too-short slice panics on an out-of-bounds index.
+pub fn conv2d_erp_rows(
     shape: Conv2dErp,
     input: &[f32],
     weight: &[f32],
@@ -263,11 +292,53 @@ impl UpConcatConv2dErp {
 /// - `scratch`: `3 * w` (contents on entry ignored, on exit unspecified)
 /// - `output`: `cout x h x w`
 ///
+/// Computed as [`conv2d_erp`] is, in register tiles, each upsampled row computed once per
+/// panel of input channels (with [`upsample_row`], the same bits): the bits of
+/// [`conv2d_erp_up_concat_rows`], for any input. `scratch` is used only by the row kernel (odd
+/// `h` or `w`, or a layer too wide for the stack buffers).
+///
 /// # Panics
 /// Debug builds assert the slice lengths and even `h`, `w` with `w >= 2`; the pipeline
-/// guarantees them from the fixed preset. A release build with a too-short slice panics on an
-/// out-of-bounds index.
+/// guarantees them from the fixed preset. With a too-short slice a release build skips what
+/// does not fit in the tiled path and panics on an out-of-bounds index in the row kernel.
 pub fn conv2d_erp_up_concat(
+    shape: UpConcatConv2dErp,
+    UpConcat { deep, skip }: UpConcat<'_, f32>,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    scratch: &mut [f32],
+    output: &mut [f32],
+) {
+    let conv = shape.conv();
+    check(&conv, weight, bias);
+    debug_assert!(shape.h % 2 == 0 && shape.w % 2 == 0, "up2 output must have even size");
+    debug_assert_eq!(deep.len(), shape.deep_len());
+    debug_assert_eq!(skip.len(), shape.skip_len());
+    debug_assert_eq!(scratch.len(), shape.scratch_len());
+    debug_assert_eq!(output.len(), conv.output_len());
+    if !tiled(&conv) || shape.h % 2 != 0 || shape.w % 2 != 0 {
+        return conv2d_erp_up_concat_rows(
+            shape,
+            UpConcat { deep, skip },
+            weight,
+            bias,
+            act,
+            scratch,
+            output,
+        );
+    }
+    let src = Concat { deep, c_deep: shape.c_deep, skip, h: shape.h, w: shape.w };
+    erp_tiles(conv, &src, (weight, bias), act, output);
+}
+
+/// [`conv2d_erp_up_concat`] by rows, the upsampled rows of a deep channel three at a time in
+/// `scratch`: the oracle of the tiled path, and the kernel of the layers outside it.
+///
+/// # Panics
+/// As [`conv2d_erp_up_concat`]; a release build with a too-short slice panics on an
+/// out-of-bounds index.
+pub fn conv2d_erp_up_concat_rows(
     shape: UpConcatConv2dErp,
     UpConcat { deep, skip }: UpConcat<'_, f32>,
     weight: &[f32],
@@ -324,6 +395,237 @@ pub fn conv2d_erp_up_concat(
             }
         }
         act.apply_slice(out_c);
+    }
+}
+
+/// Output columns per tile (with [`OC`] channels: eight SSE2 registers of accumulators).
+const L: usize = 8;
+/// Output channels per tile.
+const OC: usize = 4;
+/// Room for a panel's padded input rows, in `f32`: three rows of [`row_len`] per channel.
+const ROWS_MAX: usize = 4096;
+/// Room for a panel's packed weights, in `[f32; OC]`: nine per channel and block of [`OC`]
+/// output channels.
+const WP_MAX: usize = 1024;
+
+/// The input of a 3x3 ERP conv as the tiles read it: the channels of `[up2(deep); skip]`
+/// (no deep map: `skip` alone), each `h x w`.
+#[derive(Clone, Copy, Debug)]
+struct Concat<'a> {
+    /// `c_deep x h/2 x w/2`, upsampled x2 as it is read (empty: no deep channels).
+    deep: &'a [f32],
+    c_deep: usize,
+    /// `c_skip x h x w`.
+    skip: &'a [f32],
+    h: usize,
+    w: usize,
+}
+
+impl Concat<'_> {
+    /// Row `r` of channel `c`, padded by one wrapped column on each side (`w + 2` values,
+    /// padded column `p` reading column `(p - 1) mod w`) into `out`; for stride 2
+    /// de-interleaved, the even padded columns then the odd ones. A deep channel's row is
+    /// [`upsample_row`]'s, the same bits (deep channels come only at stride 1).
+    fn padded_row(&self, c: usize, r: usize, stride: usize, out: &mut [f32]) {
+        let w = self.w;
+        let Some(out) = out.get_mut(..w + 2) else { return };
+        if c < self.c_deep {
+            let (dh, dw) = (self.h / 2, w / 2);
+            let map = self.deep.get(c * dh * dw..(c + 1) * dh * dw).unwrap_or(&[]);
+            if let Some(mid) = out.get_mut(1..w + 1) {
+                if map.len() == dh * dw && r < 2 * dh && dw > 0 {
+                    upsample_row(map, dh, dw, r, mid);
+                }
+            }
+        } else {
+            let at = (c - self.c_deep) * self.h * w + r * w;
+            let Some(row) = self.skip.get(at..at + w) else { return };
+            if stride == 2 {
+                // Padded column 2m reads column 2m - 1, 2m + 1 reads 2m (mod w).
+                let (even, odd) = out.split_at_mut(w / 2 + 1);
+                let wrapped = row.last().into_iter().chain(row.iter().skip(1).step_by(2));
+                for (e, &v) in even.iter_mut().zip(wrapped) {
+                    *e = v;
+                }
+                let wrapped = row.iter().step_by(2).chain(row.first());
+                for (o, &v) in odd.iter_mut().zip(wrapped) {
+                    *o = v;
+                }
+                return;
+            }
+            if let Some(mid) = out.get_mut(1..w + 1) {
+                mid.copy_from_slice(row);
+            }
+        }
+        let (first, last) = (out.get(1).copied(), out.get(w).copied());
+        if let (Some(v), Some(last)) = (out.first_mut(), last) {
+            *v = last;
+        }
+        if let (Some(v), Some(first)) = (out.get_mut(w + 1), first) {
+            *v = first;
+        }
+    }
+}
+
+/// Whether [`erp_tiles`] runs this layer: stride 1, or 2 on an even width, and a panel of
+/// at least one channel fits.
+fn tiled(shape: &Conv2dErp) -> bool {
+    let stride = shape.stride == 1 || (shape.stride == 2 && shape.w % 2 == 0);
+    stride && panel_channels(shape) > 0
+}
+
+/// Input channels per panel of [`erp_tiles`] for this layer (their padded rows and packed
+/// weights fit the stack buffers), or 0 if one channel does not fit.
+fn panel_channels(shape: &Conv2dErp) -> usize {
+    let rows = ROWS_MAX / (3 * row_len(shape.w));
+    let weights = WP_MAX / (9 * shape.cout.div_ceil(OC)).max(1);
+    rows.min(weights).min(shape.cin)
+}
+
+/// Room for one padded row of a `w` wide map in the panel: `w + 2` values and a tile's worth
+/// more, so that a tail tile's loads stay inside the panel (its extra lanes are not stored).
+const fn row_len(w: usize) -> usize {
+    w + 2 + L
+}
+
+/// Where one tile's reduction reads the panel: the ring slot of each kernel row inside the
+/// map, the first column of each kernel column (the tile's first column added), a channel's
+/// stride in the panel.
+#[derive(Clone, Debug)]
+struct TileAt {
+    kh: core::ops::Range<usize>,
+    slot: [usize; 3],
+    col: [usize; 3],
+    rw: usize,
+}
+
+/// The reduction of one `OC x L` tile over a panel: per channel (its nine packed weights in
+/// `wp`), kernel row inside the map and kernel column, one outer product.
+///
+/// Every load is a whole `[f32; L]` (the panel's rows have room for a tail tile); with loads
+/// that fell back lane by lane (`ops::tile::load`) this loop compiled to scalar code with its
+/// accumulators on the stack.
+fn reduce_tile(
+    mut acc: [[f32; L]; OC],
+    rows: &[f32],
+    wp: &[[f32; OC]],
+    at: &TileAt,
+) -> [[f32; L]; OC] {
+    for (ring, wc) in rows.chunks(3 * at.rw).zip(wp.chunks_exact(9)) {
+        for kh in at.kh.clone() {
+            let base = at.slot.get(kh).map_or(0, |s| s * at.rw);
+            for (kw, &c) in at.col.iter().enumerate() {
+                let x = ring.get(base + c..base + c + L).map(<&[f32; L]>::try_from);
+                if let (Some(Ok(x)), Some(wv)) = (x, wc.get(kh * 3 + kw)) {
+                    outer(&mut acc, wv, x);
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// The accumulators of one tile: the bias, or what `output` holds (the sums over the earlier
+/// panels) at the tile's [`OC`] channels from `at`, `plane` apart, `lanes` wide.
+#[inline]
+fn tile_start(
+    output: &[f32],
+    bias: Option<&[f32]>,
+    (first, o0): (bool, usize),
+    at: usize,
+    plane: usize,
+    lanes: usize,
+) -> [[f32; L]; OC] {
+    let mut acc = [[0.0f32; L]; OC];
+    for (k, a) in acc.iter_mut().enumerate() {
+        if first {
+            *a = [bias.and_then(|v| v.get(o0 + k)).copied().unwrap_or(0.0); L];
+        } else if let Some(prev) = output.get(at + k * plane..at + k * plane + lanes) {
+            for (v, &p) in a.iter_mut().zip(prev) {
+                *v = p;
+            }
+        }
+    }
+    acc
+}
+
+/// A 3x3 ERP conv in `OC x L` register tiles (`ops::tile::outer`). The input channels are
+/// taken a panel at a time; per output row, each input row a tile reads is in a ring of three
+/// padded rows per panel channel (filled once per row, upsampled if it is a deep channel), and
+/// a tile of [`OC`] output channels and [`L`] output columns runs the reduction over the
+/// panel's channels, the kernel rows inside the map and the kernel columns: per output
+/// element the row kernel's additions in its order, so the same bits. The accumulators rest in
+/// `output` between panels; the activation is applied after the last.
+///
+/// Runs nothing if [`panel_channels`] is 0 (its caller then runs the row kernel).
+fn erp_tiles(
+    shape: Conv2dErp,
+    src: &Concat<'_>,
+    (weight, bias): (&[f32], Option<&[f32]>),
+    act: Act,
+    output: &mut [f32],
+) {
+    let (h, w, s, cin, cout) = (shape.h, shape.w, shape.stride, shape.cin, shape.cout);
+    let (oh, ow) = (shape.out_h(), shape.out_w());
+    let (plane, rw) = (oh * ow, row_len(w));
+    let ch = panel_channels(&shape);
+    if plane == 0 || ch == 0 {
+        return;
+    }
+    // Where kernel column kw of output column j reads a padded row: j + kw, or de-interleaved.
+    let off = if s == 2 { [0, w / 2 + 1, 1] } else { [0, 1, 2] };
+    let blocks = cout.div_ceil(OC);
+    let mut rows = [0.0f32; ROWS_MAX];
+    let mut wp = [[0.0f32; OC]; WP_MAX];
+    for c0 in (0..cin).step_by(ch) {
+        let nch = ch.min(cin - c0);
+        let (first, last) = (c0 == 0, c0 + nch == cin);
+        // Pack [block][channel][tap][oc]; a block's missing channels get zeros, never stored.
+        for (b, wb) in wp.chunks_exact_mut(nch * 9).take(blocks).enumerate() {
+            for (t, p) in wb.iter_mut().enumerate() {
+                let (c, tap) = (c0 + t / 9, t % 9);
+                for (k, v) in p.iter_mut().enumerate() {
+                    let o = b * OC + k;
+                    let at = (o * cin + c) * 9 + tap;
+                    *v = if o < cout { weight.get(at).copied().unwrap_or(0.0) } else { 0.0 };
+                }
+            }
+        }
+        let panel = rows.get_mut(..nch * 3 * rw).unwrap_or(&mut []);
+        let mut held = [usize::MAX; 3];
+        for i in 0..oh {
+            // Kernel rows inside the map, and the ring slot holding each one's input row.
+            let kh = usize::from(s * i == 0)..(h + 1).saturating_sub(s * i).min(3);
+            let mut slot = [0usize; 3];
+            for (kh, sl) in slot.iter_mut().enumerate().take(kh.end).skip(kh.start) {
+                let r = s * i + kh - 1;
+                *sl = r % 3;
+                if held[r % 3] != r {
+                    for (ci, ring) in panel.chunks_exact_mut(3 * rw).enumerate() {
+                        if let Some(buf) = ring.get_mut(r % 3 * rw..(r % 3 + 1) * rw) {
+                            src.padded_row(c0 + ci, r, s, buf);
+                        }
+                    }
+                    held[r % 3] = r;
+                }
+            }
+            for (b, wb) in wp.chunks_exact(nch * 9).take(blocks).enumerate() {
+                for j0 in (0..ow).step_by(L) {
+                    let lanes = L.min(ow - j0);
+                    let at = b * OC * plane + i * ow + j0;
+                    let acc = tile_start(output, bias, (first, b * OC), at, plane, lanes);
+                    let tile = TileAt { kh: kh.clone(), slot, col: off.map(|o| o + j0), rw };
+                    let acc = reduce_tile(acc, panel, wb, &tile);
+                    for (k, a) in acc.iter().enumerate().take(cout - b * OC) {
+                        if let Some(out) = output.get_mut(at + k * plane..at + k * plane + lanes) {
+                            for (y, &v) in out.iter_mut().zip(a) {
+                                *y = if last { act.apply(v) } else { v };
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -429,6 +731,132 @@ mod tests {
             conv2d_erp(s, &x, &wt, Some(&b), act, &mut got);
             let want = conv_oracle(s, &x, &wt, &b, act, true);
             assert_close(&got, &want, RTOL, ATOL, &std::format!("case {case}: {s:?} {act:?}"));
+        }
+    }
+
+    /// Bits of a slice, for exact comparisons that tell `-0.0` from `0.0` and match NaNs.
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// Uniform values with some exact zeros and negative zeros.
+    fn spiky(rng: &mut Rng, n: usize) -> Vec<f32> {
+        let mut v = rng.vec(n, -1.0, 1.0);
+        for x in v.iter_mut() {
+            match rng.range(0, 16) {
+                0 => *x = 0.0,
+                1 => *x = -0.0,
+                _ => {}
+            }
+        }
+        v
+    }
+
+    /// A random layer, sometimes wide enough for several panels of input channels, several
+    /// blocks of output channels and a tail tile of columns.
+    fn random_wide(rng: &mut Rng) -> Conv2dErp {
+        let mut s = random_conv(rng);
+        if rng.range(0, 3) == 0 {
+            s.cin = rng.range(1, 30);
+            s.cout = rng.range(1, 40);
+            s.w = s.stride * rng.range(1, 160);
+            s.w = s.w.max(2);
+        }
+        s
+    }
+
+    /// The tiled path against the row kernel, bit for bit (negative-zero biases included).
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn tiles_equal_rows_bit_for_bit() {
+        let mut rng = Rng::new(25);
+        let mut panels = 0;
+        for case in 0..300 {
+            let s = random_wide(&mut rng);
+            assert!(tiled(&s), "{s:?}");
+            panels += usize::from(panel_channels(&s) < s.cin);
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let x = spiky(&mut rng, s.input_len());
+            let wt = spiky(&mut rng, s.weight_len());
+            let b = spiky(&mut rng, s.cout);
+            let bias = if rng.range(0, 4) == 0 { None } else { Some(&b[..]) };
+            let mut got = vec![f32::NAN; s.output_len()];
+            conv2d_erp(s, &x, &wt, bias, act, &mut got);
+            let mut want = vec![f32::NAN; s.output_len()];
+            conv2d_erp_rows(s, &x, &wt, bias, act, &mut want);
+            assert_eq!(bits(&got), bits(&want), "case {case}: {s:?} {act:?}");
+        }
+        assert!(panels > 10, "{panels} cases with several panels");
+    }
+
+    /// The same for the up-concat conv, against its row kernel.
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn up_concat_tiles_equal_rows_bit_for_bit() {
+        let mut rng = Rng::new(26);
+        for case in 0..200 {
+            let wide = rng.range(0, 3) == 0;
+            let s = UpConcatConv2dErp {
+                c_deep: rng.range(1, if wide { 20 } else { 5 }),
+                c_skip: rng.range(0, if wide { 20 } else { 5 }),
+                cout: rng.range(1, if wide { 30 } else { 6 }),
+                h: 2 * rng.range(1, 6),
+                w: 2 * rng.range(1, if wide { 80 } else { 9 }),
+            };
+            let act = rng.pick(&[Act::Identity, Act::Relu]);
+            let conv = s.conv();
+            let deep = spiky(&mut rng, s.deep_len());
+            let skip = spiky(&mut rng, s.skip_len());
+            let wt = spiky(&mut rng, conv.weight_len());
+            let b = spiky(&mut rng, s.cout);
+            let input = UpConcat { deep: &deep, skip: &skip };
+            let mut scratch = vec![f32::NAN; s.scratch_len()];
+            let mut got = vec![f32::NAN; conv.output_len()];
+            conv2d_erp_up_concat(s, input, &wt, Some(&b), act, &mut scratch, &mut got);
+            let mut want = vec![f32::NAN; conv.output_len()];
+            conv2d_erp_up_concat_rows(s, input, &wt, Some(&b), act, &mut scratch, &mut want);
+            assert_eq!(bits(&got), bits(&want), "case {case}: {s:?} {act:?}");
+        }
+    }
+
+    /// The preset's layers (encoder and decoder, `tiny`) against the row kernels, bit for bit.
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn preset_tiles_equal_rows() {
+        let mut rng = Rng::new(27);
+        let conv = |cin, cout, h, w, stride| Conv2dErp { cin, cout, h, w, stride };
+        for s in [
+            conv(3, 16, 96, 384, 2),
+            conv(16, 16, 48, 192, 1),
+            conv(16, 24, 48, 192, 2),
+            conv(32, 48, 12, 48, 2),
+            conv(48, 48, 6, 24, 1),
+        ] {
+            assert!(tiled(&s), "{s:?}");
+            let x = rng.vec(s.input_len(), -1.0, 1.0);
+            let wt = rng.vec(s.weight_len(), -1.0, 1.0);
+            let b = rng.vec(s.cout, -1.0, 1.0);
+            let mut got = vec![0.0; s.output_len()];
+            conv2d_erp(s, &x, &wt, Some(&b), Act::Relu, &mut got);
+            let mut want = vec![0.0; s.output_len()];
+            conv2d_erp_rows(s, &x, &wt, Some(&b), Act::Relu, &mut want);
+            assert_eq!(bits(&got), bits(&want), "{s:?}");
+        }
+        let up = |c_deep, c_skip, cout, h, w| UpConcatConv2dErp { c_deep, c_skip, cout, h, w };
+        for s in [up(48, 32, 32, 12, 48), up(24, 16, 16, 48, 192)] {
+            let conv = s.conv();
+            assert!(tiled(&conv), "{s:?}");
+            let deep = rng.vec(s.deep_len(), -1.0, 1.0);
+            let skip = rng.vec(s.skip_len(), -1.0, 1.0);
+            let wt = rng.vec(conv.weight_len(), -1.0, 1.0);
+            let b = rng.vec(s.cout, -1.0, 1.0);
+            let input = UpConcat { deep: &deep, skip: &skip };
+            let mut scratch = vec![0.0; s.scratch_len()];
+            let mut got = vec![0.0; conv.output_len()];
+            conv2d_erp_up_concat(s, input, &wt, Some(&b), Act::Relu, &mut scratch, &mut got);
+            let mut want = vec![0.0; conv.output_len()];
+            conv2d_erp_up_concat_rows(s, input, &wt, Some(&b), Act::Relu, &mut scratch, &mut want);
+            assert_eq!(bits(&got), bits(&want), "{s:?}");
         }
     }
 
