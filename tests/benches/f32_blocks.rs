@@ -17,7 +17,7 @@ mod common;
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
-use common::{Inputs, BLOCK_MACS, CASE, PASS_MACS};
+use common::{arg, median, ms, Inputs, BLOCK_MACS, CASE, PASS_MACS};
 use o3n_core::Observer;
 
 /// Timestamps of one pass's block callbacks, in order.
@@ -33,27 +33,6 @@ impl Observer for Stamps {
 /// The SPEC row (`BLOCK_MACS` index) of a callback name: its two-digit prefix.
 fn row_of(name: &str) -> usize {
     name.get(..2).and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("block name {name}"))
-}
-
-fn arg(args: &[String], flag: &str, default: usize) -> usize {
-    args.iter()
-        .position(|a| a == flag)
-        .and_then(|i| args.get(i + 1))
-        .map_or(default, |v| v.parse().unwrap_or_else(|_| panic!("{flag} {v}: not a count")))
-}
-
-fn median(v: &mut [Duration]) -> Duration {
-    v.sort_unstable();
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2
-    }
-}
-
-fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
 }
 
 fn gmacs(macs: u64, d: Duration) -> String {

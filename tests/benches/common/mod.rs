@@ -1,9 +1,17 @@
 //! Inputs of the benchmarks: golden case `a-default` (image, calibration, vocabulary) with the
-//! reference checkpoint, converted by the host tools exactly as `tests/golden_f32.rs` does, and
-//! the multiply-accumulate count of every block of the f32 core.
+//! reference checkpoint, converted by the host tools exactly as `tests/golden_f32.rs` does (and
+//! to int8 as `tests/golden_int8.rs` does), the multiply-accumulate count of every block of the
+//! f32 core, and the small helpers of the benches that time passes themselves.
+//!
+//! Each bench target includes this module and uses a part of it.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
+use std::time::Duration;
 
+use o3n_core::plan::QARENA_BYTES;
+use o3n_core::qpipeline::infer_int8;
+use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Summary, Vocab, Weights, TINY};
 use o3n_host::blob::Aligned;
 use o3n_tests::{case_calibration, case_vocab, checkpoint_bytes, golden_dir};
@@ -63,7 +71,6 @@ impl Inputs {
 
 impl Pass<'_> {
     /// One `o3n_core::infer` pass.
-    #[allow(dead_code)] // used by the criterion bench only
     pub fn infer(&mut self) -> Summary {
         o3n_core::infer(
             &self.weights,
@@ -77,7 +84,6 @@ impl Pass<'_> {
     }
 
     /// One `o3n_core::infer_observed` pass.
-    #[allow(dead_code)] // used by the per-block bench only
     pub fn infer_observed<O: Observer>(&mut self, obs: &mut O) -> Summary {
         o3n_core::infer_observed(
             &self.weights,
@@ -92,10 +98,107 @@ impl Pass<'_> {
     }
 
     /// The labels of the last pass.
-    #[allow(dead_code)]
     pub fn labels(&self) -> &[u8] {
         &self.labels
     }
+}
+
+/// The int8 model of [`CASE`] (calibrated on `tests/golden/calib-scenes`, about 40 s), its
+/// calibration and vocabulary blobs and image.
+pub struct Int8Inputs {
+    model: Aligned,
+    cal: Aligned,
+    vocab: Aligned,
+    image: Vec<u8>,
+}
+
+/// The parsed views of [`Int8Inputs`] and the caller-owned buffers of one int8 pass.
+pub struct Int8Pass<'a> {
+    weights: QWeights<'a>,
+    cal: Calibration<'a>,
+    vocab: Vocab<'a>,
+    image: &'a [u8],
+    arena: Vec<u32>,
+    labels: Vec<u8>,
+}
+
+impl Int8Inputs {
+    /// Convert the checkpoint to int8, build the case's calibration tables and compile its
+    /// vocabulary against the int8 model.
+    pub fn load() -> Self {
+        let case = golden_dir().join("cases").join(CASE);
+        let blob = o3n_host::quantize::convert_int8(
+            &checkpoint_bytes(),
+            &golden_dir().join("calib-scenes"),
+        )
+        .expect("int8 conversion");
+        let model = Aligned::from_bytes(&blob);
+        let cal = Aligned::from_bytes(
+            &o3n_host::calib::to_blob(&case_calibration(&case)).expect("calibration"),
+        );
+        let (names, rows) = case_vocab(&case);
+        let compiled = o3n_host::vocab::compile(model.bytes(), &names, &rows).expect("vocabulary");
+        let vocab = Aligned::from_bytes(&compiled.bytes);
+        let image =
+            o3n_host::image_io::read_rgb_exact(&case.join("image.png"), TINY.image).expect("image");
+        Self { model, cal, vocab, image }
+    }
+
+    /// Parse the blobs and allocate the arena and labels.
+    pub fn pass(&self) -> Int8Pass<'_> {
+        Int8Pass {
+            weights: QWeights::parse(self.model.bytes()).expect("int8 model"),
+            cal: Calibration::parse(self.cal.bytes(), &TINY).expect("calibration blob"),
+            vocab: Vocab::parse(self.vocab.bytes(), &TINY).expect("int8 vocabulary"),
+            image: &self.image,
+            arena: vec![0u32; QARENA_BYTES.div_ceil(4)],
+            labels: vec![0u8; TINY.grid_voxels()],
+        }
+    }
+}
+
+impl Int8Pass<'_> {
+    /// One `o3n_core::qpipeline::infer_int8` pass.
+    pub fn infer(&mut self) -> Summary {
+        infer_int8(
+            &self.weights,
+            self.image,
+            &self.cal,
+            &self.vocab,
+            bytemuck::cast_slice_mut(&mut self.arena),
+            &mut self.labels,
+        )
+        .expect("int8 pass")
+    }
+
+    /// The labels of the last pass.
+    pub fn labels(&self) -> &[u8] {
+        &self.labels
+    }
+}
+
+/// The value after `flag` in `args` as a count, or `default`.
+pub fn arg(args: &[String], flag: &str, default: usize) -> usize {
+    args.iter()
+        .position(|a| a == flag)
+        .and_then(|i| args.get(i + 1))
+        .map_or(default, |v| v.parse().unwrap_or_else(|_| panic!("{flag} {v}: not a count")))
+}
+
+/// The median of `v` (sorted in place; the mean of the middle two for an even count).
+pub fn median(v: &mut [Duration]) -> Duration {
+    v.sort_unstable();
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2
+    }
+}
+
+/// Milliseconds.
+pub fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
 }
 
 /// Multiply-accumulates of each block of the f32 core at Nc = 6, by row of the SPEC table:
