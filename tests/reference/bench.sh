@@ -8,7 +8,9 @@
 # It makes the reference's virtual environment as regen.sh does, builds the bench before any
 # timing, and reports how busy the whole machine was during each part (/proc/stat): one thread
 # alone on an otherwise idle machine keeps 100 / CPUs % of it busy; more means other load
-# shared the machine and the figures are not comparable. Not part of CI (tests/run-all.sh).
+# shared the machine and the figures are not comparable. On a virtual machine the time the
+# hypervisor gave to other guests (steal) is reported too; load on the host that shows as
+# neither still slows every part. Not part of CI (tests/run-all.sh).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 top=$(cd "$here/../.." && pwd)
@@ -31,26 +33,27 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONHASHSEED=0
 cd "$top"
 cargo bench --locked -q -p o3n-tests --bench passes --no-run 2>/dev/null
 
-# busy and total jiffies of all CPUs (user nice system idle iowait irq softirq steal).
-jiffies() { awk '/^cpu /{print $2 + $3 + $4 + $7 + $8 + $9, $2 + $3 + $4 + $5 + $6 + $7 + $8 + $9}' /proc/stat; }
-busy_since() { # "busy total" at the start: the busy share since, in %
-  local b0 t0 b1 t1
-  read -r b0 t0 <<<"$1"
-  read -r b1 t1 <<<"$(jiffies)"
-  awk -v b="$((b1 - b0))" -v t="$((t1 - t0))" 'BEGIN { printf "%.0f", (t > 0) ? 100 * b / t : 0 }'
+# Busy, stolen and total jiffies of all CPUs (user nice system idle iowait irq softirq steal).
+jiffies() { awk '/^cpu /{print $2 + $3 + $4 + $7 + $8, $9, $2 + $3 + $4 + $5 + $6 + $7 + $8 + $9}' /proc/stat; }
+load_since() { # the jiffies at the start: "busy % stolen %" since
+  local b0 s0 t0 b1 s1 t1
+  read -r b0 s0 t0 <<<"$1"
+  read -r b1 s1 t1 <<<"$(jiffies)"
+  awk -v b="$((b1 - b0))" -v s="$((s1 - s0))" -v t="$((t1 - t0))" \
+    'BEGIN { if (t < 1) t = 1; printf "%.0f %.0f", 100 * b / t, 100 * s / t }'
 }
 # The median and minimum of a "| name | median | min | ..." row of a bench's table.
 row() { awk -F'|' -v name="$2" '$2 ~ "^ *" name " *$" { gsub(/ /, "", $3); gsub(/ /, "", $4); print $3, $4 }' <<<"$1"; }
 
 start=$(jiffies)
 torch_out=$("$venv/bin/python" "$here/bench_torch.py" --runs "$runs" --warmup "$warmup")
-torch_busy=$(busy_since "$start")
+read -r torch_busy torch_steal <<<"$(load_since "$start")"
 echo "$torch_out"
 echo
 
 start=$(jiffies)
 rust_out=$(cargo bench --locked -q -p o3n-tests --bench passes -- --runs "$runs" --warmup "$warmup" 2>/dev/null)
-rust_busy=$(busy_since "$start")
+read -r rust_busy rust_steal <<<"$(load_since "$start")"
 echo "$rust_out"
 echo
 
@@ -72,7 +75,8 @@ for r in "PyTorch f32 (reference)|$t_med|$t_min" "Rust f32|$f_med|$f_min" "Rust 
 done
 echo
 echo "Machine busy (all $cpus CPUs, /proc/stat): $torch_busy % during the PyTorch part, $rust_busy % during"
-echo "the Rust part; one thread alone on an idle machine: $((100 / cpus)) %."
+echo "the Rust part (one thread alone on an idle machine: $((100 / cpus)) %); stolen by the hypervisor:"
+echo "$torch_steal % and $rust_steal %."
 awk -v t="$t_med" -v f="$f_med" -v q="$q_med" 'BEGIN {
   printf "Acceptance (issue 16, item 5): int8 %.2fx faster than PyTorch f32 (at least 2x: %s),", t / q, (t / q >= 2) ? "met" : "NOT met"
   printf " f32 %.2fx (at least 1x: %s).\n", t / f, (t / f >= 1) ? "met" : "NOT met"
