@@ -67,7 +67,7 @@ impl Conv2dErp {
 /// - `weight`: `[cout, cin, 3, 3]` (PyTorch layout); `bias`: `cout`, or `None`
 /// - `output`: `cout x h/s x w/s`
 ///
-/// Computed in register tiles over panels of padded input rows ([`erp_tiles`]): the bits of
+/// Computed in register tiles over panels of padded input rows (`erp_tiles`): the bits of
 /// [`conv2d_erp_rows`], for any input. A stride other than 1 or 2, an odd width at stride 2 or
 /// a layer whose panel of one channel does not fit the stack buffers runs the row kernel.
 ///
@@ -293,7 +293,7 @@ impl UpConcatConv2dErp {
 /// - `output`: `cout x h x w`
 ///
 /// Computed as [`conv2d_erp`] is, in register tiles, each upsampled row computed once per
-/// panel of input channels (with [`upsample_row`], the same bits): the bits of
+/// panel of input channels (with `upsample_row`, the same bits): the bits of
 /// [`conv2d_erp_up_concat_rows`], for any input. `scratch` is used only by the row kernel (odd
 /// `h` or `w`, or a layer too wide for the stack buffers).
 ///
