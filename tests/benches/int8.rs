@@ -10,12 +10,12 @@ mod common;
 
 use std::hint::black_box;
 
-use common::{Int8Inputs, CASE};
+use common::{Inputs, CASE};
 use criterion::{Criterion, SamplingMode};
 
 fn int8_pass(c: &mut Criterion) {
-    let inputs = Int8Inputs::load();
-    let mut pass = inputs.pass();
+    let inputs = Inputs::load_int8();
+    let mut pass = inputs.int8_pass();
     let mut g = c.benchmark_group("infer_int8");
     g.sampling_mode(SamplingMode::Flat).sample_size(10);
     g.bench_function(CASE, |b| b.iter(|| black_box(pass.infer())));

@@ -14,7 +14,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{arg, median, ms, Inputs, Int8Inputs, CASE};
+use common::{arg, median, ms, Inputs, CASE};
 
 fn main() {
     // `cargo bench` passes `--bench` and any filter; only our two flags mean anything here.
@@ -23,9 +23,9 @@ fn main() {
     let warmup = arg(&args, "--warmup", 3);
 
     let f32_inputs = Inputs::load();
-    let int8_inputs = Int8Inputs::load();
+    let int8_inputs = Inputs::load_int8();
     let mut f32_pass = f32_inputs.pass();
-    let mut int8_pass = int8_inputs.pass();
+    let mut int8_pass = int8_inputs.int8_pass();
     let (mut f32_times, mut int8_times) = (Vec::new(), Vec::new());
     let (mut f32_labels, mut int8_labels) = (None, None);
     for i in 0..warmup + runs {

@@ -734,24 +734,6 @@ mod tests {
         }
     }
 
-    /// Bits of a slice, for exact comparisons that tell `-0.0` from `0.0` and match NaNs.
-    fn bits(v: &[f32]) -> Vec<u32> {
-        v.iter().map(|x| x.to_bits()).collect()
-    }
-
-    /// Uniform values with some exact zeros and negative zeros.
-    fn spiky(rng: &mut Rng, n: usize) -> Vec<f32> {
-        let mut v = rng.vec(n, -1.0, 1.0);
-        for x in v.iter_mut() {
-            match rng.range(0, 16) {
-                0 => *x = 0.0,
-                1 => *x = -0.0,
-                _ => {}
-            }
-        }
-        v
-    }
-
     /// A random layer, sometimes wide enough for several panels of input channels, several
     /// blocks of output channels and a tail tile of columns.
     fn random_wide(rng: &mut Rng) -> Conv2dErp {
@@ -776,9 +758,9 @@ mod tests {
             assert!(tiled(&s), "{s:?}");
             panels += usize::from(panel_channels(&s) < s.cin);
             let act = rng.pick(&[Act::Identity, Act::Relu]);
-            let x = spiky(&mut rng, s.input_len());
-            let wt = spiky(&mut rng, s.weight_len());
-            let b = spiky(&mut rng, s.cout);
+            let x = rng.spiky(s.input_len());
+            let wt = rng.spiky(s.weight_len());
+            let b = rng.spiky(s.cout);
             let bias = if rng.range(0, 4) == 0 { None } else { Some(&b[..]) };
             let mut got = vec![f32::NAN; s.output_len()];
             conv2d_erp(s, &x, &wt, bias, act, &mut got);
@@ -805,10 +787,10 @@ mod tests {
             };
             let act = rng.pick(&[Act::Identity, Act::Relu]);
             let conv = s.conv();
-            let deep = spiky(&mut rng, s.deep_len());
-            let skip = spiky(&mut rng, s.skip_len());
-            let wt = spiky(&mut rng, conv.weight_len());
-            let b = spiky(&mut rng, s.cout);
+            let deep = rng.spiky(s.deep_len());
+            let skip = rng.spiky(s.skip_len());
+            let wt = rng.spiky(conv.weight_len());
+            let b = rng.spiky(s.cout);
             let input = UpConcat { deep: &deep, skip: &skip };
             let mut scratch = vec![f32::NAN; s.scratch_len()];
             let mut got = vec![f32::NAN; conv.output_len()];

@@ -466,11 +466,6 @@ mod tests {
         assert_eq!(shapes[2].out_size(), [16, 16, 2]);
     }
 
-    /// Bits of a slice, for exact comparisons that tell `-0.0` from `0.0` and match NaNs.
-    fn bits(v: &[f32]) -> Vec<u32> {
-        v.iter().map(|x| x.to_bits()).collect()
-    }
-
     /// The tiled path against the row kernel, bit for bit: stride-1 dense and depthwise layers
     /// of random sizes, kernels, dilations, with and without bias, and some exact zeros and
     /// negative zeros in the inputs, weights and bias.
@@ -488,21 +483,9 @@ mod tests {
                 s.cout = rng.range(1, 11);
             }
             let act = rng.pick(&[Act::Identity, Act::Relu]);
-            let mut spiky = |n: usize| {
-                let mut v = rng.vec(n, -1.0, 1.0);
-                for x in v.iter_mut() {
-                    let r = rng.range(0, 16);
-                    if r == 0 {
-                        *x = 0.0;
-                    } else if r == 1 {
-                        *x = -0.0;
-                    }
-                }
-                v
-            };
-            let x = spiky(s.input_len());
-            let w = spiky(s.weight_len());
-            let b = spiky(s.cout);
+            let x = rng.spiky(s.input_len());
+            let w = rng.spiky(s.weight_len());
+            let b = rng.spiky(s.cout);
             let bias = if rng.range(0, 2) == 0 { None } else { Some(&b[..]) };
             let mut got = vec![f32::NAN; s.output_len()];
             conv3d(s, &x, &w, bias, act, &mut got);

@@ -318,10 +318,6 @@ mod tests {
         }
     }
 
-    fn bits(v: &[f32]) -> Vec<u32> {
-        v.iter().map(|x| x.to_bits()).collect()
-    }
-
     /// The tiled gather against the scatter kernel, bit for bit, on random and preset shapes
     /// (some exact zeros and negative zeros among the values).
     #[test]
@@ -341,19 +337,8 @@ mod tests {
                 size: [rng.range(1, 6), rng.range(1, 6), rng.range(1, 7)],
             });
             let act = rng.pick(&[Act::Identity, Act::Relu]);
-            let mut spiky = |n: usize| {
-                let mut v = rng.vec(n, -1.0, 1.0);
-                for x in v.iter_mut() {
-                    match rng.range(0, 16) {
-                        0 => *x = 0.0,
-                        1 => *x = -0.0,
-                        _ => {}
-                    }
-                }
-                v
-            };
-            let x = spiky(s.input_len());
-            let w = spiky(s.weight_len());
+            let x = rng.spiky(s.input_len());
+            let w = rng.spiky(s.weight_len());
             let b = rng.vec(s.cout, -1.0, 1.0);
             let bias = if rng.range(0, 2) == 0 { None } else { Some(&b[..]) };
             let mut got = vec![f32::NAN; s.output_len()];

@@ -42,6 +42,25 @@ impl Rng {
     pub fn vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| self.uniform(lo, hi)).collect()
     }
+
+    /// [`Rng::vec`] in `[-1, 1)` with about one value in 16 an exact `0.0` and one in 16 a
+    /// `-0.0` (the values a bit-exactness test must not lose the sign of).
+    pub fn spiky(&mut self, n: usize) -> Vec<f32> {
+        let mut v = self.vec(n, -1.0, 1.0);
+        for x in v.iter_mut() {
+            match self.range(0, 16) {
+                0 => *x = 0.0,
+                1 => *x = -0.0,
+                _ => {}
+            }
+        }
+        v
+    }
+}
+
+/// Bits of a slice, for exact comparisons that tell `-0.0` from `0.0` and match NaNs.
+pub fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }
 
 /// Asserts `|got - want| <= atol + rtol * |want|` elementwise, naming the first bad index.

@@ -19,7 +19,7 @@ use o3n_tests::{case_calibration, case_vocab, checkpoint_bytes, golden_dir};
 /// The case every benchmark runs.
 pub const CASE: &str = "a-default";
 
-/// The blobs and image of [`CASE`], each blob 16-byte aligned.
+/// The blobs and image of [`CASE`] with the f32 or the int8 model, each blob 16-byte aligned.
 pub struct Inputs {
     model: Aligned,
     cal: Aligned,
@@ -41,10 +41,23 @@ pub struct Pass<'a> {
 impl Inputs {
     /// Convert the checkpoint, build the case's calibration tables and compile its vocabulary.
     pub fn load() -> Self {
+        let model =
+            o3n_host::convert::convert_f32(&checkpoint_bytes()).expect("convert the checkpoint");
+        Self::with_model(&model)
+    }
+
+    /// The same with the int8 model (calibrated on `tests/golden/calib-scenes`: most of the
+    /// time it takes).
+    pub fn load_int8() -> Self {
+        let calib = golden_dir().join("calib-scenes");
+        let model =
+            o3n_host::quantize::convert_int8(&checkpoint_bytes(), &calib).expect("int8 conversion");
+        Self::with_model(&model)
+    }
+
+    fn with_model(model: &[u8]) -> Self {
         let case: PathBuf = golden_dir().join("cases").join(CASE);
-        let model = Aligned::from_bytes(
-            &o3n_host::convert::convert_f32(&checkpoint_bytes()).expect("convert the checkpoint"),
-        );
+        let model = Aligned::from_bytes(model);
         let cal = Aligned::from_bytes(
             &o3n_host::calib::to_blob(&case_calibration(&case)).expect("calibration"),
         );
@@ -64,6 +77,18 @@ impl Inputs {
             vocab: Vocab::parse(self.vocab.bytes(), &TINY).expect("vocabulary blob"),
             image: &self.image,
             arena: vec![0u32; o3n_core::plan::ARENA_BYTES / 4],
+            labels: vec![0u8; TINY.grid_voxels()],
+        }
+    }
+
+    /// Parse the blobs of [`Inputs::load_int8`] and allocate the arena and labels.
+    pub fn int8_pass(&self) -> Int8Pass<'_> {
+        Int8Pass {
+            weights: QWeights::parse(self.model.bytes()).expect("int8 model"),
+            cal: Calibration::parse(self.cal.bytes(), &TINY).expect("calibration blob"),
+            vocab: Vocab::parse(self.vocab.bytes(), &TINY).expect("int8 vocabulary"),
+            image: &self.image,
+            arena: vec![0u32; QARENA_BYTES.div_ceil(4)],
             labels: vec![0u8; TINY.grid_voxels()],
         }
     }
@@ -103,16 +128,7 @@ impl Pass<'_> {
     }
 }
 
-/// The int8 model of [`CASE`] (calibrated on `tests/golden/calib-scenes`, about 40 s), its
-/// calibration and vocabulary blobs and image.
-pub struct Int8Inputs {
-    model: Aligned,
-    cal: Aligned,
-    vocab: Aligned,
-    image: Vec<u8>,
-}
-
-/// The parsed views of [`Int8Inputs`] and the caller-owned buffers of one int8 pass.
+/// The parsed views of int8 [`Inputs`] and the caller-owned buffers of one int8 pass.
 pub struct Int8Pass<'a> {
     weights: QWeights<'a>,
     cal: Calibration<'a>,
@@ -120,41 +136,6 @@ pub struct Int8Pass<'a> {
     image: &'a [u8],
     arena: Vec<u32>,
     labels: Vec<u8>,
-}
-
-impl Int8Inputs {
-    /// Convert the checkpoint to int8, build the case's calibration tables and compile its
-    /// vocabulary against the int8 model.
-    pub fn load() -> Self {
-        let case = golden_dir().join("cases").join(CASE);
-        let blob = o3n_host::quantize::convert_int8(
-            &checkpoint_bytes(),
-            &golden_dir().join("calib-scenes"),
-        )
-        .expect("int8 conversion");
-        let model = Aligned::from_bytes(&blob);
-        let cal = Aligned::from_bytes(
-            &o3n_host::calib::to_blob(&case_calibration(&case)).expect("calibration"),
-        );
-        let (names, rows) = case_vocab(&case);
-        let compiled = o3n_host::vocab::compile(model.bytes(), &names, &rows).expect("vocabulary");
-        let vocab = Aligned::from_bytes(&compiled.bytes);
-        let image =
-            o3n_host::image_io::read_rgb_exact(&case.join("image.png"), TINY.image).expect("image");
-        Self { model, cal, vocab, image }
-    }
-
-    /// Parse the blobs and allocate the arena and labels.
-    pub fn pass(&self) -> Int8Pass<'_> {
-        Int8Pass {
-            weights: QWeights::parse(self.model.bytes()).expect("int8 model"),
-            cal: Calibration::parse(self.cal.bytes(), &TINY).expect("calibration blob"),
-            vocab: Vocab::parse(self.vocab.bytes(), &TINY).expect("int8 vocabulary"),
-            image: &self.image,
-            arena: vec![0u32; QARENA_BYTES.div_ceil(4)],
-            labels: vec![0u8; TINY.grid_voxels()],
-        }
-    }
 }
 
 impl Int8Pass<'_> {
