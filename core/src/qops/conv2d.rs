@@ -60,7 +60,7 @@ fn check(shape: &Conv2dErp, weight: &[i8]) {
 /// from the fixed preset. A release build never panics: a too-short slice leaves outputs
 /// unwritten.
 ///
-/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// Runs on the column fast path (`qops::columns`) when the slice lengths are exact, otherwise
 /// on [`conv2d_erp_q_rows`]; both give the same bits.
 pub fn conv2d_erp_q(
     shape: Conv2dErp,
@@ -266,7 +266,7 @@ impl UpConcatConv2dErp {
 /// `9 (c_deep + c_skip) <=` [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed
 /// preset. A release build never panics: a too-short slice leaves outputs unwritten.
 ///
-/// Runs on the column fast path ([`super::columns`], one call per output row, the two parts'
+/// Runs on the column fast path (`qops::columns`, one call per output row, the two parts'
 /// zero points folded out separately) when the slice lengths are exact, otherwise on
 /// [`conv2d_erp_up_concat_q_rows`]; both give the same bits.
 pub fn conv2d_erp_up_concat_q(

@@ -44,7 +44,7 @@ fn tap_index(
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
 /// never panics: a too-short slice leaves outputs unwritten.
 ///
-/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact and the
+/// Runs on the column fast path (`qops::columns`) when the slice lengths are exact and the
 /// kernel has at most 27 taps per input channel; otherwise on [`conv3d_q_rows`]. Both give the
 /// same bits.
 pub fn conv3d_q(

@@ -40,7 +40,7 @@ fn source(t: usize, k: usize, n: usize) -> Option<usize> {
 /// from the fixed preset. A release build never panics: a too-short slice leaves outputs
 /// unwritten.
 ///
-/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// Runs on the column fast path (`qops::columns`) when the slice lengths are exact, otherwise
 /// on [`conv_transpose3d_x2_q_rows`]; both give the same bits.
 pub fn conv_transpose3d_x2_q(
     shape: ConvTranspose3dX2,

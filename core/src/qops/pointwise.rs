@@ -29,7 +29,7 @@ use super::{check_layer, check_zero, MAX_TAPS};
 /// pipeline guarantees them from the fixed preset. A release build never panics: a
 /// too-short slice leaves outputs unwritten.
 ///
-/// Runs on the column fast path ([`super::columns`]) when the slice lengths are exact, otherwise
+/// Runs on the column fast path (`qops::columns`) when the slice lengths are exact, otherwise
 /// on [`pointwise_q_rows`]; both give the same bits.
 pub fn pointwise_q(
     shape: Pointwise,

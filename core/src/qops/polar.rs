@@ -24,7 +24,7 @@ use super::{any_zero, check_layer};
 /// `1 <= dilation < p` and int8 zero points; the pipeline guarantees them from the fixed preset.
 /// A release build never panics: a too-short slice leaves outputs unwritten.
 ///
-/// Runs [`polar_fast`] when the rings fit it, otherwise [`polar_dw3x3_q_rows`]; both give the
+/// Runs `polar_fast` when the rings fit it, otherwise [`polar_dw3x3_q_rows`]; both give the
 /// same bits.
 pub fn polar_dw3x3_q(
     shape: PolarDw3x3,
@@ -40,7 +40,7 @@ pub fn polar_dw3x3_q(
     }
 }
 
-/// Longest wrap-padded ring (`P + 2 d`) of [`polar_fast`].
+/// Longest wrap-padded ring (`P + 2 d`) of `polar_fast`.
 const RING_MAX: usize = 512;
 
 /// [`polar_dw3x3_q`] one output ring at a time: its three input rings (clamped) centred
@@ -121,7 +121,7 @@ fn polar_fast(
     true
 }
 
-/// [`polar_dw3x3_q`] by tiles of i32 accumulators: the oracle of [`polar_fast`], and the kernel
+/// [`polar_dw3x3_q`] by tiles of i32 accumulators: the oracle of `polar_fast`, and the kernel
 /// of the layers outside it.
 pub fn polar_dw3x3_q_rows(
     shape: PolarDw3x3,

@@ -29,7 +29,7 @@ use super::{any_zero, check_layer};
 /// [`super::MAX_TAPS`]; the pipeline guarantees them from the fixed preset. A release build
 /// never panics: a too-short slice leaves outputs unwritten.
 ///
-/// Runs [`pool_fast`] (the window sums first, then the 1x1 on them) when the layer fits it,
+/// Runs `pool_fast` (the window sums first, then the 1x1 on them) when the layer fits it,
 /// otherwise [`pool_pointwise_q_rows`]; both give the same bits.
 pub fn pool_pointwise_q(
     shape: PoolPointwise,
@@ -45,7 +45,7 @@ pub fn pool_pointwise_q(
     }
 }
 
-/// Most input channels and output channels of [`pool_fast`].
+/// Most input channels and output channels of `pool_fast`.
 const POOL_MAX_C: usize = 64;
 
 /// [`pool_pointwise_q`] per output position: each channel's window sum of `x - zx` (at most 8
@@ -108,7 +108,7 @@ fn pool_fast(
     true
 }
 
-/// [`pool_pointwise_q`] by rows of i32 accumulators: the oracle of [`pool_fast`], and the
+/// [`pool_pointwise_q`] by rows of i32 accumulators: the oracle of `pool_fast`, and the
 /// kernel of the layers outside it.
 pub fn pool_pointwise_q_rows(
     shape: PoolPointwise,
