@@ -107,13 +107,16 @@ mod tests {
 
     #[test]
     fn zeros_leave_every_accumulator_but_negative_zero() {
-        let special = [0.0f32, 1.5, -2.25, f32::MIN_POSITIVE, f32::INFINITY, f32::NAN];
+        // (A NaN stays a NaN; its payload after an addition is unspecified in Rust, and Miri
+        // picks one at random, so only the other values are compared bit for bit.)
+        let special = [0.0f32, 1.5, -2.25, f32::MIN_POSITIVE, f32::INFINITY];
         for a in special.into_iter().chain([-0.0]) {
             assert_eq!((a + -0.0).to_bits(), a.to_bits(), "{a}");
         }
         for a in special {
             assert_eq!((a + 0.0).to_bits(), a.to_bits(), "{a}");
         }
+        assert!((f32::NAN + 0.0).is_nan() && (f32::NAN + -0.0).is_nan());
         // The one exception, and why a bias of -0.0 takes the row kernel.
         assert_eq!((-0.0f32 + 0.0).to_bits(), 0.0f32.to_bits());
         assert!(!exact(Some(&[1.0, -0.0]), &[1.0]) && exact(Some(&[0.0]), &[1.0]));
