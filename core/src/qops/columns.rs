@@ -243,8 +243,8 @@ struct Block<'a, P> {
 impl<P: Fn(usize) -> usize> Block<'_, P> {
     /// Requantises the raw dot products of the tile's first `n` positions (from position `p0`)
     /// into the output, channel by channel: one channel's constants stay in registers over
-    /// its row of the tile (the lean epilogue: [`Requantizer::apply_lean`] where it gives
-    /// the same bits, and the row written as one slice where `place` is the identity).
+    /// its row of the tile (the lean epilogue, [`Requantizer::apply_row`], the row written as
+    /// one slice where `place` is the identity).
     #[inline(always)]
     fn flush(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
@@ -253,14 +253,11 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             let base = (self.o0 + o) * self.stride;
             let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
             match dense {
-                Some(dst) if ch.q.is_lean() => {
-                    if ch.q.shifts_left() {
-                        lean_row::<true>(&ch, dst, row);
-                    } else {
-                        lean_row::<false>(&ch, dst, row);
-                    }
+                Some(dst) => {
+                    let sums = row.iter().map(|&dot| dot.wrapping_sub(ch.zsum));
+                    ch.q.apply_row(ch.bias, sums, dst);
                 }
-                _ => {
+                None => {
                     for (t, &dot) in row.iter().enumerate() {
                         if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
                             *y = ch.output(dot);
@@ -269,16 +266,6 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                 }
             }
         }
-    }
-}
-
-/// One channel's tile row through the lean epilogue, `LEFT` its
-/// [`Requantizer::shifts_left`].
-#[inline(always)]
-fn lean_row<const LEFT: bool>(ch: &Chan, dst: &mut [i8], row: &[i32]) {
-    let (zsum, bias, q) = (ch.zsum, ch.bias, ch.q);
-    for (y, &dot) in dst.iter_mut().zip(row) {
-        *y = q.apply_lean_with::<LEFT>(bias.saturating_add(dot.wrapping_sub(zsum)));
     }
 }
 

@@ -302,7 +302,7 @@ fn depthwise_planes(
                 }
             }
             for (j, out_row) in out_plane.chunks_exact_mut(nz.max(1)).enumerate() {
-                q.apply_row(b, acc.iter().skip(j).step_by(ny), out_row);
+                q.apply_row(b, acc.iter().copied().skip(j).step_by(ny), out_row);
             }
         }
     }

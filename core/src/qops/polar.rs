@@ -115,7 +115,7 @@ fn polar_fast(
                     }
                 }
             }
-            q.apply_row(b, acc.iter(), out_row);
+            q.apply_row(b, acc.iter().copied(), out_row);
         }
     }
     true

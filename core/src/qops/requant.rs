@@ -182,17 +182,17 @@ impl Requantizer {
     /// `out[i] = apply(sat(bias + accs[i]))` over a row of outputs, the form of
     /// [`Requantizer::apply`] picked once for the row (the same bits).
     #[inline(always)]
-    pub fn apply_row<'a>(&self, bias: i32, accs: impl Iterator<Item = &'a i32>, out: &mut [i8]) {
+    pub fn apply_row(&self, bias: i32, accs: impl Iterator<Item = i32>, out: &mut [i8]) {
         let pairs = out.iter_mut().zip(accs);
         match (self.is_lean(), self.shifts_left()) {
             (true, false) => {
-                pairs.for_each(|(y, &a)| *y = self.apply_lean_with::<false>(bias.saturating_add(a)))
+                pairs.for_each(|(y, a)| *y = self.apply_lean_with::<false>(bias.saturating_add(a)))
             }
             (true, true) => {
-                pairs.for_each(|(y, &a)| *y = self.apply_lean_with::<true>(bias.saturating_add(a)))
+                pairs.for_each(|(y, a)| *y = self.apply_lean_with::<true>(bias.saturating_add(a)))
             }
             (false, _) => {
-                pairs.for_each(|(y, &a)| *y = self.apply_saturating(bias.saturating_add(a)))
+                pairs.for_each(|(y, a)| *y = self.apply_saturating(bias.saturating_add(a)))
             }
         }
     }
@@ -646,7 +646,7 @@ mod tests {
                 let q = Requantizer::new(m, zero, lo);
                 let (bias, row) = (rng.i32() >> rng.range(0, 31), [rng.i32() >> 8, 0, -1, 1 << 20]);
                 let mut got = [0i8; 4];
-                q.apply_row(bias, row.iter(), &mut got);
+                q.apply_row(bias, row.into_iter(), &mut got);
                 assert_eq!(got, row.map(|a| q.apply(bias.saturating_add(a))), "row {m:?}");
                 for _ in 0..8 {
                     let acc = if rng.range(0, 4) == 0 {
