@@ -20,7 +20,7 @@ case $board in
   *) echo "board: m7 or m55" >&2; exit 2 ;;
 esac
 elf=firmware-sim/target/$target/release/o3n-firmware
-runs=target/tmp/firmware/runs
+runs=${CARGO_TARGET_DIR:-target}/tmp/firmware/runs
 [ -f "$elf" ] && [ -d "$runs" ] || { echo "no firmware build: run the firmware test first" >&2; exit 1; }
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
