@@ -8,7 +8,8 @@
 # plugin (plugin/hot.c), and prints the TOP (default 40) functions by executed instructions,
 # inlined code counted in the function it was inlined into. With O3N_HOT_LINES=1 it prints the
 # hottest source lines instead, each with the function it was inlined into (addr2line's
-# innermost inlined frame; slower).
+# innermost inlined frame; slower). With O3N_HOT_BLOCKS=N it prints the N hottest translation blocks
+# with their disassembly instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 board=${1:?m7 or m55}
@@ -31,6 +32,16 @@ gcc -shared -fPIC -O2 -Wall -I firmware-sim/plugin -o "$work/libo3n-hot.so" firm
 arm-none-eabi-nm -C --defined-only -n "$elf" > "$work/syms"
 if [ "${O3N_HOT_LINES:-0}" = 1 ]; then
   awk '{print "0x" $1}' "$work/blocks" | arm-none-eabi-addr2line -e "$elf" -a -i -f -C > "$work/lines"
+fi
+if [ -n "${O3N_HOT_BLOCKS:-}" ]; then
+  sort -k1,1 "$work/blocks" | awk '$1 != "error" { n[$1] = $2; c[$1] += $3 } END { for (p in n) print n[p] * c[p], p, n[p], c[p] }' |
+    sort -rn | head -n "$O3N_HOT_BLOCKS" | while read -r total pc n count; do
+      start=$((16#${pc#0x} & ~1))
+      printf '\n%s instructions: %s, %s instructions x %s\n' "$(printf "%'d" "$total")" "$pc" "$n" "$count"
+      arm-none-eabi-objdump -d -C --no-show-raw-insn --start-address="$start" \
+        --stop-address="$((start + 4 * n + 4))" "$elf" | awk 'NR > 6' | head -n "$((n + 2))"
+    done
+  exit 0
 fi
 python3 - "$work" "$top" <<'PY'
 import bisect, collections, os, sys

@@ -14,7 +14,7 @@ use crate::ops::conv3d::Conv3d;
 use crate::ops::layer_norm::layer_norm_vec;
 use crate::ops::pointwise::Pointwise;
 use crate::qops::elementwise::add_q;
-use crate::qops::pointwise::{linear_q, linear_requant_q};
+use crate::qops::pointwise::{linear_batch_q, linear_q};
 use crate::qtensor::{self as qt, oca as k};
 use crate::schedule::{vox, Volume};
 use crate::span::Span;
@@ -117,9 +117,16 @@ pub fn oca<O: Observer>(
     Ok(())
 }
 
+/// Tokens per batch of [`aggregate`]'s MLP: whole voxels' classes, at least one voxel.
+const MLP_TOKENS: usize = 32;
+const _: () = assert!(MLP_TOKENS >= MAX_NC);
+
 /// Class aggregation per voxel (tokens = the classes), in place in `x`: LN1, the q / k / v
 /// projections (int8 accumulators dequantised), linear attention and the LN2 MLP; `x` goes
-/// from the ASPP's sum to [`k::X2`].
+/// from the ASPP's sum to [`k::X2`]. The MLP's two layers run on batches of whole voxels'
+/// tokens ([`linear_batch_q`]); each token's values are those of the token alone, and the
+/// reports follow each batch in the f32 block's order (a voxel's LN1 for every class, then per
+/// class X1, LN2, FC1, FC2, X2).
 fn aggregate<O: Observer>(
     cx: &mut QContext<'_, '_, O>,
     w: &Oca<'_>,
@@ -129,6 +136,9 @@ fn aggregate<O: Observer>(
 ) -> Result<(), Error> {
     let o = |id: u16| qt::OCA + id;
     let (nc, dn) = (v.len(), d * n);
+    if nc == 0 || d == 0 {
+        return Err(Error::Internal);
+    }
     let (qx, qln1, qx1, qln2, qx2) = (
         cx.params(o(k::ASPP + qt::aspp::SUM)),
         cx.params(o(k::LN1)),
@@ -140,64 +150,88 @@ fn aggregate<O: Observer>(
     let mut qv = [[0.0f32; MAX_D]; MAX_NC];
     let mut kv = [[0.0f32; MAX_D]; MAX_NC];
     let mut vv = [[0.0f32; MAX_D]; MAX_NC];
-    let (mut xn, mut xnq, mut acc) = ([0.0f32; MAX_D], [0i8; MAX_D], [0i32; MAX_D]);
-    let (mut hid, mut f2) = ([0i8; 2 * MAX_D], [0i8; MAX_D]);
-    let (mut x1q, mut x2q) = ([0i8; MAX_D], [0i8; MAX_D]);
-    let (xn, xnq, acc) = (xn.head_mut(d)?, xnq.head_mut(d)?, acc.head_mut(d)?);
-    let (hid, f2) = (hid.head_mut(2 * d)?, f2.head_mut(d)?);
-    let (x1q, x2q) = (x1q.head_mut(d)?, x2q.head_mut(d)?);
+    let (mut xn, mut acc, mut x2q) = ([0.0f32; MAX_D], [0i32; MAX_D], [0i8; MAX_D]);
+    let (xn, acc, x2q) = (xn.head_mut(d)?, acc.head_mut(d)?, x2q.head_mut(d)?);
+    // Per token of a batch, position-major: LN1, X1, LN2, FC1, FC2.
+    const T: usize = MLP_TOKENS;
+    let (mut ln1, mut x1) = ([0i8; T * MAX_D], [0i8; T * MAX_D]);
+    let (mut ln2, mut hid, mut f2) = ([0i8; T * MAX_D], [0i8; T * 2 * MAX_D], [0i8; T * MAX_D]);
     let cin_qk = d + GUIDE;
     let (rq1, rq2) = (cx.requant(&w.fc1, o(k::FC1), true), cx.requant(&w.fc2, o(k::FC2), false));
     let (x1_in, fc2_in) = (cx.rescale(o(k::X1), o(k::X2)), cx.rescale(o(k::FC2), o(k::X2)));
-    for i in 0..n {
-        let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv).enumerate().take(nc);
-        for (l, (((tok_l, qv_l), kv_l), vv_l)) in rows {
-            let tok_l = tok_l.head_mut(d)?;
-            for (tc, row) in tok_l.iter_mut().zip(x.span(l * dn, dn)?.chunks_exact(n)) {
-                *tc = qx.dequantize(row.get(i).copied().unwrap_or(0));
-            }
-            layer_norm_vec(tok_l, w.ln1.gamma, w.ln1.beta, xn);
-            qln1.quantize_slice(xn, xnq);
-            cx.report(o(k::LN1), xnq);
-            for (lin, bias, out) in [(&w.q, &v.q_bias, qv_l), (&w.k, &v.k_bias, kv_l)] {
-                let lanes = out.iter_mut().zip(lin.w.chunks_exact(cin_qk)).zip(lin.deq);
-                for (((y, w_row), &deq), &b) in lanes.zip(bias.span(l * d, d)?) {
-                    // The taps cannot overflow (d + 8 of them); the vocabulary's bias can,
-                    // so it is added with saturation, as the kernels add theirs.
-                    let mut a: i32 = 0;
-                    for (&xq, &wq) in xnq.iter().zip(w_row) {
-                        a += (i32::from(xq) - qln1.zero) * i32::from(wq);
+    let per_batch = (T / nc).max(1);
+    for i0 in (0..n).step_by(per_batch) {
+        let nv = per_batch.min(n - i0);
+        let nt = nv * nc;
+        let (ln1, x1, ln2) = (ln1.head_mut(nt * d)?, x1.head_mut(nt * d)?, ln2.head_mut(nt * d)?);
+        let (hid, f2) = (hid.head_mut(nt * 2 * d)?, f2.head_mut(nt * d)?);
+        let voxels = ln1.chunks_exact_mut(nc * d).zip(x1.chunks_exact_mut(nc * d));
+        for (vi, ((ln1_v, x1_v), ln2_v)) in voxels.zip(ln2.chunks_exact_mut(nc * d)).enumerate() {
+            let i = i0 + vi;
+            let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv);
+            for (l, ((((tok_l, qv_l), kv_l), vv_l), xnq)) in
+                rows.zip(ln1_v.chunks_exact_mut(d)).enumerate()
+            {
+                let tok_l = tok_l.head_mut(d)?;
+                for (tc, row) in tok_l.iter_mut().zip(x.span(l * dn, dn)?.chunks_exact(n)) {
+                    *tc = qx.dequantize(row.get(i).copied().unwrap_or(0));
+                }
+                layer_norm_vec(tok_l, w.ln1.gamma, w.ln1.beta, xn);
+                qln1.quantize_slice(xn, xnq);
+                for (lin, bias, out) in [(&w.q, &v.q_bias, qv_l), (&w.k, &v.k_bias, kv_l)] {
+                    let lanes = out.iter_mut().zip(lin.w.chunks_exact(cin_qk)).zip(lin.deq);
+                    for (((y, w_row), &deq), &b) in lanes.zip(bias.span(l * d, d)?) {
+                        // The taps cannot overflow (d + 8 of them); the vocabulary's bias can,
+                        // so it is added with saturation, as the kernels add theirs.
+                        let mut a: i32 = 0;
+                        for (&xq, &wq) in xnq.iter().zip(w_row) {
+                            a += (i32::from(xq) - qln1.zero) * i32::from(wq);
+                        }
+                        *y = elu_plus_one(a.saturating_add(b) as f32 * deq);
                     }
-                    *y = elu_plus_one(a.saturating_add(b) as f32 * deq);
+                }
+                linear_q(xnq, qln1.zero, w.v.w, w.v.bias, acc);
+                for ((y, &a), &deq) in vv_l.iter_mut().zip(acc.iter()).zip(w.v.deq) {
+                    *y = a as f32 * deq;
                 }
             }
-            linear_q(xnq, qln1.zero, w.v.w, w.v.bias, acc);
-            for ((y, &a), &deq) in vv_l.iter_mut().zip(acc.iter()).zip(w.v.deq) {
-                *y = a as f32 * deq;
+            let sums = KvSums::of(kv.head(nc)?, vv.head(nc)?, d);
+            let outs = x1_v.chunks_exact_mut(d).zip(ln2_v.chunks_exact_mut(d));
+            for ((tok_l, qv_l), (x1q, xnq)) in tok.iter_mut().zip(&qv).zip(outs) {
+                let tok_l = tok_l.head_mut(d)?;
+                sums.attend(qv_l, d, tok_l);
+                qx1.quantize_slice(tok_l, x1q);
+                for (tc, &xq) in tok_l.iter_mut().zip(x1q.iter()) {
+                    *tc = qx1.dequantize(xq);
+                }
+                layer_norm_vec(tok_l, w.ln2.gamma, w.ln2.beta, xn);
+                qln2.quantize_slice(xn, xnq);
             }
         }
-        let sums = KvSums::of(kv.head(nc)?, vv.head(nc)?, d);
-        for (l, (tok_l, qv_l)) in tok.iter_mut().zip(&qv).enumerate().take(nc) {
-            let tok_l = tok_l.head_mut(d)?;
-            sums.attend(qv_l, d, tok_l);
-            qx1.quantize_slice(tok_l, x1q);
-            cx.report(o(k::X1), x1q);
-            for (tc, &xq) in tok_l.iter_mut().zip(x1q.iter()) {
-                *tc = qx1.dequantize(xq);
+        let fc1 = Pointwise { cin: d, cout: 2 * d, n: nt };
+        linear_batch_q(fc1, ln2, qln2.zero, w.fc1.w, w.fc1.bias, rq1, hid);
+        let fc2 = Pointwise { cin: 2 * d, cout: d, n: nt };
+        linear_batch_q(fc2, hid, cx.zero(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
+        for (t, ln1_t) in ln1.chunks_exact(d).enumerate() {
+            cx.report(o(k::LN1), ln1_t);
+            if (t + 1) % nc != 0 {
+                continue;
             }
-            layer_norm_vec(tok_l, w.ln2.gamma, w.ln2.beta, xn);
-            qln2.quantize_slice(xn, xnq);
-            cx.report(o(k::LN2), xnq);
-            linear_requant_q(xnq, qln2.zero, w.fc1.w, w.fc1.bias, rq1, hid);
-            cx.report(o(k::FC1), hid);
-            linear_requant_q(hid, cx.zero(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
-            cx.report(o(k::FC2), f2);
-            let ins = [x1_in.of(x1q), fc2_in.of(f2)];
-            add_q(&ins, qx2.zero, false, x2q);
-            cx.report(o(k::X2), x2q);
-            for (row, &xq) in x.span_mut(l * dn, dn)?.chunks_exact_mut(n).zip(x2q.iter()) {
-                if let Some(xo) = row.get_mut(i) {
-                    *xo = xq;
+            // The voxel's last class: its classes' MLP reports and outputs.
+            let (i, t0) = (i0 + t / nc, t + 1 - nc);
+            for l in 0..nc {
+                let x1q = x1.span(d * (t0 + l), d)?;
+                let f2_l = f2.span(d * (t0 + l), d)?;
+                cx.report(o(k::X1), x1q);
+                cx.report(o(k::LN2), ln2.span(d * (t0 + l), d)?);
+                cx.report(o(k::FC1), hid.span(2 * d * (t0 + l), 2 * d)?);
+                cx.report(o(k::FC2), f2_l);
+                add_q(&[x1_in.of(x1q), fc2_in.of(f2_l)], qx2.zero, false, x2q);
+                cx.report(o(k::X2), x2q);
+                for (row, &xq) in x.span_mut(l * dn, dn)?.chunks_exact_mut(n).zip(x2q.iter()) {
+                    if let Some(xo) = row.get_mut(i) {
+                        *xo = xq;
+                    }
                 }
             }
         }

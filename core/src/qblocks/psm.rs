@@ -12,8 +12,8 @@ use crate::ops::activation::{silu, softplus};
 use crate::ops::layer_norm::{layer_norm_vec, LayerNorm};
 use crate::ops::pointwise::Pointwise;
 use crate::ops::polar::PolarDw3x3;
-use crate::qops::elementwise::{add_q, lut_q_inplace};
-use crate::qops::pointwise::{linear_q, linear_requant_q, pointwise_q};
+use crate::qops::elementwise::{add_q, lut_q, lut_q_inplace};
+use crate::qops::pointwise::{linear_batch_q, linear_q, linear_requant_q, pointwise_q};
 use crate::qops::polar::polar_dw3x3_q;
 use crate::qops::{QParams, Requant};
 use crate::qtensor as qt;
@@ -406,8 +406,14 @@ fn taps9<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> f32 {
     acc
 }
 
+/// Positions per batch of [`mlp`]'s layers.
+const MLP_BATCH: usize = 16;
+
 /// `x = x + MLP(LN2(x))` per position (LN an f32 island, fc1, GELU as a table, fc2 int8), in
-/// place: `x` from `base + X3` to `base + X4`.
+/// place: `x` from `base + X3` to `base + X4`. The positions go in batches of [`MLP_BATCH`],
+/// position-major, through [`linear_batch_q`]; every position's values are those of the
+/// position alone, and its reports follow the batch in the f32 block's order (LN2, FC1, GELU,
+/// FC2 of one position, then the next).
 fn mlp<O: Observer>(
     cx: &mut QContext<'_, '_, O>,
     w: &PsmBlock<'_>,
@@ -415,46 +421,56 @@ fn mlp<O: Observer>(
     x: &mut [i8],
     base: u16,
 ) -> Result<(), Error> {
+    const C: usize = 32;
     let (c, l) = (g.c, g.positions());
-    if l == 0 {
+    if l == 0 || c == 0 || c > C {
         return Err(Error::Internal);
     }
     let (qx3, qln, qx4) =
         (cx.params(base + k::X3), cx.params(base + k::LN2), cx.params(base + k::X4));
     let gelu = lut(w.gelu)?;
-    let mut xv = [0.0f32; 32];
-    let mut xn = [0.0f32; 32];
-    let mut xnq = [0i8; 32];
-    let mut hid = [0i8; 128];
-    let mut out = [0i8; 32];
-    let mut xq = [0i8; 32];
-    let mut res = [0i8; 32];
-    let (xv, xn, xnq, hid) =
-        (xv.head_mut(c)?, xn.head_mut(c)?, xnq.head_mut(c)?, hid.head_mut(4 * c)?);
-    let (out, xq, res) = (out.head_mut(c)?, xq.head_mut(c)?, res.head_mut(c)?);
+    let (mut xv, mut xn) = ([0.0f32; C], [0.0f32; C]);
+    let (mut xq, mut xnq) = ([0i8; MLP_BATCH * C], [0i8; MLP_BATCH * C]);
+    let (mut hid, mut act) = ([0i8; MLP_BATCH * 4 * C], [0i8; MLP_BATCH * 4 * C]);
+    let (mut out, mut res) = ([0i8; MLP_BATCH * C], [0i8; C]);
+    let (xv, xn, res) = (xv.head_mut(c)?, xn.head_mut(c)?, res.head_mut(c)?);
     let (rq1, rq2) =
         (cx.requant(&w.fc1, base + k::FC1, false), cx.requant(&w.fc2, base + k::FC2, false));
     let (x3_in, fc2_in) =
         (cx.rescale(base + k::X3, base + k::X4), cx.rescale(base + k::FC2, base + k::X4));
-    for tt in 0..l {
-        for ((o, v), row) in xq.iter_mut().zip(xv.iter_mut()).zip(x.chunks_exact(l)) {
-            *o = row.get(tt).copied().unwrap_or(0);
-            *v = qx3.dequantize(*o);
+    let zg = cx.zero(base + k::GELU);
+    for t0 in (0..l).step_by(MLP_BATCH) {
+        let nb = MLP_BATCH.min(l - t0);
+        let (xq, xnq, out) = (xq.head_mut(nb * c)?, xnq.head_mut(nb * c)?, out.head_mut(nb * c)?);
+        let (hid, act) = (hid.head_mut(nb * 4 * c)?, act.head_mut(nb * 4 * c)?);
+        for (j, (xq_j, xnq_j)) in xq.chunks_exact_mut(c).zip(xnq.chunks_exact_mut(c)).enumerate() {
+            for ((o, v), row) in xq_j.iter_mut().zip(xv.iter_mut()).zip(x.chunks_exact(l)) {
+                *o = row.get(t0 + j).copied().unwrap_or(0);
+                *v = qx3.dequantize(*o);
+            }
+            layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
+            qln.quantize_slice(xn, xnq_j);
         }
-        layer_norm_vec(xv, w.ln2.gamma, w.ln2.beta, xn);
-        qln.quantize_slice(xn, xnq);
-        cx.report(base + k::LN2, xnq);
-        linear_requant_q(xnq, qln.zero, w.fc1.w, w.fc1.bias, rq1, hid);
-        cx.report(base + k::FC1, hid);
-        lut_q_inplace(gelu, hid);
-        cx.report(base + k::GELU, hid);
-        linear_requant_q(hid, cx.zero(base + k::GELU), w.fc2.w, w.fc2.bias, rq2, out);
-        let ins = [x3_in.of(xq), fc2_in.of(out)];
-        cx.report(base + k::FC2, out);
-        add_q(&ins, qx4.zero, false, res);
-        for (row, &v) in x.chunks_exact_mut(l).zip(res.iter()) {
-            if let Some(o) = row.get_mut(tt) {
-                *o = v;
+        let fc1 = Pointwise { cin: c, cout: 4 * c, n: nb };
+        linear_batch_q(fc1, xnq, qln.zero, w.fc1.w, w.fc1.bias, rq1, hid);
+        lut_q(gelu, hid, act);
+        let fc2 = Pointwise { cin: 4 * c, cout: c, n: nb };
+        linear_batch_q(fc2, act, zg, w.fc2.w, w.fc2.bias, rq2, out);
+        let per_position = xq
+            .chunks_exact(c)
+            .zip(xnq.chunks_exact(c))
+            .zip(hid.chunks_exact(4 * c).zip(act.chunks_exact(4 * c)))
+            .zip(out.chunks_exact(c));
+        for (j, (((xq_j, xnq_j), (hid_j, act_j)), out_j)) in per_position.enumerate() {
+            cx.report(base + k::LN2, xnq_j);
+            cx.report(base + k::FC1, hid_j);
+            cx.report(base + k::GELU, act_j);
+            cx.report(base + k::FC2, out_j);
+            add_q(&[x3_in.of(xq_j), fc2_in.of(out_j)], qx4.zero, false, res);
+            for (row, &v) in x.chunks_exact_mut(l).zip(res.iter()) {
+                if let Some(o) = row.get_mut(t0 + j) {
+                    *o = v;
+                }
             }
         }
     }

@@ -167,7 +167,9 @@ pub(super) struct Shape {
     pub npos: usize,
     /// Output channel `o`'s position `p` is at `o * stride + place(p)`.
     pub stride: usize,
-    /// Values of one output channel's part of the output: `place(p) < span <= stride`.
+    /// `place(p) < span`: channel-first, one output channel's part of the output
+    /// (`span <= stride`); position-major (`stride = 1`, `place(p) = p cout`), the extent of
+    /// channel 0's values, `(npos - 1) cout + 1`.
     pub span: usize,
 }
 
@@ -176,9 +178,10 @@ pub(super) struct Shape {
 /// zero point of each tap's part):
 /// `out[o * stride + place(p)] = requant(sat(bias[o] + sum_k w[o, k] col_p[k] - zsum(w[o])))`.
 ///
-/// `false`, writing nothing, when `K` is 0 or above [`K_MAX`], `npos` is 0, `span` above
-/// `stride`, or the lengths do not match (`weight` `cout K`, `bias` `cout`, `rq` `cout` pairs,
-/// `output` `(cout - 1) stride + span`).
+/// `false`, writing nothing, when `K` is 0 or above [`K_MAX`], `npos` is 0, or the lengths do
+/// not match (`weight` `cout K`, `bias` `cout`, `rq` `cout` pairs, `output`
+/// `(cout - 1) stride + span`). Keeping the channels' values apart is `place`'s part (a write
+/// outside `output` is skipped, never a panic).
 pub(super) fn run_gather(
     dot: Dot,
     layer: Layer<'_>,
@@ -192,7 +195,6 @@ pub(super) fn run_gather(
     let fits = k > 0
         && k <= K_MAX
         && npos > 0
-        && span <= stride
         && cout > 0
         && layer.weight.len() == cout * k
         && layer.rq.mult.len() == 2 * cout
@@ -201,7 +203,7 @@ pub(super) fn run_gather(
         return false;
     }
     let (zero, lo) = (layer.rq.zero, layer.rq.floor());
-    let dense = (0..npos).all(|p| place(p) == p);
+    let dense = span <= stride && (0..npos).all(|p| place(p) == p);
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
         let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];

@@ -184,6 +184,63 @@ pub fn linear_requant_q(
     }
 }
 
+/// [`linear_requant_q`] on `shape.n` vectors at once, position-major: vector `j` is
+/// `input[j cin..(j + 1) cin]` and its outputs `output[j cout..(j + 1) cout]` (the per-position
+/// MLPs of P-SMamba and OCA, batched so that their small layers run on the column fast path:
+/// two positions per packed dot on the Cortex-M7, the weight sums and multipliers set up once
+/// for the batch instead of once per vector).
+///
+/// # Shapes
+/// - `input`: `n x cin` (position-major), zero point `zx`
+/// - `weight`: `[cout, cin]`; `bias`: `cout`; `rq.mult`: `cout` pairs
+/// - `output`: `n x cout` (position-major)
+///
+/// # Panics
+/// Debug builds assert as [`linear_requant_q`] does; a release build never panics: a
+/// too-short slice leaves outputs unwritten.
+pub fn linear_batch_q(
+    shape: Pointwise,
+    input: &[i8],
+    zx: i32,
+    weight: &[i8],
+    bias: &[i32],
+    rq: Requant<'_>,
+    output: &mut [i8],
+) {
+    let layer = Layer { weight, bias, rq, zx };
+    if !linear_batch_q_fast(columns::DOT, shape, input, layer, output) {
+        let (cin, cout) = (shape.cin.max(1), shape.cout.max(1));
+        for (x, y) in input.chunks_exact(cin).zip(output.chunks_exact_mut(cout)) {
+            linear_requant_q(x, zx, weight, bias, rq, y);
+        }
+    }
+}
+
+/// [`linear_batch_q`] on the column fast path with the dot flavour `dot`, position `j`'s
+/// column the contiguous `input[j cin..]` and its outputs at `j cout + o`; `false` (nothing
+/// written) when the layer is outside it.
+pub(super) fn linear_batch_q_fast(
+    dot: Dot,
+    Pointwise { cin, cout, n }: Pointwise,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    if n == 0 || cout == 0 || input.len() != cin * n || output.len() != cout * n {
+        return false;
+    }
+    let zx = layer.zx;
+    let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
+    let gather = |p: usize, col: &mut [i8]| {
+        let x = input.get(p * cin..).unwrap_or_default();
+        for (c, &v) in col.iter_mut().zip(x) {
+            *c = v;
+        }
+    };
+    let shape = columns::Shape { k: cin, npos: n, stride: 1, span: (n - 1) * cout + 1 };
+    columns::run_gather(dot, layer, shape, output, zsum, gather, |p| p * cout)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,6 +300,22 @@ mod tests {
             linear_requant_q(&col, case.zx, &w, &case.bias, case.rq(), &mut y);
             let want_col: Vec<i8> = (0..s.cout).map(|o| want[o * s.n + j]).collect();
             assert_eq!(y, want_col, "case {n}: linear");
+            // The batch over every position, position-major, in both flavours.
+            let xt: Vec<i8> = (0..s.n * s.cin).map(|i| x[(i % s.cin) * s.n + i / s.cin]).collect();
+            let want_t: Vec<i8> =
+                (0..s.n * s.cout).map(|i| want[(i % s.cout) * s.n + i / s.cout]).collect();
+            let mut yt = vec![0x55; s.n * s.cout];
+            linear_batch_q(s, &xt, case.zx, &w, &case.bias, case.rq(), &mut yt);
+            assert_eq!(yt, want_t, "case {n}: batch");
+            for dot in [Dot::Lanes, Dot::Packed] {
+                let mut fast = vec![0x33; s.n * s.cout];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                let on = linear_batch_q_fast(dot, s, &xt, layer, &mut fast);
+                assert_eq!(on, s.cin <= 768, "case {n}: {s:?}");
+                if on {
+                    assert_eq!(fast, want_t, "case {n} {dot:?}: batch {s:?}");
+                }
+            }
             let mut acc = vec![0x5555; s.cout];
             linear_q(&col, case.zx, &w, &case.bias, &mut acc);
             for (o, &a) in acc.iter().enumerate() {
