@@ -30,7 +30,7 @@
 //! Arm target without Helium); both are portable Rust and tested against the row kernels on
 //! the host.
 
-use super::requant::{Multiplier, Requant, Requantizer};
+use super::requant::{Folded, Multiplier, Requant, Requantizer};
 
 /// Longest reduction (`cin_g x taps`) of the fast path; a longer layer runs the row kernel.
 pub(super) const K_MAX: usize = 768;
@@ -85,16 +85,20 @@ pub(super) fn div_rem(a: usize, b: usize) -> (usize, usize) {
     (a.checked_div(b).unwrap_or(0), a.checked_rem(b).unwrap_or(0))
 }
 
-/// One output channel's epilogue: `zx * sum(w)`, the bias and the multiplier.
+/// One output channel's epilogue: `zx * sum(w)`, the bias and the multiplier, and the three
+/// folded into one [`Folded`] stage where that gives the same bits (every channel of the
+/// `tiny` model's layers but a left-shifting one).
 #[derive(Clone, Copy, Debug)]
 struct Chan {
     zsum: i32,
     bias: i32,
     q: Requantizer,
+    fold: Option<Folded>,
 }
 
 impl Chan {
-    const NONE: Self = Self { zsum: 0, bias: 0, q: Requantizer::new(Multiplier::ZERO, 0, -128) };
+    const NONE: Self =
+        Self { zsum: 0, bias: 0, q: Requantizer::new(Multiplier::ZERO, 0, -128), fold: None };
 
     /// The epilogue of one output from its raw dot product `sum w x`.
     #[inline(always)]
@@ -212,6 +216,7 @@ pub(super) fn run_gather(
             ch.zsum = zsum(w_o);
             ch.bias = layer.bias.get(o0 + j).copied().unwrap_or(0);
             ch.q = Requantizer::new(layer.rq.multiplier(o0 + j), zero, lo);
+            ch.fold = ch.q.folded(ch.bias, ch.zsum);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
         let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place, dense };
@@ -254,12 +259,20 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             let row = row.get(..n).unwrap_or_default();
             let base = (self.o0 + o) * self.stride;
             let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
-            match dense {
-                Some(dst) => {
+            match (dense, ch.fold) {
+                (Some(dst), Some(f)) => f.apply_row(row, dst),
+                (None, Some(f)) => {
+                    for (t, &dot) in row.iter().enumerate() {
+                        if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
+                            *y = f.apply(dot);
+                        }
+                    }
+                }
+                (Some(dst), None) => {
                     let sums = row.iter().map(|&dot| dot.wrapping_sub(ch.zsum));
                     ch.q.apply_row(ch.bias, sums, dst);
                 }
-                None => {
+                (None, None) => {
                     for (t, &dot) in row.iter().enumerate() {
                         if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {
                             *y = ch.output(dot);

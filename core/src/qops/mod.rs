@@ -45,7 +45,8 @@ mod row;
 pub(crate) mod testutil;
 
 pub use requant::{
-    add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Multiplier, QParams, Requant, Requantizer,
+    add_ratio, rdbpot, rdbpot_i64, requantize, srdhm, Folded, Multiplier, QParams, Requant,
+    Requantizer,
 };
 
 /// Most multiply-adds per output of any int8 kernel: with `|q_x - z_x| <= 255` and

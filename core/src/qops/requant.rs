@@ -237,6 +237,27 @@ impl Requantizer {
         self.left != 0
     }
 
+    /// The [`Folded`] form of `x -> apply(sat(bias + x - zsum))`, when it gives the same bits: a
+    /// lean mantissa, no left shift, a right shift from 1 to 22, `|bias| < 2^29`, `|zsum| <
+    /// 2^26` and an int8 zero point and lower clamp; `None` otherwise (the kernel keeps this
+    /// form then).
+    pub fn folded(&self, bias: i32, zsum: i32) -> Option<Folded> {
+        let fits = self.is_lean()
+            && self.left == 0
+            && (1..=22).contains(&self.right)
+            && bias.unsigned_abs() < 1 << 29
+            && zsum.unsigned_abs() < 1 << 26
+            && (-128..=127).contains(&self.zero)
+            && (-128..=127).contains(&self.lo);
+        fits.then(|| Folded {
+            b2: 2 * (bias - zsum),
+            m: self.m,
+            hz: (1 << (self.right - 1)) + self.zero * (1 << self.right),
+            right: self.right,
+            lo: self.lo,
+        })
+    }
+
     /// [`Requantizer::apply_lean`] with the left shift known: `LEFT` must be
     /// [`Requantizer::shifts_left`] (with `LEFT = false` and a left shift the result is wrong).
     #[inline(always)]
@@ -245,6 +266,64 @@ impl Requantizer {
         let v = ((i64::from(x) * i64::from(self.m) + (1i64 << 30)) >> 31) as i32;
         let r = (v >> self.right) + i32::from((v & self.mask) > self.half + i32::from(v < 0));
         self.zero.saturating_add(r).max(self.lo).min(127) as i8
+    }
+}
+
+/// A channel's output stage with its bias, the kernel's zero-point fold and the output zero
+/// point folded into two constants, for a raw dot product `dot` (the column fast path's
+/// epilogue): `apply(dot) = Requantizer::apply(sat(bias + dot - zsum))`, the same bits, for
+/// every `dot` with `|dot - zsum| < 2^25` (a reduction of at most 1,028 terms of `|x w| <=
+/// 255 * 128`), built by [`Requantizer::folded`] where it holds.
+///
+/// Why it is exact: with `|bias| < 2^29` the saturating bias add cannot saturate and
+/// `acc = bias + dot - zsum` has `|acc| < 2^30`, so `2 acc = 2 dot + b2` with
+/// `b2 = 2 (bias - zsum)` fits an i32 and the doubling high multiply
+/// `floor((acc m + 2^30) / 2^31)` is `(2 acc m + 2^31) >> 32` (`smmulr` on the Cortex-M7), a
+/// `v` with `|v| < 2^30`. gemmlowp's rounding divide `(v >> r) + ((v & mask) > mask / 2 +
+/// (v < 0))` equals `(v + 2^(r - 1) - (v < 0)) >> r` for `r >= 1` (for `v = q 2^r + rem`:
+/// the carry out of `rem + 2^(r - 1) - (v < 0)` is 1 exactly when `rem > 2^(r - 1) - 1 +
+/// (v < 0)`), and adding the zero point before the shift as `zero 2^r` adds it after; for
+/// `r <= 22` none of it leaves the i32 range, so the clamp is the only saturation left.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Folded {
+    b2: i32,
+    m: i32,
+    hz: i32,
+    right: u32,
+    lo: i32,
+}
+
+impl Folded {
+    /// The output for the raw dot product `dot` (see the type's docs for its range).
+    #[inline(always)]
+    pub fn apply(&self, dot: i32) -> i8 {
+        self.apply_with::<true>(dot)
+    }
+
+    /// [`Folded::apply`] over a row, the lower clamp dropped once for the row where it is
+    /// -128 (no fused ReLU: the int8 clamp covers it).
+    #[inline(always)]
+    pub fn apply_row(&self, dots: &[i32], out: &mut [i8]) {
+        let pairs = out.iter_mut().zip(dots);
+        if self.lo == -128 {
+            pairs.for_each(|(y, &dot)| *y = self.apply_with::<false>(dot));
+        } else {
+            pairs.for_each(|(y, &dot)| *y = self.apply_with::<true>(dot));
+        }
+    }
+
+    /// [`Folded::apply`], the lower clamp applied when `FLOOR` (without it, right only for a
+    /// lower clamp of -128).
+    #[inline(always)]
+    fn apply_with<const FLOOR: bool>(&self, dot: i32) -> i8 {
+        let x2 = self.b2.wrapping_add(dot.wrapping_mul(2));
+        let v = ((i64::from(x2) * i64::from(self.m) + (1 << 31)) >> 32) as i32;
+        let y = ((v + self.hz + (v >> 31)) >> self.right).clamp(-128, 127);
+        if FLOOR {
+            y.max(self.lo) as i8
+        } else {
+            y as i8
+        }
     }
 }
 
@@ -669,6 +748,59 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn folded_is_the_requantizer_on_the_raw_dot() {
+        let mut rng = Rng::new(7);
+        let (mut folded, mut ties) = (0, 0);
+        for shift in -33..=2 {
+            for _ in 0..600 {
+                let m = match rng.range(0, 5) {
+                    0 => rng.pick(&[0, 1, -1, 1 << 30, i32::MAX, i32::MIN + 1]),
+                    1 => rng.i32(),
+                    _ => rng.range(1 << 30, 1 << 31) as i32,
+                };
+                let m = Multiplier { m, shift };
+                let zero = rng.int(-128, 127) as i32;
+                let lo = if rng.range(0, 2) == 0 { -128 } else { zero };
+                let q = Requantizer::new(m, zero, lo);
+                let edge = rng.pick(&[0, 1, -1, (1 << 29) - 1, 1 - (1 << 29), 1 << 29]);
+                let bias = if rng.range(0, 3) == 0 { edge } else { rng.i32() >> rng.range(2, 31) };
+                let zsum = rng.i32() >> rng.range(6, 31);
+                let Some(f) = q.folded(bias, zsum) else {
+                    let out = m.shift >= 0 || m.shift < -22 || zsum.unsigned_abs() >= 1 << 26;
+                    assert!(out || bias.unsigned_abs() >= 1 << 29, "{m:?} {bias} {zsum}");
+                    continue;
+                };
+                folded += 1;
+                for _ in 0..16 {
+                    let lim = (1 << 25) - 1;
+                    let e = match rng.range(0, 4) {
+                        0 => rng.pick(&[lim, -lim, 0, 1, -1]),
+                        1 => {
+                            // Near a tie of the rounding divide: v = q 2^r + 2^(r - 1).
+                            let r = (-shift).clamp(1, 31);
+                            let v = (rng.i32() >> (r + 8)) * (1 << r) + (1 << (r - 1));
+                            (i64::from(v) * (1 << 31) / i64::from(m.m.max(1)) - i64::from(bias))
+                                .clamp(-i64::from(lim), i64::from(lim)) as i32
+                        }
+                        _ => rng.i32() >> rng.range(7, 31),
+                    };
+                    let dot = e.wrapping_add(zsum);
+                    let (acc, r) = (i64::from(bias) + i64::from(e), (-shift).clamp(1, 31));
+                    let v = (acc * i64::from(m.m) + (1 << 30)) >> 31;
+                    ties += usize::from(v & ((1 << r) - 1) == 1 << (r - 1));
+                    let want = q.apply(bias.saturating_add(dot.wrapping_sub(zsum)));
+                    assert_eq!(f.apply(dot), want, "{m:?} bias {bias} zsum {zsum} dot {dot}");
+                    let mut row = [0i8; 1];
+                    f.apply_row(&[dot], &mut row);
+                    assert_eq!(row[0], want, "row: {m:?} bias {bias} zsum {zsum} dot {dot}");
+                }
+            }
+        }
+        assert!(folded > 10_000 && ties > 10_000, "{folded} {ties}");
     }
 
     #[test]
