@@ -784,7 +784,8 @@ mod tests {
                             let r = (-shift).clamp(1, 31);
                             let v = (rng.i32() >> (r + 8)) * (1 << r) + (1 << (r - 1));
                             (i64::from(v) * (1 << 31) / i64::from(m.m.max(1)) - i64::from(bias))
-                                .clamp(-i64::from(lim), i64::from(lim)) as i32
+                                .clamp(-i64::from(lim), i64::from(lim))
+                                as i32
                         }
                         _ => rng.i32() >> rng.range(7, 31),
                     };
