@@ -7,7 +7,7 @@ use crate::blocks::flosp::Feats;
 use crate::calib::Calibration;
 use crate::error::Error;
 use crate::observer::Observer;
-use crate::qops::pointwise::linear_requant_q;
+use crate::qops::pointwise::{linear_batch_q, Pointwise};
 use crate::qops::rdbpot_i64;
 use crate::qtensor as qt;
 use crate::span::Span;
@@ -90,27 +90,39 @@ pub fn cylinder<O: Observer>(
     if z == 0 || cells == 0 {
         return Err(Error::Internal);
     }
-    let mut g = [0i8; 256];
-    let mut o = [0i8; 64];
-    let (g, o) = (g.head_mut(f.f * z)?, o.head_mut(cout)?);
+    // The cells go through the collapse in batches, position-major.
+    const B: usize = 16;
+    let (k, mut g, mut o) = (f.f * z, [0i8; B * 256], [0i8; B * 64]);
+    if k == 0 || k > 256 || cout == 0 || cout > 64 {
+        return Err(Error::Internal);
+    }
     let zg = cx.zero(qt::CYL_GATHER) as i8;
     let rq = cx.requant(collapse, qt::CYL, false);
     let lift = Lift::to(cx, qt::CYL_GATHER);
-    for (cell, cm) in cal.cyl_mask.chunks_exact(z).enumerate() {
-        let (cu, cv) = (cal.cyl_u.span(cell * z, z)?, cal.cyl_v.span(cell * z, z)?);
-        for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
-            let (u, v) = (usize::from(u), usize::from(v));
-            for (c, gc) in g.chunks_exact_mut(z).enumerate() {
-                if let Some(x) = gc.get_mut(iz) {
-                    *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zg };
+    for c0 in (0..cells).step_by(B) {
+        let nb = B.min(cells - c0);
+        let (g, o) = (g.head_mut(nb * k)?, o.head_mut(nb * cout)?);
+        for (j, g) in g.chunks_exact_mut(k).enumerate() {
+            let cell = c0 + j;
+            let cm = cal.cyl_mask.span(cell * z, z)?;
+            let (cu, cv) = (cal.cyl_u.span(cell * z, z)?, cal.cyl_v.span(cell * z, z)?);
+            for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
+                let (u, v) = (usize::from(u), usize::from(v));
+                for (c, gc) in g.chunks_exact_mut(z).enumerate() {
+                    if let Some(x) = gc.get_mut(iz) {
+                        *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zg };
+                    }
                 }
             }
+            cx.report(qt::CYL_GATHER, g);
         }
-        cx.report(qt::CYL_GATHER, g);
-        linear_requant_q(g, zg.into(), collapse.w, collapse.bias, rq, o);
-        for (&val, xc) in o.iter().zip(out.chunks_exact_mut(cells)) {
-            if let Some(x) = xc.get_mut(cell) {
-                *x = val;
+        let shape = Pointwise { cin: k, cout, n: nb };
+        linear_batch_q(shape, g, zg.into(), collapse.w, collapse.bias, rq, o);
+        for (j, o) in o.chunks_exact(cout).enumerate() {
+            for (&val, xc) in o.iter().zip(out.chunks_exact_mut(cells)) {
+                if let Some(x) = xc.get_mut(c0 + j) {
+                    *x = val;
+                }
             }
         }
     }

@@ -13,7 +13,7 @@ use crate::ops::layer_norm::{layer_norm_vec, LayerNorm};
 use crate::ops::pointwise::Pointwise;
 use crate::ops::polar::PolarDw3x3;
 use crate::qops::elementwise::{add_q, lut_q, lut_q_inplace};
-use crate::qops::pointwise::{linear_batch_q, linear_q, linear_requant_q, pointwise_q};
+use crate::qops::pointwise::{linear_batch_q, linear_q, pointwise_q};
 use crate::qops::polar::polar_dw3x3_q;
 use crate::qops::{QParams, Requant};
 use crate::qtensor as qt;
@@ -320,13 +320,27 @@ impl<'b> Gate<'b> {
         }
         let mut y = [0.0f32; 128];
         let mut yn = [0.0f32; 128];
-        let mut xt = [0i8; 64];
-        let mut zt = [0i8; 128];
-        let (y, yn, xt, zt) = (y.head_mut(d)?, yn.head_mut(d)?, xt.head_mut(c)?, zt.head_mut(d)?);
+        // z for the next Z_BATCH positions of the ring, position-major.
+        let mut xs = [0i8; Z_BATCH * 64];
+        let mut zs = [0i8; Z_BATCH * 128];
+        let (y, yn) = (y.head_mut(d)?, yn.head_mut(d)?);
         let (rr, ppi) = (rp[0] as isize, pp as isize);
         let [f1, f3, f5] = w.ssm.fuse;
         for (p, &ct) in cc.span(ring * pp, pp)?.iter().enumerate() {
             let tt = ring * pp + p;
+            if p % Z_BATCH == 0 {
+                let nb = Z_BATCH.min(pp - p);
+                let xs = xs.head_mut(nb * c)?;
+                for (j, x_j) in xs.chunks_exact_mut(c).enumerate() {
+                    for (o, row) in x_j.iter_mut().zip(self.ln1.chunks_exact(l)) {
+                        *o = row.get(tt + j).copied().unwrap_or(0);
+                    }
+                }
+                let shape = Pointwise { cin: c, cout: d, n: nb };
+                let zs = zs.head_mut(nb * d)?;
+                linear_batch_q(shape, xs, qln.zero, self.z_w, self.z_b, self.z_rq, zs);
+            }
+            let zt = zs.span((p % Z_BATCH) * d, d)?;
             let (ri, pi) = (ring as isize, p as isize);
             // The window offsets of the 27 taps (3 dilations x 3 x 3), the same for every
             // channel: ring clamped, then its slot; azimuth wrapped.
@@ -368,10 +382,6 @@ impl<'b> Gate<'b> {
                 *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
             }
             layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
-            for (o, row) in xt.iter_mut().zip(self.ln1.chunks_exact(l)) {
-                *o = row.get(tt).copied().unwrap_or(0);
-            }
-            linear_requant_q(xt, qln.zero, self.z_w, self.z_b, self.z_rq, zt);
             cx.report(self.ids[0], zt);
             for ((&v, &zv), oc) in yn.iter().zip(zt.iter()).zip(out.chunks_exact_mut(l)) {
                 if let Some(o) = oc.get_mut(tt) {
@@ -382,6 +392,9 @@ impl<'b> Gate<'b> {
         Ok(())
     }
 }
+
+/// Positions per batch of the gate's `z` projection ([`linear_batch_q`]).
+const Z_BATCH: usize = 16;
 
 /// One dilation's 3 x 3 taps of the state fusion away from the azimuth seam:
 /// `sum_(r, j) kw[3 r + j] h[starts[r] + D j]`, accumulated in that order from 0 (the general

@@ -265,6 +265,8 @@ fn depthwise_planes(
         };
         let q = Requantizer::new(rq.multiplier(ch), zero, lo);
         let b = bias.get(ch).copied().unwrap_or(0);
+        // 27 taps: |acc| <= 27 * 255 * 128 < 2^25, the folded stage's range.
+        let fold = q.folded(b, 0);
         for (i, out_plane) in out.chunks_exact_mut(plane.max(1)).enumerate() {
             acc.fill(0);
             for tx in 0..3 {
@@ -302,7 +304,11 @@ fn depthwise_planes(
                 }
             }
             for (j, out_row) in out_plane.chunks_exact_mut(nz.max(1)).enumerate() {
-                q.apply_row(b, acc.iter().copied().skip(j).step_by(ny), out_row);
+                let sums = acc.iter().copied().skip(j).step_by(ny);
+                match fold {
+                    Some(f) => f.apply_row(sums, out_row),
+                    None => q.apply_row(b, sums, out_row),
+                }
             }
         }
     }

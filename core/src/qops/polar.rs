@@ -81,6 +81,8 @@ fn polar_fast(
     for (c, ((out_c, x), wk)) in per_channel.enumerate() {
         let q = Requantizer::new(rq.multiplier(c), zero, lo);
         let b = bias.get(c).copied().unwrap_or(0);
+        // 9 taps: |acc| <= 9 * 255 * 128 < 2^25, the folded stage's range.
+        let fold = q.folded(b, 0);
         for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
             acc.fill(0);
             for (dr, (wrow, row)) in wk.chunks_exact(3).zip(rows.iter_mut()).enumerate() {
@@ -115,7 +117,10 @@ fn polar_fast(
                     }
                 }
             }
-            q.apply_row(b, acc.iter().copied(), out_row);
+            match fold {
+                Some(f) => f.apply_row(acc.iter().copied(), out_row),
+                None => q.apply_row(b, acc.iter().copied(), out_row),
+            }
         }
     }
     true

@@ -303,12 +303,12 @@ impl Folded {
     /// [`Folded::apply`] over a row, the lower clamp dropped once for the row where it is
     /// -128 (no fused ReLU: the int8 clamp covers it).
     #[inline(always)]
-    pub fn apply_row(&self, dots: &[i32], out: &mut [i8]) {
+    pub fn apply_row(&self, dots: impl Iterator<Item = i32>, out: &mut [i8]) {
         let pairs = out.iter_mut().zip(dots);
         if self.lo == -128 {
-            pairs.for_each(|(y, &dot)| *y = self.apply_with::<false>(dot));
+            pairs.for_each(|(y, dot)| *y = self.apply_with::<false>(dot));
         } else {
-            pairs.for_each(|(y, &dot)| *y = self.apply_with::<true>(dot));
+            pairs.for_each(|(y, dot)| *y = self.apply_with::<true>(dot));
         }
     }
 
@@ -796,7 +796,7 @@ mod tests {
                     let want = q.apply(bias.saturating_add(dot.wrapping_sub(zsum)));
                     assert_eq!(f.apply(dot), want, "{m:?} bias {bias} zsum {zsum} dot {dot}");
                     let mut row = [0i8; 1];
-                    f.apply_row(&[dot], &mut row);
+                    f.apply_row([dot].into_iter(), &mut row);
                     assert_eq!(row[0], want, "row: {m:?} bias {bias} zsum {zsum} dot {dot}");
                 }
             }
