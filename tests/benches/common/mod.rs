@@ -47,8 +47,15 @@ impl Inputs {
     }
 
     /// The same with the int8 model (calibrated on `tests/golden/calib-scenes`: most of the
-    /// time it takes).
+    /// time it takes), or the blob `O3N_INT8_MODEL` names (the `golden-int8/model.o3n` that
+    /// `tests/golden_int8.rs` writes to the target directory's `tmp/`), as that suite reads it.
     pub fn load_int8() -> Self {
+        if let Some(path) = std::env::var_os("O3N_INT8_MODEL") {
+            let model = std::fs::read(&path).unwrap_or_else(|e| {
+                panic!("O3N_INT8_MODEL={}: {e}", PathBuf::from(&path).display())
+            });
+            return Self::with_model(&model);
+        }
         let calib = golden_dir().join("calib-scenes");
         let model =
             o3n_host::quantize::convert_int8(&checkpoint_bytes(), &calib).expect("int8 conversion");
