@@ -14,10 +14,16 @@
 //! sum over the taps inside the input, whatever the order. The bias is then added with
 //! saturation and the result requantised exactly as [`super::requantize`] does.
 //!
-//! # Two dot products
-//! - [`Dot::Lanes`] (Cortex-M55 with Helium, the host): a plain `i8 x i8 -> i32` sum over the
-//!   contiguous column, four output channels at a time. LLVM makes it one `vmlava.s8` per 16
-//!   multiply-adds and channel on the M55 (`../shared/KERNELS.md`).
+//! # Three dot products
+//! - [`Dot::Lanes`] (Cortex-M55 with Helium, the other targets): a plain `i8 x i8 -> i32` sum
+//!   over the contiguous column, four output channels at a time. LLVM makes it one
+//!   `vmlava.s8` per 16 multiply-adds and channel on the M55 (`../shared/KERNELS.md`).
+//! - `Dot::Pairs` (x86-64, baseline SSE2; `columns/pairs.rs`): the column widened to i16 once
+//!   per position, each weight row's products summed in 16 i32 lanes over chunks of as many
+//!   values (four rows at a time). LLVM reduces each pair of lanes with one `pmaddwd` (eight
+//!   multiply-adds per instruction, the int8 weights sign-extended on the way); the plain i8
+//!   loop of [`Dot::Lanes`] widens to `pmullw` and `punpck` instead. The values past the last
+//!   whole chunk are summed one by one. Only x86-64 builds (and the tests) compile it.
 //! - [`Dot::Packed`] (Cortex-M7 and the other cores without Helium): two output positions'
 //!   columns packed in one i32 word, `a + b * 2^23`, multiplied by each int8 weight into an i64
 //!   accumulator: one `smlal` does two multiply-adds. The low field is exact while its partial
@@ -55,10 +61,39 @@ pub(super) enum Dot {
     Lanes,
     /// Two positions packed per i32 word, `smlal` into i64.
     Packed,
+    /// The column in i16, 16 lanes per row (`pmaddwd`), four channels at a time.
+    /// Built on x86-64 and in the tests only: the other targets compile exactly the two
+    /// flavours above.
+    #[cfg(any(o3n_dot_pairs, test))]
+    Pairs,
+}
+
+impl Dot {
+    /// Every flavour (the tests run each on the host).
+    #[cfg(test)]
+    pub(super) const ALL: [Dot; 3] = [Dot::Lanes, Dot::Packed, Dot::Pairs];
 }
 
 /// The flavour of this build (`core/build.rs`).
-pub(super) const DOT: Dot = if cfg!(o3n_dot_packed) { Dot::Packed } else { Dot::Lanes };
+pub(super) const DOT: Dot = if cfg!(o3n_dot_packed) {
+    Dot::Packed
+} else if cfg!(o3n_dot_pairs) {
+    PAIRS
+} else {
+    Dot::Lanes
+};
+
+/// [`Dot::Pairs`] where it is built (`cfg(o3n_dot_pairs)`, the only builds that pick it).
+#[cfg(o3n_dot_pairs)]
+const PAIRS: Dot = Dot::Pairs;
+/// Elsewhere [`DOT`] never reads this stand-in: `Dot::Pairs` is not compiled there.
+#[cfg(not(o3n_dot_pairs))]
+const PAIRS: Dot = Dot::Lanes;
+
+#[cfg(any(o3n_dot_pairs, test))]
+mod pairs;
+#[cfg(any(o3n_dot_pairs, test))]
+use pairs::{dot4_pairs, pairs};
 
 /// A layer as the fast path sees it: `cout` weight rows of `k` values, the bias, the output
 /// stage, the input's zero point.
@@ -200,6 +235,7 @@ pub(super) fn run_gather(
     if !fits {
         return false;
     }
+    let dot = for_k(dot, k);
     let (zero, lo) = (layer.rq.zero, layer.rq.floor());
     let dense = (0..npos).all(|p| place(p) == p);
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
@@ -220,9 +256,26 @@ pub(super) fn run_gather(
             (Dot::Lanes, _) => lanes::<_, K_MAX>(&ctx, output, &mut gather),
             (Dot::Packed, 0..=SMALL_K) => packed::<_, SMALL_K>(&ctx, output, &mut gather),
             (Dot::Packed, _) => packed::<_, K_MAX>(&ctx, output, &mut gather),
+            #[cfg(any(o3n_dot_pairs, test))]
+            (Dot::Pairs, 0..=SMALL_K) => pairs::<_, SMALL_K>(&ctx, output, &mut gather),
+            #[cfg(any(o3n_dot_pairs, test))]
+            (Dot::Pairs, _) => pairs::<_, K_MAX>(&ctx, output, &mut gather),
         }
     }
     true
+}
+
+/// The flavour a layer of reduction length `k` runs in: `dot`, but `Dot::Pairs` hands the
+/// layers shorter than `pairs::MIN_K` to [`Dot::Lanes`] (its per-row setup and final sum of
+/// the lanes cost more than its `pmaddwd` saves there).
+#[inline(always)]
+fn for_k(dot: Dot, k: usize) -> Dot {
+    #[cfg(any(o3n_dot_pairs, test))]
+    if dot == Dot::Pairs && k < pairs::MIN_K {
+        return Dot::Lanes;
+    }
+    let _ = k;
+    dot
 }
 
 /// One block of output channels.
@@ -442,9 +495,10 @@ pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
 /// The raw sums `sum_c w[o, c] (x[c] - zx)` of a linear layer on one vector over the centred
 /// input (`x - zx` as i16: the zero point leaves the inner loop, which LLVM makes
 /// `vmlava.s16` on Helium), handed to `each(o, sum)` in row order: four rows at a time in the
-/// [`DOT`] flavour [`Dot::Lanes`], two in [`Dot::Packed`] (on the Cortex-M7 four rows spill
-/// registers in the unrolled loop; two do not). `false`, calling nothing, when `x` is longer
-/// than [`K_MAX`] or `weight` is not whole rows.
+/// [`DOT`] flavours [`Dot::Lanes`] and `Dot::Pairs` (the latter's lanes), two in
+/// [`Dot::Packed`] (on the Cortex-M7 four rows spill registers in the unrolled loop; two do
+/// not). `false`, calling nothing, when `x` is longer than [`K_MAX`] or `weight` is not whole
+/// rows.
 pub(super) fn linear_sums(x: &[i8], zx: i32, weight: &[i8], each: impl FnMut(usize, i32)) -> bool {
     linear_sums_with(DOT, x, zx, weight, each)
 }
@@ -482,6 +536,7 @@ fn linear_sums_in<const N: usize>(
     mut each: impl FnMut(usize, i32),
 ) {
     let k = x.len();
+    let dot = for_k(dot, k);
     let mut xc = [0i16; N];
     let xc = xc.get_mut(..k).unwrap_or_default();
     for (c, &v) in xc.iter_mut().zip(x) {
@@ -493,6 +548,18 @@ fn linear_sums_in<const N: usize>(
             for (q, w4) in (&mut quads).enumerate() {
                 if let Some(rows) = rows4(w4, k) {
                     for (j, s) in dot4_i16(xc, rows).into_iter().enumerate() {
+                        each(4 * q + j, s);
+                    }
+                }
+            }
+            quads.remainder()
+        }
+        #[cfg(any(o3n_dot_pairs, test))]
+        Dot::Pairs => {
+            let mut quads = weight.chunks_exact(4 * k);
+            for (q, w4) in (&mut quads).enumerate() {
+                if let Some(rows) = rows4(w4, k) {
+                    for (j, s) in dot4_pairs(xc, rows).into_iter().enumerate() {
                         each(4 * q + j, s);
                     }
                 }
@@ -579,7 +646,7 @@ mod tests {
                 .enumerate()
                 .map(|(o, w)| (o, x.iter().zip(w).map(|(&x, &v)| (x as i32 - zx) * v as i32).sum()))
                 .collect();
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut got = Vec::new();
                 assert!(linear_sums_with(dot, &x, zx, &w, |o, s| got.push((o, s))));
                 assert_eq!(got, want, "{dot:?} k {k} rows {rows}");
@@ -605,6 +672,9 @@ mod tests {
                 .collect();
             assert_eq!(dot4(&a, [&w[0], &w[1], &w[2], &w[3]]).to_vec(), want);
             assert_eq!(dot1(&a, &w[3]), want[3]);
+            let wide: Vec<i16> = a.iter().map(|&v| i16::from(v)).collect();
+            assert_eq!(dot4_pairs(&wide, [&w[0], &w[1], &w[2], &w[3]]).to_vec(), want);
+            assert_eq!(pairs::dot1_pairs(&wide, &w[3]), want[3]);
             let pk: Vec<i32> =
                 a.iter().zip(&b).map(|(&x, &y)| i32::from(x) + (i32::from(y) << 23)).collect();
             let (lo, hi) = dot_packed2(&pk, [&w[0], &w[1]]);

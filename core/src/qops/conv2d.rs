@@ -558,7 +558,7 @@ mod tests {
             let wt = rng.i8s(s.weight_len());
             let mut want = vec![0x55; s.output_len()];
             conv2d_erp_q_rows(s, &x, case.zx, &wt, &case.bias, case.rq(), &mut want);
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut got = vec![0x33; s.output_len()];
                 let layer = Layer { weight: &wt, bias: &case.bias, rq: case.rq(), zx: case.zx };
                 let fast = conv2d_erp_q_fast(dot, s, &x, layer, &mut got);
@@ -776,7 +776,7 @@ mod tests {
             let mut want = vec![0x55; conv.output_len()];
             let (b, rq) = (&case.bias, case.rq());
             conv2d_erp_up_concat_q_rows(s, inputs, &wt, b, rq, &mut scratch, &mut want);
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut got = vec![0x11; conv.output_len()];
                 let layer = Layer { weight: &wt, bias: b, rq, zx: 0 };
                 let fast = up_concat_q_fast(dot, s, inputs, layer, &mut scratch, &mut got);

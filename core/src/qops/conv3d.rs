@@ -521,7 +521,7 @@ mod tests {
             let w = rng.i8s(s.weight_len());
             let mut want = vec![0x55; s.output_len()];
             conv3d_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut got = vec![0x33; s.output_len()];
                 let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
                 let fast = conv3d_q_fast(dot, s, &x, layer, &mut got);

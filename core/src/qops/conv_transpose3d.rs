@@ -383,22 +383,22 @@ mod tests {
             for x0 in (0..ox).step_by(step) {
                 let x1 = (x0 + step).min(ox);
                 let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
-                for kernel in ["dispatch", "rows", "lanes", "packed"] {
+                let kernels = [None, None].into_iter().chain(Dot::ALL.map(Some));
+                for (i, kernel) in kernels.enumerate() {
                     let mut slab = vec![0x55i8; s.cout * (x1 - x0) * plane];
                     let out = (x0..x1, &mut slab[..]);
                     let (b, rq) = (&case.bias, case.rq());
-                    match kernel {
-                        "dispatch" => conv_transpose3d_x2_planes_q(s, &x, case.zx, &w, b, rq, out),
-                        "rows" => conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, b, rq, out),
-                        "lanes" => {
-                            assert!(conv_transpose3d_x2_q_fast(Dot::Lanes, s, &x, layer, out))
+                    match (i, kernel) {
+                        (0, _) => conv_transpose3d_x2_planes_q(s, &x, case.zx, &w, b, rq, out),
+                        (_, None) => conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, b, rq, out),
+                        (_, Some(dot)) => {
+                            assert!(conv_transpose3d_x2_q_fast(dot, s, &x, layer, out))
                         }
-                        _ => assert!(conv_transpose3d_x2_q_fast(Dot::Packed, s, &x, layer, out)),
                     }
                     for o in 0..s.cout {
                         let want = &whole[(o * ox + x0) * plane..(o * ox + x1) * plane];
                         let got = &slab[o * (x1 - x0) * plane..(o + 1) * (x1 - x0) * plane];
-                        assert_eq!(got, want, "{s:?} {kernel} planes {x0}..{x1} channel {o}");
+                        assert_eq!(got, want, "{s:?} {i} {kernel:?} planes {x0}..{x1} channel {o}");
                     }
                 }
             }
@@ -427,7 +427,7 @@ mod tests {
             let mut want = vec![0x55; s.output_len()];
             let whole = (0..s.out_size()[0], &mut want[..]);
             conv_transpose3d_x2_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), whole);
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut got = vec![0x33; s.output_len()];
                 let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
                 let whole = (0..s.out_size()[0], &mut got[..]);

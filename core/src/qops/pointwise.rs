@@ -229,7 +229,7 @@ mod tests {
             let mut rows = vec![0x55; s.output_len()];
             pointwise_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut rows);
             assert_eq!(rows, want, "case {n}: rows {s:?}");
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut fast = vec![0x33; s.output_len()];
                 let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
                 assert!(pointwise_q_fast(dot, s, &x, layer, &mut fast), "case {n}: {s:?}");
