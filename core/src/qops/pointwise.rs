@@ -307,7 +307,7 @@ mod tests {
             let mut yt = vec![0x55; s.n * s.cout];
             linear_batch_q(s, &xt, case.zx, &w, &case.bias, case.rq(), &mut yt);
             assert_eq!(yt, want_t, "case {n}: batch");
-            for dot in [Dot::Lanes, Dot::Packed] {
+            for dot in Dot::ALL {
                 let mut fast = vec![0x33; s.n * s.cout];
                 let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
                 let on = linear_batch_q_fast(dot, s, &xt, layer, &mut fast);
