@@ -160,17 +160,20 @@ fn aggregate<O: Observer>(
     let (rq1, rq2) = (cx.requant(&w.fc1, o(k::FC1), true), cx.requant(&w.fc2, o(k::FC2), false));
     let (x1_in, fc2_in) = (cx.rescale(o(k::X1), o(k::X2)), cx.rescale(o(k::FC2), o(k::X2)));
     let per_batch = (T / nc).max(1);
+    // (Chunk sizes floored at 1: nonzero after the check above, but not visibly so to the
+    // compiler, which would keep a division's panic.)
+    let (d1, ncd) = (d.max(1), (nc * d).max(1));
     for i0 in (0..n).step_by(per_batch) {
         let nv = per_batch.min(n - i0);
         let nt = nv * nc;
         let (ln1, x1, ln2) = (ln1.head_mut(nt * d)?, x1.head_mut(nt * d)?, ln2.head_mut(nt * d)?);
         let (hid, f2) = (hid.head_mut(nt * 2 * d)?, f2.head_mut(nt * d)?);
-        let voxels = ln1.chunks_exact_mut(nc * d).zip(x1.chunks_exact_mut(nc * d));
-        for (vi, ((ln1_v, x1_v), ln2_v)) in voxels.zip(ln2.chunks_exact_mut(nc * d)).enumerate() {
+        let voxels = ln1.chunks_exact_mut(ncd).zip(x1.chunks_exact_mut(ncd));
+        for (vi, ((ln1_v, x1_v), ln2_v)) in voxels.zip(ln2.chunks_exact_mut(ncd)).enumerate() {
             let i = i0 + vi;
             let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv);
             for (l, ((((tok_l, qv_l), kv_l), vv_l), xnq)) in
-                rows.zip(ln1_v.chunks_exact_mut(d)).enumerate()
+                rows.zip(ln1_v.chunks_exact_mut(d1)).enumerate()
             {
                 let tok_l = tok_l.head_mut(d)?;
                 for (tc, row) in tok_l.iter_mut().zip(x.span(l * dn, dn)?.chunks_exact(n)) {
@@ -196,8 +199,9 @@ fn aggregate<O: Observer>(
                 }
             }
             let sums = KvSums::of(kv.head(nc)?, vv.head(nc)?, d);
-            let outs = x1_v.chunks_exact_mut(d).zip(ln2_v.chunks_exact_mut(d));
-            for ((tok_l, qv_l), (x1q, xnq)) in tok.iter_mut().zip(&qv).zip(outs) {
+            // (Slices by index, not a zip of chunks: LLVM outlined that zip with its division.)
+            for (l, (tok_l, qv_l)) in tok.iter_mut().zip(&qv).enumerate().take(nc) {
+                let (x1q, xnq) = (x1_v.span_mut(l * d, d)?, ln2_v.span_mut(l * d, d)?);
                 let tok_l = tok_l.head_mut(d)?;
                 sums.attend(qv_l, d, tok_l);
                 qx1.quantize_slice(tok_l, x1q);
@@ -212,7 +216,7 @@ fn aggregate<O: Observer>(
         linear_batch_q(fc1, ln2, qln2.zero, w.fc1.w, w.fc1.bias, rq1, hid);
         let fc2 = Pointwise { cin: 2 * d, cout: d, n: nt };
         linear_batch_q(fc2, hid, cx.zero(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
-        for (t, ln1_t) in ln1.chunks_exact(d).enumerate() {
+        for (t, ln1_t) in ln1.chunks_exact(d1).enumerate() {
             cx.report(o(k::LN1), ln1_t);
             if (t + 1) % nc != 0 {
                 continue;

@@ -331,7 +331,7 @@ impl<'b> Gate<'b> {
             if p % Z_BATCH == 0 {
                 let nb = Z_BATCH.min(pp - p);
                 let xs = xs.head_mut(nb * c)?;
-                for (j, x_j) in xs.chunks_exact_mut(c).enumerate() {
+                for (j, x_j) in xs.chunks_exact_mut(c.max(1)).enumerate() {
                     for (o, row) in x_j.iter_mut().zip(self.ln1.chunks_exact(l)) {
                         *o = row.get(tt + j).copied().unwrap_or(0);
                     }
