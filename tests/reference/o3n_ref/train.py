@@ -157,7 +157,7 @@ def frustum_proportion(prob, target, fid):
 class Trainer:
     def __init__(self, cache, run, steps, lr=2e-3, wd=1e-3, seed=11, frames=None, log_every=25,
                  val_every=500, val_frames=16, save_every=250, w_vp=1.0, above_ground_weight=1.0,
-                 above_ground_from=0):
+                 above_ground_from=0, frozen_bn=False, above_scal=False):
         self.cache, self.run, self.steps = Path(cache), Path(run), steps
         self.run.mkdir(parents=True, exist_ok=True)
         self.files = sorted(self.cache.glob("*.npz"))
@@ -174,6 +174,8 @@ class Trainer:
         self.tabs = tables.all_tables(tables.Calibration())
         self.fid = frustum_ids()
         self.P = trainable.TrainParams(trainable.initial_state(seed))
+        self.P.frozen_bn = frozen_bn
+        self.above_scal = above_scal
         g = np.random.default_rng(seed)
         self.order_rng = g
         self.step = 0
@@ -296,6 +298,13 @@ class Trainer:
             L["ce"] = F.cross_entropy(logits.t(), occ, weight=self.class_weights, ignore_index=255)
         L["sem_scal"] = sem_scal(prob, occ)
         L["geo_scal"] = geo_scal(prob, occ)
+        if self.above_scal:
+            # The scene-class affinity terms once more on the layers above the ground alone:
+            # there "unknown" is the objects (vehicles, buildings, boxes), not the road, and
+            # their precision and recall are not drowned by the ground layer's.
+            up = torch.arange(occ.numel()) % spec.NZ >= 1
+            L["sem_scal"] = L["sem_scal"] + sem_scal(prob[:, up], occ[up])
+            L["geo_scal"] = L["geo_scal"] + geo_scal(prob[:, up], occ[up])
         L["fp"] = frustum_proportion(prob, occ, self.fid)
         # L_vox-pix on the distiller's 512-d V
         half = render.downsample(frame["labels_ext"])
@@ -354,13 +363,24 @@ class Trainer:
         st = dict(step=self.step, params={k: v.detach() for k, v in self.P.t.items() if k != model.PROTOTYPES},
                   bn=self.P.bn_state(), opt=self.opt.state_dict(), protos_base=self.protos_base,
                   protos_novel=self.protos_novel.detach(), rng=self.order_rng.bit_generator.state,
-                  steps=self.steps, lr=self.lr, elapsed=self.elapsed(), cpu=self.cpu())
+                  steps=self.steps, lr=self.lr, elapsed=self.elapsed(), cpu=self.cpu(),
+                  class_weights=self.class_weights, recipe=self.recipe())
         tmp = self.run / "state.pt.tmp"
         torch.save(st, tmp)
         os.replace(tmp, self.run / "state.pt")
 
+    def recipe(self):
+        return dict(frozen_bn=self.P.frozen_bn, above_scal=self.above_scal, lr=self.lr, wd=self.wd,
+                    above_ground_weight=self.above_ground_weight, above_ground_from=self.above_ground_from,
+                    time_budget=self.time_budget, wall_budget=self.wall_budget)
+
     def load(self):
         st = torch.load(self.run / "state.pt", weights_only=False)
+        if "recipe" in st and st["recipe"] != self.recipe():
+            print(f"warning: the run was saved with {st['recipe']}, continues with {self.recipe()}", flush=True)
+        if "class_weights" in st:
+            # the weights of the run's start (the cache may have grown since)
+            self.class_weights = st["class_weights"]
         for k, v in st["params"].items():
             self.P.t[k] = v.clone().requires_grad_(True)
         self.step = st["step"]
@@ -397,6 +417,12 @@ class Trainer:
         curves = self.run / "curves.csv"
         if resume and (self.run / "state.pt").exists():
             self.load()
+            # A run stopped between two saves logged steps past its state: drop those rows,
+            # they are run again.
+            if curves.exists():
+                lines = curves.read_text().splitlines(keepends=True)
+                keep = [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= self.step]
+                curves.write_text("".join(lines[:1] + keep))
             print(f"resumed at step {self.step}", flush=True)
         else:
             fr = self.next_frame()

@@ -78,6 +78,11 @@ class TrainParams(Params):
         self.bn = {}            # conv name -> dict(weight, bias, mean, var, out_axis)
         self.training = True
         self.momentum = momentum
+        # Frozen batch norms normalise by their stored statistics in training too, so the
+        # network trained is the network exported (BN folded): per-frame statistics of a
+        # one-frame batch act as an instance norm that the folded checkpoint cannot reproduce
+        # (diagnose.py, docs/RESULTS.md "Why the objects are missed").
+        self.frozen_bn = False
 
     def conv(self, name, x, fn, wshape, fan_in, out_axis=0, bn=True, relu_after=False):
         w = self.get(name + ".weight", wshape)
@@ -96,7 +101,7 @@ class TrainParams(Params):
             self.bn[name] = st
         y = fn(x, w, torch.zeros_like(b))         # the conv bias is beta's job here
         dims = tuple(range(1, y.dim()))
-        if self.training:
+        if self.training and not self.frozen_bn:
             mean = y.mean(dim=dims)
             var = y.var(dim=dims, unbiased=False)
             with torch.no_grad():
