@@ -187,6 +187,12 @@ def add_world_commands(sub):
     t.add_argument("--above-ground-weight", type=float, default=1.0,
                    help="cross-entropy weight factor of occupied voxels above the ground layer")
     t.add_argument("--above-ground-from", type=int, default=0, help="... from this step on")
+    t.add_argument("--frozen-bn", action="store_true",
+                   help="batch norms use their stored statistics in training too (train the folded network)")
+    t.add_argument("--above-scal", action="store_true",
+                   help="sem_scal and geo_scal once more on the layers above the ground")
+    t.add_argument("--frames", type=int, default=None,
+                   help="train on the first N frames of the cache only (the overfit test, diagnose.py)")
     v = sub.add_parser("evaluate", help="score a checkpoint in float32 on an eval folder, as o3n eval")
     v.add_argument("--checkpoint", default=None)
     v.add_argument("--data", required=True)
@@ -207,6 +213,21 @@ def add_world_commands(sub):
     q.add_argument("--data", required=True)
     q.add_argument("--frames", type=int, default=40, help="the first N frames of DATA")
     q.add_argument("--names", default="vehicle,person,road,building,vegetation,terrain,box")
+    dg = sub.add_parser("diagnose", help="where a checkpoint's object voxels go wrong: IoU by distance, "
+                        "height and object size, the ground truth in the grid, oracles (diagnose.py)")
+    dg.add_argument("--checkpoint", required=True)
+    dg.add_argument("--data", required=True)
+    dg.add_argument("--frames", type=int, default=200, help="the first N frames of DATA")
+    dg.add_argument("--json", default=None)
+    bc = sub.add_parser("bncheck", help="a run's occupancy head with the batch norms' frame statistics, "
+                        "stored statistics (the export) and re-estimated ones (diagnose.py)")
+    bc.add_argument("--run", required=True)
+    bc.add_argument("--cache", required=True)
+    bc.add_argument("--frames", type=int, default=8, help="the first N frames of the cache")
+    sn = sub.add_parser("snapshot", help="a run's saved state (state.pt) as a checkpoint, while it trains")
+    sn.add_argument("--run", required=True)
+    sn.add_argument("--cache", required=True)
+    sn.add_argument("--out", required=True)
     sub.add_parser("selfcheck", help="check the synthetic world and the training path (selfcheck.py)")
     c = sub.add_parser("curves", help="plot a run's curves.csv to a PNG")
     c.add_argument("--csv", required=True)
@@ -246,7 +267,8 @@ def cmd_dataset(a):
 def cmd_train(a):
     from . import train
     tr = train.Trainer(a.cache, a.run, steps=a.steps, lr=a.lr, wd=a.wd, seed=a.seed, log_every=25,
-                       val_every=a.val_every, val_frames=8, save_every=100,
+                       val_every=a.val_every, val_frames=8, save_every=100, frames=a.frames,
+                       frozen_bn=a.frozen_bn, above_scal=a.above_scal,
                        above_ground_weight=a.above_ground_weight, above_ground_from=a.above_ground_from)
     tr.train(resume=True, time_budget=a.cpu_minutes * 60, wall_budget=a.wall_minutes * 60)
     print(f"checkpoint {Path(a.run) / 'checkpoint.safetensors'}")
@@ -299,6 +321,24 @@ def cmd_confusion(a):
     print(evaluate.confusion_tables(occ, lab, heads, names))
 
 
+def cmd_diagnose(a):
+    from . import diagnose
+    diagnose.main(a.checkpoint, a.data, a.frames, a.json)
+
+
+def cmd_bncheck(a):
+    from . import diagnose
+    diagnose.batch_norm_check(a.run, a.cache, a.frames)
+
+
+def cmd_snapshot(a):
+    from . import train
+    tr = train.Trainer(a.cache, a.run, steps=1, frames=1)
+    tr.load()
+    tr.export_checkpoint(a.out)
+    print(f"step {tr.step} ({tr.cpu_before / 60:.1f} CPU minutes): wrote {a.out}")
+
+
 def cmd_selfcheck(a):
     from . import selfcheck
     selfcheck.main()
@@ -306,7 +346,8 @@ def cmd_selfcheck(a):
 
 WORLD_COMMANDS = {"selfcheck": cmd_selfcheck, "embed": cmd_embed, "world": cmd_world, "dataset": cmd_dataset, "train": cmd_train,
                   "evaluate": cmd_evaluate, "texts": cmd_texts, "curves": cmd_curves,
-                  "confusion": cmd_confusion}
+                  "confusion": cmd_confusion, "diagnose": cmd_diagnose,
+                  "bncheck": cmd_bncheck, "snapshot": cmd_snapshot}
 
 
 def main():
