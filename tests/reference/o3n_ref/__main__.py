@@ -191,6 +191,7 @@ def add_world_commands(sub):
                    help="batch norms use their stored statistics in training too (train the folded network)")
     t.add_argument("--above-scal", action="store_true",
                    help="sem_scal and geo_scal once more on the layers above the ground")
+    t.add_argument("--vox-pix-weight", type=float, default=1.0, help="weight of L_vox-pix")
     t.add_argument("--frames", type=int, default=None,
                    help="train on the first N frames of the cache only (the overfit test, diagnose.py)")
     v = sub.add_parser("evaluate", help="score a checkpoint in float32 on an eval folder, as o3n eval")
@@ -268,7 +269,7 @@ def cmd_train(a):
     from . import train
     tr = train.Trainer(a.cache, a.run, steps=a.steps, lr=a.lr, wd=a.wd, seed=a.seed, log_every=25,
                        val_every=a.val_every, val_frames=8, save_every=100, frames=a.frames,
-                       frozen_bn=a.frozen_bn, above_scal=a.above_scal,
+                       frozen_bn=a.frozen_bn, above_scal=a.above_scal, w_vp=a.vox_pix_weight,
                        above_ground_weight=a.above_ground_weight, above_ground_from=a.above_ground_from)
     tr.train(resume=True, time_budget=a.cpu_minutes * 60, wall_budget=a.wall_minutes * 60)
     print(f"checkpoint {Path(a.run) / 'checkpoint.safetensors'}")

@@ -370,14 +370,16 @@ class Trainer:
         os.replace(tmp, self.run / "state.pt")
 
     def recipe(self):
-        return dict(frozen_bn=self.P.frozen_bn, above_scal=self.above_scal, lr=self.lr, wd=self.wd,
+        return dict(frozen_bn=self.P.frozen_bn, above_scal=self.above_scal, lr=self.lr, wd=self.wd, w_vp=self.w_vp,
                     above_ground_weight=self.above_ground_weight, above_ground_from=self.above_ground_from,
                     time_budget=self.time_budget, wall_budget=self.wall_budget)
 
     def load(self):
         st = torch.load(self.run / "state.pt", weights_only=False)
-        if "recipe" in st and st["recipe"] != self.recipe():
-            print(f"warning: the run was saved with {st['recipe']}, continues with {self.recipe()}", flush=True)
+        mine = self.recipe()
+        changed = {k: (v, mine[k]) for k, v in st.get("recipe", {}).items() if k in mine and mine[k] != v}
+        if changed:
+            print(f"warning: the run continues with another recipe (saved, now): {changed}", flush=True)
         if "class_weights" in st:
             # the weights of the run's start (the cache may have grown since)
             self.class_weights = st["class_weights"]
