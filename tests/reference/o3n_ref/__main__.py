@@ -216,8 +216,9 @@ def add_world_commands(sub):
     q.add_argument("--names", default="vehicle,person,road,building,vegetation,terrain,box")
     dg = sub.add_parser("diagnose", help="where a checkpoint's object voxels go wrong: IoU by distance, "
                         "height and object size, the ground truth in the grid, oracles (diagnose.py)")
-    dg.add_argument("--checkpoint", required=True)
-    dg.add_argument("--data", required=True)
+    dg.add_argument("--checkpoint")
+    dg.add_argument("--data")
+    dg.add_argument("--from-json", default=None, help="print the tables of a saved --json instead")
     dg.add_argument("--frames", type=int, default=200, help="the first N frames of DATA")
     dg.add_argument("--json", default=None)
     bc = sub.add_parser("bncheck", help="a run's occupancy head with the batch norms' frame statistics, "
@@ -324,7 +325,10 @@ def cmd_confusion(a):
 
 def cmd_diagnose(a):
     from . import diagnose
-    diagnose.main(a.checkpoint, a.data, a.frames, a.json)
+    if a.from_json:
+        print(diagnose.report(diagnose.from_json(a.from_json)))
+    else:
+        diagnose.main(a.checkpoint, a.data, a.frames, a.json)
 
 
 def cmd_bncheck(a):

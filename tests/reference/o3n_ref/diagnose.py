@@ -200,7 +200,7 @@ def run(P, frames, log=None):
             box = np.all((C >= lo - 0.2) & (C <= hi + 0.2), -1)
             vox = box & (ext == icls[k])
             nv = int(vox.sum())
-            if nv == 0 and npix[k] == 0:
+            if nv == 0:                            # outside the grid, or all of it unobserved
                 continue
             qid = QID.get(name)
             right = int((pred[vox] == qid).sum()) if qid else 0
@@ -302,6 +302,22 @@ def to_json(res):
             for k, c in res["conf"].items()}
     return dict(frames=res["frames"], conf=conf, occ_to=res["occ_to"].tolist(), nov_to=res["nov_to"].tolist(),
                 sizes=res["sizes"], gt={"/".join(k): v for k, v in res["gt"].v.items()})
+
+
+def from_json(path):
+    """The result of `run` back from to_json's file (the tables again without a model)."""
+    d = json.loads(Path(path).read_text())
+    conf = {}
+    for k, v in d["conf"].items():
+        c = evaluate.Confusion(len(spec.QUADOCC))
+        c.tp, c.fp, c.fn, c.geo = (np.array(v[x], np.int64) for x in ("tp", "fp", "fn", "geo"))
+        conf[k] = c
+    gt = Counter()
+    for k, v in d["gt"].items():
+        gt.add(tuple(k.split("/")), v)
+    sizes = [tuple(x) for x in d["sizes"] if x[3] > 0]
+    return dict(conf=conf, occ_to=np.array(d["occ_to"]), nov_to=np.array(d["nov_to"]), sizes=sizes,
+                gt=gt, frames=d["frames"])
 
 
 def main(checkpoint, data, frames, out_json=None, start=0):
