@@ -29,7 +29,6 @@ The forward pass is model.forward in float32 with the training path's closed-for
 (trainable.scan_patched; equal to the loop to rounding), as `evaluate` otherwise runs it.
 """
 import json
-import math
 import time
 from pathlib import Path
 
