@@ -303,8 +303,8 @@ struct Block<'a, P> {
 impl<P: Fn(usize) -> usize> Block<'_, P> {
     /// Requantises the raw dot products of the tile's first `n` positions (from position `p0`)
     /// into the output, channel by channel: one channel's constants stay in registers over
-    /// its row of the tile (the lean epilogue, [`Requantizer::apply_row`], the row written as
-    /// one slice where `place` is the identity).
+    /// its row of the tile (its [`Folded`] stage where it has one, else the lean epilogue of
+    /// [`Requantizer::apply_row`]; the row written as one slice where `place` is the identity).
     #[inline(always)]
     fn flush(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
