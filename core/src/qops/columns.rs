@@ -369,29 +369,56 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
 ) {
     let mut col = [0i8; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
+    by_position(b, out, |p, t, tile| {
+        gather(p, col);
+        four_rows(b, col, (t, tile), dot4, dot1);
+    });
+}
+
+/// The tile loop of the flavours with one column per position ([`Dot::Lanes`], `Dot::Pairs`):
+/// `position(p, t, tile)` fills column `t` of the tile with position `p`'s raw sums, then the
+/// tile's epilogue.
+#[inline(always)]
+fn by_position<P: Fn(usize) -> usize>(
+    b: &Block<'_, P>,
+    out: &mut [i8],
+    mut position: impl FnMut(usize, usize, &mut Tile),
+) {
     let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
     let mut p0 = 0;
     while p0 < b.npos {
         let n = TILE_POS.min(b.npos - p0);
         for t in 0..n {
-            gather(p0 + t, col);
-            let mut quads = b.w.chunks_exact((4 * b.k).max(1));
-            let mut o = 0;
-            for w4 in &mut quads {
-                if let Some(rows) = rows4(w4, b.k) {
-                    for (j, s) in dot4(col, rows).into_iter().enumerate() {
-                        put(&mut tile, o + j, t, s);
-                    }
-                }
-                o += 4;
-            }
-            for w_o in quads.remainder().chunks_exact(b.k.max(1)) {
-                put(&mut tile, o, t, dot1(col, w_o));
-                o += 1;
-            }
+            position(p0 + t, t, &mut tile);
         }
         b.flush(out, p0, n, &tile);
         p0 += n;
+    }
+}
+
+/// One column `x` against every weight row of the block, four rows at a time by `dot4` and the
+/// rest one by one by `dot1`, into column `t` of the tile.
+#[inline(always)]
+fn four_rows<P, X: ?Sized>(
+    b: &Block<'_, P>,
+    x: &X,
+    (t, tile): (usize, &mut Tile),
+    dot4: impl Fn(&X, [&[i8]; 4]) -> [i32; 4],
+    dot1: impl Fn(&X, &[i8]) -> i32,
+) {
+    let mut quads = b.w.chunks_exact((4 * b.k).max(1));
+    let mut o = 0;
+    for w4 in &mut quads {
+        if let Some(rows) = rows4(w4, b.k) {
+            for (j, s) in dot4(x, rows).into_iter().enumerate() {
+                put(tile, o + j, t, s);
+            }
+        }
+        o += 4;
+    }
+    for w_o in quads.remainder().chunks_exact(b.k.max(1)) {
+        put(tile, o, t, dot1(x, w_o));
+        o += 1;
     }
 }
 

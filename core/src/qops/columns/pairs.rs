@@ -5,7 +5,7 @@
 //! pair them (`../shared/KERNELS.md`). Integer sums are exact, so the result is the other
 //! flavours' bit for bit; the values past the last whole chunk are summed one by one.
 
-use super::{put, rows4, Block, Tile, C_BLOCK, TILE_POS};
+use super::{by_position, four_rows, Block};
 
 /// The i32 lanes of one row's sum: the chunk of the reduction each step of the loop takes (two
 /// SSE2 registers of `pmaddwd` results).
@@ -27,33 +27,13 @@ pub(super) fn pairs<P: Fn(usize) -> usize, const N: usize>(
     let mut wide = [0i16; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
     let wide = wide.get_mut(..b.k).unwrap_or_default();
-    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
-    let mut p0 = 0;
-    while p0 < b.npos {
-        let n = TILE_POS.min(b.npos - p0);
-        for t in 0..n {
-            gather(p0 + t, col);
-            for (w, &c) in wide.iter_mut().zip(col.iter()) {
-                *w = i16::from(c);
-            }
-            let mut quads = b.w.chunks_exact((4 * b.k).max(1));
-            let mut o = 0;
-            for w4 in &mut quads {
-                if let Some(rows) = rows4(w4, b.k) {
-                    for (j, s) in dot4_pairs(wide, rows).into_iter().enumerate() {
-                        put(&mut tile, o + j, t, s);
-                    }
-                }
-                o += 4;
-            }
-            for w_o in quads.remainder().chunks_exact(b.k.max(1)) {
-                put(&mut tile, o, t, dot1_pairs(wide, w_o));
-                o += 1;
-            }
+    by_position(b, out, |p, t, tile| {
+        gather(p, col);
+        for (w, &c) in wide.iter_mut().zip(col.iter()) {
+            *w = i16::from(c);
         }
-        b.flush(out, p0, n, &tile);
-        p0 += n;
-    }
+        four_rows(b, wide, (t, tile), dot4_pairs, dot1_pairs);
+    });
 }
 
 /// `acc[i] += x[i] w[i]` over one chunk of [`PAIR_LANES`] (the loop LLVM turns into `pmaddwd`:
