@@ -9,7 +9,7 @@
 
 pub use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp, Upsample2x};
 
-use super::columns::{self, Columns, Dot, Layer, PAD};
+use super::columns::{self, Dot, Layer};
 use super::requant::{rdbpot_i64, Requant};
 use super::row::{finish, mac_wrap, Stage, TILE};
 use super::{any_zero, check_layer, check_zero};
@@ -33,6 +33,61 @@ pub struct UpConcatQ<'a> {
 fn tap_row(padded: usize, h: usize) -> Option<usize> {
     let r = padded.checked_sub(1)?;
     (r < h).then_some(r)
+}
+
+/// The three input columns `(c - 1, c, c + 1) mod w` of a 3x3 ERP window centred on column `c`
+/// (`c < w`, `w >= 2`).
+#[inline(always)]
+fn window_cols(c: usize, w: usize) -> [usize; 3] {
+    [if c == 0 { w - 1 } else { c - 1 }, c, if c + 1 >= w { 0 } else { c + 1 }]
+}
+
+/// The nine taps of a 3x3 ERP window of every channel of `input` (channel planes `plane` long)
+/// into `col`, nine per channel in the weights' order: tap row `kh` reads
+/// `x[rows[kh] + cols[kw]]`, `None` a row in the zero padding (gathered as `z`). Away from the
+/// seam and the padding (the common case) each tap row is one checked 3-byte copy; otherwise
+/// tap by tap ([`taps9`]).
+#[inline(always)]
+fn gather9(
+    col: &mut [i8],
+    input: &[i8],
+    plane: usize,
+    rows: [Option<usize>; 3],
+    cols: [usize; 3],
+    z: i8,
+) {
+    let parts = col.chunks_exact_mut(9);
+    let planes = input.chunks_exact(plane.max(1));
+    let ([Some(r0), Some(r1), Some(r2)], true) = (rows, cols[0] + 2 == cols[2]) else {
+        for (part, x) in parts.zip(planes) {
+            taps9(part, x, rows, cols, z);
+        }
+        return;
+    };
+    let [a, b, c] = [r0 + cols[0], r1 + cols[0], r2 + cols[0]];
+    for (part, x) in parts.zip(planes) {
+        match (x.get(a..a + 3), x.get(b..b + 3), x.get(c..c + 3)) {
+            (Some(ta), Some(tb), Some(tc)) => {
+                let (pa, rest) = part.split_at_mut(3);
+                let (pb, pc) = rest.split_at_mut(3);
+                pa.copy_from_slice(ta);
+                pb.copy_from_slice(tb);
+                pc.copy_from_slice(tc);
+            }
+            _ => taps9(part, x, rows, cols, z),
+        }
+    }
+}
+
+/// One channel's nine taps of [`gather9`], one by one (`z` for a row in the padding or a read
+/// past `x`).
+#[inline(always)]
+fn taps9(part: &mut [i8], x: &[i8], rows: [Option<usize>; 3], cols: [usize; 3], z: i8) {
+    for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
+        for (t, &q) in taps.iter_mut().zip(&cols) {
+            *t = r.and_then(|r| x.get(r + q)).copied().unwrap_or(z);
+        }
+    }
 }
 
 fn check(shape: &Conv2dErp, weight: &[i8]) {
@@ -95,29 +150,20 @@ pub(super) fn conv2d_erp_q_fast(
     if !exact || any_zero([oh, ow, h, w, shape.cin]) {
         return false;
     }
-    let offsets = |p: usize, offs: &mut [usize]| {
+    let (plane, npos, k) = (h * w, oh * ow, 9 * shape.cin);
+    let zx8 = layer.zx.clamp(-128, 127) as i8;
+    // Position p = (i, j): tap rows s i - 1 ..= s i + 1 (zero padded), columns s j - 1 ..=
+    // s j + 1 (wrapped; s j < w).
+    let gather = |p: usize, col: &mut [i8]| {
         let (i, j) = columns::div_rem(p, ow);
-        let mut t = offs.iter_mut();
-        for kh in 0..3 {
-            let row = tap_row(s * i + kh, h);
-            for kw in 0..3 {
-                // (s j + kw - 1) mod w, with s j + kw - 1 in -1 ..= 2 w.
-                let c = s * j + kw + w - 1;
-                let col = if c >= 2 * w {
-                    c - 2 * w
-                } else if c >= w {
-                    c - w
-                } else {
-                    c
-                };
-                if let Some(o) = t.next() {
-                    *o = row.map_or(PAD, |r| r * w + col);
-                }
-            }
-        }
+        let rows: [Option<usize>; 3] =
+            core::array::from_fn(|kh| tap_row(s * i + kh, h).map(|r| r * w));
+        let cols = window_cols(s * j, w);
+        gather9(col, input, plane, rows, cols, zx8);
     };
-    let cols = Columns { input, in_vol: h * w, taps: 9, npos: oh * ow };
-    columns::run(dot, layer, cols, output, offsets)
+    let zsum = |w_o: &[i8]| layer.zx.wrapping_mul(w_o.iter().map(|&v| i32::from(v)).sum::<i32>());
+    let geometry = columns::Shape { k, npos, stride: npos, span: npos };
+    columns::run_gather(dot, layer, geometry, output, zsum, gather, |p| p)
 }
 
 /// [`conv2d_erp_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
@@ -333,27 +379,16 @@ pub(super) fn up_concat_q_fast(
         }
         // Per tap row kh: the input row, or None in the zero padding.
         let rows: [Option<usize>; 3] = core::array::from_fn(|kh| tap_row(i + kh, h));
+        // The deep part's rows at their slots of each channel's three, the skip part's in its
+        // plane.
+        let (up_rows, skip_rows) =
+            (rows.map(|r| r.map(|r| (r % 3) * w)), rows.map(|r| r.map(|r| r * w)));
         let ups: &[i8] = scratch;
         let gather = |j: usize, col: &mut [i8]| {
-            // Columns (j + kw - 1) mod w.
-            let cols = [if j == 0 { w - 1 } else { j - 1 }, j, if j + 1 == w { 0 } else { j + 1 }];
+            let cols = window_cols(j, w);
             let (cdeep, cskip) = col.split_at_mut(col.len().min(9 * cd));
-            for (part, x) in cdeep.chunks_exact_mut(9).zip(ups.chunks_exact((3 * w).max(1))) {
-                for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
-                    let row = r.and_then(|r| x.get((r % 3) * w..(r % 3) * w + w));
-                    for (c, &q) in taps.iter_mut().zip(&cols) {
-                        *c = row.and_then(|row| row.get(q)).copied().unwrap_or(zd8);
-                    }
-                }
-            }
-            for (part, x) in cskip.chunks_exact_mut(9).zip(skip.chunks_exact(plane.max(1))) {
-                for (taps, r) in part.chunks_exact_mut(3).zip(rows) {
-                    let row = r.and_then(|r| x.get(r * w..r * w + w));
-                    for (c, &q) in taps.iter_mut().zip(&cols) {
-                        *c = row.and_then(|row| row.get(q)).copied().unwrap_or(zs8);
-                    }
-                }
-            }
+            gather9(cdeep, ups, 3 * w, up_rows, cols, zd8);
+            gather9(cskip, skip, plane, skip_rows, cols, zs8);
         };
         let Some(out) = output.get_mut(i * w..i * w + rows_len) else { return false };
         let geometry = columns::Shape { k, npos: w, stride: plane, span: w };
