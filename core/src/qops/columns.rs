@@ -505,29 +505,47 @@ fn unpack(acc: i64) -> (i32, i32) {
 /// `sum pk[i] w[i]` for two rows, as the two positions' sums.
 #[inline(always)]
 pub(super) fn dot_packed2(pk: &[i32], [w0, w1]: [&[i8]; 2]) -> ([i32; 2], [i32; 2]) {
+    // One run (every layer of the `tiny` model but the 2D ones of K above 255) without the
+    // three chunk iterators, whose setup costs as much as a short run.
+    if pk.len() <= PACK_RUN {
+        let (l0, h0, l1, h1) = run_packed2(pk, w0, w1);
+        return ([l0, l1], [h0, h1]);
+    }
     let (mut lo, mut hi) = ([0i32; 2], [0i32; 2]);
     let runs = pk.chunks(PACK_RUN).zip(w0.chunks(PACK_RUN).zip(w1.chunks(PACK_RUN)));
     for (p, (v0, v1)) in runs {
-        let (mut a0, mut a1) = (0i64, 0i64);
-        for ((&p, &x0), &x1) in p.iter().zip(v0).zip(v1) {
-            let p = i64::from(p);
-            a0 += i64::from(x0) * p;
-            a1 += i64::from(x1) * p;
-        }
-        let ((l0, h0), (l1, h1)) = (unpack(a0), unpack(a1));
+        let (l0, h0, l1, h1) = run_packed2(p, v0, v1);
         lo = [lo[0] + l0, lo[1] + l1];
         hi = [hi[0] + h0, hi[1] + h1];
     }
     (lo, hi)
 }
 
+/// One run of [`dot_packed2`] (at most [`PACK_RUN`] terms): `(lo0, hi0, lo1, hi1)`.
+#[inline(always)]
+fn run_packed2(p: &[i32], v0: &[i8], v1: &[i8]) -> (i32, i32, i32, i32) {
+    let (mut a0, mut a1) = (0i64, 0i64);
+    for ((&p, &x0), &x1) in p.iter().zip(v0).zip(v1) {
+        let p = i64::from(p);
+        a0 += i64::from(x0) * p;
+        a1 += i64::from(x1) * p;
+    }
+    let ((l0, h0), (l1, h1)) = (unpack(a0), unpack(a1));
+    (l0, h0, l1, h1)
+}
+
 /// `sum pk[i] w[i]` for one row, as the two positions' sums.
 #[inline(always)]
 pub(super) fn dot_packed1(pk: &[i32], w: &[i8]) -> (i32, i32) {
+    let run = |p: &[i32], v: &[i8]| {
+        unpack(p.iter().zip(v).fold(0i64, |a, (&p, &x)| a + i64::from(x) * i64::from(p)))
+    };
+    if pk.len() <= PACK_RUN {
+        return run(pk, w);
+    }
     let (mut lo, mut hi) = (0i32, 0i32);
     for (p, v) in pk.chunks(PACK_RUN).zip(w.chunks(PACK_RUN)) {
-        let a = p.iter().zip(v).fold(0i64, |a, (&p, &x)| a + i64::from(x) * i64::from(p));
-        let (l, h) = unpack(a);
+        let (l, h) = run(p, v);
         lo += l;
         hi += h;
     }

@@ -7,7 +7,7 @@
 
 pub use crate::ops::pointwise::Pointwise;
 
-use super::columns::{self, Columns, Dot, Layer};
+use super::columns::{self, Dot, Layer};
 use super::requant::{requantize, Requant};
 use super::row::{finish, Stage, TILE};
 use super::{check_layer, check_zero, MAX_TAPS};
@@ -58,8 +58,16 @@ pub(super) fn pointwise_q_fast(
     if input.len() != shape.input_len() || shape.n == 0 {
         return false;
     }
-    let cols = Columns { input, in_vol: shape.n, taps: 1, npos: shape.n };
-    columns::run(dot, layer, cols, output, |p, offs| offs.fill(p))
+    let (n, zx) = (shape.n, layer.zx);
+    // Position p's column: every channel's value at p, a stride-n walk of the input.
+    let gather = |p: usize, col: &mut [i8]| {
+        for (c, row) in col.iter_mut().zip(input.chunks_exact(n.max(1))) {
+            *c = row.get(p).copied().unwrap_or(0);
+        }
+    };
+    let zsum = |w_o: &[i8]| zx.wrapping_mul(w_o.iter().map(|&v| i32::from(v)).sum::<i32>());
+    let geometry = columns::Shape { k: shape.cin, npos: n, stride: n, span: n };
+    columns::run_gather(dot, layer, geometry, output, zsum, gather, |p| p)
 }
 
 /// [`pointwise_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
