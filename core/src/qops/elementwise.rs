@@ -5,7 +5,7 @@
 pub use crate::ops::activation::Strided;
 
 use super::check_zero;
-use super::requant::{rdbpot_i64, QParams};
+use super::requant::{rdbpot, rdbpot_i64, QParams};
 
 /// One summand of [`add_q`]: an int8 tensor, its zero point and its ratio
 /// `A = round(s / s_y * 2^16)` ([`super::add_ratio`]).
@@ -56,8 +56,61 @@ pub fn add_q(inputs: &[AddInput<'_>], zero: i32, relu: bool, output: &mut [i8]) 
         return;
     }
     let lo = floor(zero, relu);
+    let summands = inputs.iter().map(|input| (input.zero, input.ratio));
+    if let Some(c) = lean_constant(summands) {
+        return sum_lean(output, None, inputs, (c, zero, lo as i32));
+    }
     for (idx, y) in output.iter_mut().enumerate() {
         *y = sum_output(terms(inputs, idx, 0), zero, lo);
+    }
+}
+
+/// Where the sum's terms fit i32 on every path ([`sum_lean`]): `sum_i |A_i| < 2^23`, so that
+/// the constant `-sum_i z_i A_i` and any partial sum with the `q_i A_i` stay within
+/// `256 sum_i |A_i| < 2^31`. Then the constant; `None` otherwise (the i64 path).
+fn lean_constant(summands: impl Iterator<Item = (i32, i32)>) -> Option<i32> {
+    let (mut magnitude, mut c) = (0i64, 0i64);
+    for (zero, ratio) in summands {
+        magnitude += i64::from(ratio).abs();
+        c -= i64::from(zero) * i64::from(ratio);
+    }
+    (magnitude < 1 << 23).then_some(c as i32)
+}
+
+/// Elements per tile of [`sum_lean`]'s i32 sums.
+const LEAN_TILE: usize = 64;
+
+/// The tensor sum in i32, exact where [`lean_constant`] gave `c`: per tile of [`LEAN_TILE`]
+/// elements `c + sum_i q_i A_i` (the same integer as `sum_i (q_i - z_i) A_i`), one input at a
+/// time, then `clamp(z_y + rdbpot(sum, 16), lo, 127)` into `out`. `first` is `out`'s own ratio
+/// where `out` is also the first summand (the in-place sum).
+fn sum_lean(
+    out: &mut [i8],
+    first: Option<i32>,
+    others: &[AddInput<'_>],
+    (c, zero, lo): (i32, i32, i32),
+) {
+    let mut acc = [0i32; LEAN_TILE];
+    for (t, out) in out.chunks_mut(LEAN_TILE).enumerate() {
+        let (base, n) = (t * LEAN_TILE, out.len());
+        let acc = acc.get_mut(..n).unwrap_or_default();
+        match first {
+            Some(a) => {
+                for (s, &q) in acc.iter_mut().zip(out.iter()) {
+                    *s = c + i32::from(q) * a;
+                }
+            }
+            None => acc.fill(c),
+        }
+        for input in others {
+            let q = input.q.get(base..base + n).unwrap_or_default();
+            for (s, &v) in acc.iter_mut().zip(q) {
+                *s += i32::from(v) * input.ratio;
+            }
+        }
+        for (y, &s) in out.iter_mut().zip(acc.iter()) {
+            *y = (zero + rdbpot(s, 16)).max(lo).min(127) as i8;
+        }
     }
 }
 
@@ -100,6 +153,11 @@ pub fn add_q_inplace(
         return;
     }
     let lo = floor(zero, relu);
+    let summands =
+        [(dst_zero, dst_ratio)].into_iter().chain(others.iter().map(|i| (i.zero, i.ratio)));
+    if let Some(c) = lean_constant(summands) {
+        return sum_lean(dst, Some(dst_ratio), others, (c, zero, lo as i32));
+    }
     for (idx, y) in dst.iter_mut().enumerate() {
         let first = (i64::from(*y) - i64::from(dst_zero)) * i64::from(dst_ratio);
         *y = sum_output(terms(others, idx, first), zero, lo);
@@ -237,6 +295,32 @@ mod tests {
                 let mut dst = first.q.to_vec();
                 add_q_inplace(&mut dst, first.zero, first.ratio, rest, zy, relu);
                 assert_eq!(dst, want, "case {case}: in place");
+            }
+        }
+        // The i32 path at its bound (sum |A| = 2^23 - 1) and the i64 path just past it, every
+        // term at its extreme (q - z = +-255).
+        for total in [(1 << 23) - 1, 1 << 23] {
+            for signs in [[1, 1, 1], [1, -1, 1], [-1, -1, -1]] {
+                let ratios = [total / 3, total / 3, total - 2 * (total / 3)];
+                let q: Vec<i8> = vec![-128, 127, -128, 127];
+                let inputs: Vec<(Vec<i8>, i32, i32)> = (0..3)
+                    .map(|i| {
+                        let q = if signs[i] > 0 {
+                            q.clone()
+                        } else {
+                            q.iter().map(|&v| -1 - v).collect()
+                        };
+                        (q, if signs[i] > 0 { 127 } else { -128 }, signs[i] * ratios[i])
+                    })
+                    .collect();
+                let views: Vec<AddInput<'_>> =
+                    inputs.iter().map(|(q, z, a)| AddInput { q, zero: *z, ratio: *a }).collect();
+                let mut got = vec![0x55; 4];
+                add_q(&views, 0, false, &mut got);
+                assert_eq!(got, oracle(&inputs, 0, false, 4), "sum |A| {total}, {signs:?}");
+                let mut dst = inputs[0].0.clone();
+                add_q_inplace(&mut dst, inputs[0].1, inputs[0].2, &views[1..], 0, false);
+                assert_eq!(dst, got, "in place: sum |A| {total}, {signs:?}");
             }
         }
         // Half-way sums round away from zero: (q - z) * A = +-1.5 * 2^16.
