@@ -8,7 +8,7 @@
 pub use crate::ops::pointwise::Pointwise;
 
 use super::columns::{self, Dot, Layer};
-use super::requant::{requantize, Requant};
+use super::requant::{requantize, Requant, Requantizer};
 use super::row::{finish, Stage, TILE};
 use super::{check_layer, check_zero, MAX_TAPS};
 
@@ -58,6 +58,9 @@ pub(super) fn pointwise_q_fast(
     if input.len() != shape.input_len() || shape.n == 0 {
         return false;
     }
+    if shape.cout <= BY_ROWS_MAX_COUT {
+        return pointwise_q_by_rows(shape, input, layer, output);
+    }
     let (n, zx) = (shape.n, layer.zx);
     // Position p's column: every channel's value at p, a stride-n walk of the input.
     let gather = |p: usize, col: &mut [i8]| {
@@ -68,6 +71,61 @@ pub(super) fn pointwise_q_fast(
     let zsum = |w_o: &[i8]| zx.wrapping_mul(w_o.iter().map(|&v| i32::from(v)).sum::<i32>());
     let geometry = columns::Shape { k: shape.cin, npos: n, stride: n, span: n };
     columns::run_gather(dot, layer, geometry, output, zsum, gather, |p| p)
+}
+
+/// Output channels up to which [`pointwise_q`]'s fast path runs [`pointwise_q_by_rows`]: with
+/// so few rows a column's gather and the per-position epilogue cost more than its dots.
+const BY_ROWS_MAX_COUT: usize = 8;
+
+/// The fast path of the layers with few output channels: per output channel and tile of
+/// positions, i32 sums `sum_c w[o, c] x[c, j]` over the contiguous input rows (the zero point
+/// folded out, `zx sum_c w[o, c]` subtracted in the epilogue, as on the column path), then
+/// the channel's lean output stage ([`Requantizer::folded`] where it has one). `false`
+/// (nothing written) when the slice lengths do not match or `cin` is above `K_MAX`.
+fn pointwise_q_by_rows(
+    shape: Pointwise,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    let Layer { weight, bias, rq, zx } = layer;
+    let (cin, cout, n) = (shape.cin, shape.cout, shape.n);
+    // (At most K_MAX terms: the folded stage's range, as on the column path.)
+    let fits = cin > 0
+        && cin <= columns::K_MAX
+        && input.len() == cin * n
+        && weight.len() == cout * cin
+        && bias.len() == cout
+        && rq.mult.len() == 2 * cout
+        && output.len() == cout * n;
+    if !fits {
+        return false;
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut acc = [0i32; TILE];
+    let rows = weight.chunks_exact(cin.max(1)).zip(output.chunks_exact_mut(n.max(1)));
+    for (o, ((w_row, out_row), &b)) in rows.zip(bias).enumerate() {
+        let zsum = zx.wrapping_mul(w_row.iter().map(|&v| i32::from(v)).sum::<i32>());
+        let q = Requantizer::new(rq.multiplier(o), zero, lo);
+        let fold = q.folded(b, zsum);
+        for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
+            let j0 = t * TILE;
+            let acc = acc.get_mut(..out_tile.len()).unwrap_or_default();
+            acc.fill(0);
+            for (&wt, x_row) in w_row.iter().zip(input.chunks_exact(n.max(1))) {
+                let x = x_row.get(j0..j0 + acc.len()).unwrap_or_default();
+                let wt = i32::from(wt);
+                for (a, &v) in acc.iter_mut().zip(x) {
+                    *a += wt * i32::from(v);
+                }
+            }
+            match fold {
+                Some(f) => f.apply_row(acc.iter().copied(), out_tile),
+                None => q.apply_row(b, acc.iter().map(|&s| s.wrapping_sub(zsum)), out_tile),
+            }
+        }
+    }
+    true
 }
 
 /// [`pointwise_q`] by rows of i32 accumulators: the oracle of the fast path, and the kernel of
