@@ -326,6 +326,9 @@ impl<'b> Gate<'b> {
         let (y, yn) = (y.head_mut(d)?, yn.head_mut(d)?);
         let (rr, ppi) = (rp[0] as isize, pp as isize);
         let [f1, f3, f5] = w.ssm.fuse;
+        // The fused state of QUAD positions from `q0` on, per channel (QUAD_MAX_D channels).
+        let mut hf4 = [[0.0f32; QUAD]; QUAD_MAX_D];
+        let mut q0 = usize::MAX;
         for (p, &ct) in cc.span(ring * pp, pp)?.iter().enumerate() {
             let tt = ring * pp + p;
             if p % Z_BATCH == 0 {
@@ -360,12 +363,35 @@ impl<'b> Gate<'b> {
             // in the same order as the 27 offsets.
             let interior = p >= 5 && p + 5 < pp;
             let starts = taps.map(|row| [row[0], row[3], row[6]]);
+            // Four interior positions at a time (their taps one step apart along the row): the
+            // same terms in the same order per position, four lanes per multiply and add.
+            if p % QUAD == 0 && p >= 5 && p + QUAD + 4 < pp && d <= QUAD_MAX_D {
+                let [s1, s3, s5] = starts;
+                for (ch, (hf_ch, hrow)) in
+                    hf4.iter_mut().zip(h.chunks_exact(window)).enumerate().take(d)
+                {
+                    let (k1, k3, k5) =
+                        (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
+                    let (a1, a3, a5) = (
+                        taps9x4::<1>(k1, hrow, s1),
+                        taps9x4::<3>(k3, hrow, s3),
+                        taps9x4::<5>(k5, hrow, s5),
+                    );
+                    for (q, hf) in hf_ch.iter_mut().enumerate() {
+                        *hf = 0.0f32 + a1[q] + a3[q] + a5[q];
+                    }
+                }
+                q0 = p;
+            }
+            let quad = p.checked_sub(q0).filter(|&q| q < QUAD);
             let per_ch =
                 y.iter_mut().zip(h.chunks_exact(window)).zip(self.u.chunks_exact(l)).zip(w.ssm.d);
             for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
                 let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
                 let mut hf = 0.0f32;
-                if interior {
+                if let Some(q) = quad {
+                    hf = hf4.get(ch).and_then(|v| v.get(q)).copied().unwrap_or(0.0);
+                } else if interior {
                     let [s1, s3, s5] = starts;
                     hf += taps9::<1>(k1, hrow, s1);
                     hf += taps9::<3>(k3, hrow, s3);
@@ -395,6 +421,39 @@ impl<'b> Gate<'b> {
 
 /// Positions per batch of the gate's `z` projection ([`linear_batch_q`]).
 const Z_BATCH: usize = 16;
+
+/// Positions per group of the gate's vectorised state fusion ([`taps9x4`]).
+const QUAD: usize = 4;
+
+/// Channels up to which the gate fuses [`QUAD`] positions at a time (the `tiny` model's 32 and
+/// 64; wider blocks fuse one position at a time).
+const QUAD_MAX_D: usize = 64;
+
+/// [`taps9`] for the four positions `p .. p + 3` of a row, `starts` those of `p` (each
+/// position's taps one step right of the previous one's): per position the same terms in the
+/// same order from 0, a tap outside `hrow` read as 0.
+#[inline(always)]
+fn taps9x4<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> [f32; QUAD] {
+    let mut acc = [0.0f32; QUAD];
+    for (k3, s) in kw.chunks_exact(3).zip(starts) {
+        for (j, &k) in k3.iter().enumerate() {
+            let at = s + D * j;
+            match hrow.get(at..at + QUAD) {
+                Some(h) => {
+                    for (a, &v) in acc.iter_mut().zip(h) {
+                        *a += k * v;
+                    }
+                }
+                None => {
+                    for (q, a) in acc.iter_mut().enumerate() {
+                        *a += k * hrow.get(at + q).copied().unwrap_or(0.0);
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
 
 /// One dilation's 3 x 3 taps of the state fusion away from the azimuth seam:
 /// `sum_(r, j) kw[3 r + j] h[starts[r] + D j]`, accumulated in that order from 0 (the general
