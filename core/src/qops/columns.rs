@@ -243,7 +243,11 @@ pub(super) fn run_gather(
     }
     let dot = for_k(dot, k);
     let (zero, lo) = (layer.rq.zero, layer.rq.floor());
-    let dense = span <= stride && (0..npos).all(|p| place(p) == p);
+    // Positions `step` apart in the output (channel-first: 1; position-major: cout).
+    let step = if npos > 1 { place(1) } else { 1 };
+    let strided = (0..npos).all(|p| place(p) == p * step);
+    let dense = span <= stride && strided && step == 1;
+    let step = (strided && step > 0).then_some(step);
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
         let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];
@@ -255,7 +259,7 @@ pub(super) fn run_gather(
             ch.fold = ch.q.folded(ch.bias, ch.zsum);
         }
         let chans = chans.get(..w_blk.len() / k).unwrap_or_default();
-        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place, dense };
+        let ctx = Block { k, npos, stride, o0, w: w_blk, chans, place: &place, dense, step };
         // The column buffers sized to the layer's K (zeroing K_MAX bytes per call would cost
         // more than a small layer's dots).
         match (dot, k) {
@@ -298,6 +302,8 @@ struct Block<'a, P> {
     place: &'a P,
     /// `place` is the identity on `0..npos`: a channel's tile row is one output slice.
     dense: bool,
+    /// `place(p) = p step` on `0..npos`: a channel's tile row is every `step`-th value.
+    step: Option<usize>,
 }
 
 impl<P: Fn(usize) -> usize> Block<'_, P> {
@@ -311,6 +317,15 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             let ch = *ch;
             let row = row.get(..n).unwrap_or_default();
             let base = (self.o0 + o) * self.stride;
+            if let (false, Some(s)) = (self.dense, self.step) {
+                // Every s-th value from the tile's first position on.
+                let dst = out.get_mut(base + p0 * s..).unwrap_or_default().iter_mut().step_by(s);
+                match ch.fold {
+                    Some(f) => dst.zip(row).for_each(|(y, &dot)| *y = f.apply(dot)),
+                    None => dst.zip(row).for_each(|(y, &dot)| *y = ch.output(dot)),
+                }
+                continue;
+            }
             let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
             match (dense, ch.fold) {
                 (Some(dst), Some(f)) => f.apply_row(row.iter().copied(), dst),
