@@ -318,8 +318,10 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             let row = row.get(..n).unwrap_or_default();
             let base = (self.o0 + o) * self.stride;
             if let (false, Some(s)) = (self.dense, self.step) {
-                // Every s-th value from the tile's first position on.
-                let dst = out.get_mut(base + p0 * s..).unwrap_or_default().iter_mut().step_by(s);
+                // Every s-th value from the tile's first position on (s >= 1: floored so that
+                // the compiler sees it too, as step_by panics on 0).
+                let dst =
+                    out.get_mut(base + p0 * s..).unwrap_or_default().iter_mut().step_by(s.max(1));
                 match ch.fold {
                     Some(f) => dst.zip(row).for_each(|(y, &dot)| *y = f.apply(dot)),
                     None => dst.zip(row).for_each(|(y, &dot)| *y = ch.output(dot)),
