@@ -13,7 +13,7 @@ use o3n_core::TINY;
 
 use crate::calib::{self, CalibParams};
 use crate::console::{progress, thousands};
-use crate::model::Blobs;
+use crate::model::{Blobs, NovelScore};
 use crate::panorama;
 
 /// The QuadOcc classes, ids 1 to 6.
@@ -233,7 +233,7 @@ pub struct Evaluation {
 
 /// Run the model over `data` and score it (a progress bar on stderr); `fov`, when given, is
 /// the field of view of `blobs`' calibration: the columns outside it are blanked and only the
-/// voxels in view scored.
+/// voxels in view scored; `novel` is how unknown voxels get their novel entry.
 ///
 /// # Errors
 /// A data folder without frames, a frame without its image or ground truth, a malformed
@@ -243,9 +243,11 @@ pub fn evaluate(
     data: &Path,
     fov: Option<f64>,
     with_sectors: bool,
+    novel: NovelScore,
 ) -> Result<Evaluation> {
     let frames = frames(data)?;
     let mut engine = blobs.engine()?;
+    engine.novel = novel;
     let params = *blobs.params();
     let mask = match fov {
         Some(_) => calib::in_view_mask(&params, 1)?,

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, ensure, Context, Result};
 use o3n_core::blob::Precision;
+use o3n_core::merge::merge_by;
 use o3n_core::qops::QParams;
 use o3n_core::qweights::QWeights;
 use o3n_core::{Calibration, Observer, Summary, Vocab, Weights, TINY};
@@ -236,6 +237,7 @@ impl Blobs {
             palette: Palette::new(&names),
             names,
             arena: vec![0u128; arena_bytes(self.precision).div_ceil(16)],
+            novel: NovelScore::default(),
         })
     }
 }
@@ -275,22 +277,32 @@ pub struct Frame {
     pub arena_bytes: usize,
 }
 
-/// Times each block and keeps the occupancy logits (an int8 pass's dequantised).
+/// Times each block and keeps the occupancy logits (an int8 pass's dequantised), and with
+/// `keep_novel` the cost and OCA's `p` (dequantised likewise).
 struct Timer {
     last: Instant,
     blocks: [Duration; 14],
     logits: Vec<f32>,
+    keep_novel: bool,
+    cost: Vec<f32>,
+    p: Vec<f32>,
 }
 
 impl Timer {
     /// Charge the time since the last block output to block `name`'s number; keep the logits.
-    fn see(&mut self, name: &str, logits: impl FnOnce(&mut Vec<f32>)) {
+    fn see(&mut self, name: &str, values: impl FnOnce(&mut Vec<f32>)) {
         let now = Instant::now();
         let k = name.get(..2).and_then(|d| d.parse::<usize>().ok()).unwrap_or(0).min(13);
         self.blocks[k] += now - self.last;
-        if name == "09_occupancy_logits" {
-            self.logits.clear();
-            logits(&mut self.logits);
+        let keep = match name {
+            "09_occupancy_logits" => Some(&mut self.logits),
+            "11_cost" if self.keep_novel => Some(&mut self.cost),
+            "12_oca" if self.keep_novel => Some(&mut self.p),
+            _ => None,
+        };
+        if let Some(v) = keep {
+            v.clear();
+            values(v);
         }
         self.last = Instant::now();
     }
@@ -310,10 +322,39 @@ impl Observer for Timer {
         q: QParams,
     ) -> ControlFlow<()> {
         // One scale per tensor: the dequantised logits keep the int8 order (and ties), so
-        // the confidence is of the class the int8 head chose.
+        // the confidence is of the class the int8 head chose; the cost and p dequantised as
+        // the int8 merge does (o3n_core::merge::merge_int8).
         self.see(name, |l| l.extend(data.iter().map(|&v| q.dequantize(v))));
         ControlFlow::Continue(())
     }
+}
+
+/// [`NovelScore::Cosine`]: the merge recomputed from what `t` kept (the occupancy argmax,
+/// first maximum, as the passes take it; cost + p), checked against the pass's `labels`, then
+/// `labels` rewritten with the cosine alone.
+fn relabel_by_cosine(v: &Vocab<'_>, t: &Timer, labels: &mut [u8]) -> Result<()> {
+    let (n, half) = (TINY.grid_voxels(), TINY.grid_voxels() / 8);
+    ensure!(
+        t.cost.len() == v.len() * half && t.p.len() == t.cost.len(),
+        "internal error: the pass showed no cost or p of {} entries",
+        v.len()
+    );
+    let k = TINY.occ_classes;
+    let y: Vec<u8> = (0..n)
+        .map(|i| {
+            let at = |c: usize| t.logits[c * n + i];
+            (1..k).fold(0, |best, c| if at(c) > at(best) { c } else { best }) as u8
+        })
+        .collect();
+    let cell = |m: &[f32], l: usize, j: usize| m.get(l * half + j).copied().unwrap_or_default();
+    let mut check = vec![0u8; n];
+    merge_by(v, TINY.grid, &y, |l, j| cell(&t.cost, l, j) + cell(&t.p, l, j), &mut check);
+    ensure!(
+        check == labels,
+        "internal error: the merge recomputed from the pass's outputs differs from its labels"
+    );
+    merge_by(v, TINY.grid, &y, |l, j| cell(&t.cost, l, j), labels);
+    Ok(())
 }
 
 /// `scores.npy`: per voxel, the softmax probability (over the `classes` logits, channel-first
@@ -341,6 +382,21 @@ pub struct Engine<'a> {
     pub palette: Palette,
     names: Vec<String>,
     arena: Vec<u128>,
+    /// How the labels name an unknown voxel's novel class (an inference-time ablation; the
+    /// pass itself always runs SPEC section 7's merge).
+    pub novel: NovelScore,
+}
+
+/// The score by which an unknown voxel gets its novel entry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum NovelScore {
+    /// SPEC section 7: the cosine cost plus OCA's `p` (the pass's labels as they are).
+    #[default]
+    CosinePlusP,
+    /// The cosine cost alone (OCA's `p` left out): what OCA adds, as an ablation. The pass's
+    /// merge is recomputed on the host from its occupancy logits, cost and `p` (checked to
+    /// give the pass's labels exactly), then again without `p`.
+    Cosine,
 }
 
 impl Engine<'_> {
@@ -364,7 +420,15 @@ impl Engine<'_> {
     pub fn run(&mut self, image: &[u8]) -> Result<Frame> {
         let mut labels = vec![0u8; TINY.grid_voxels()];
         let start = Instant::now();
-        let mut t = Timer { last: start, blocks: [Duration::ZERO; 14], logits: Vec::new() };
+        let keep_novel = self.novel == NovelScore::Cosine;
+        let mut t = Timer {
+            last: start,
+            blocks: [Duration::ZERO; 14],
+            logits: Vec::new(),
+            keep_novel,
+            cost: Vec::new(),
+            p: Vec::new(),
+        };
         let arena = bytemuck::cast_slice_mut(&mut self.arena);
         let summary = self
             .weights
@@ -376,6 +440,9 @@ impl Engine<'_> {
             t.logits.len() == TINY.occ_classes * TINY.grid_voxels(),
             "internal error: the pass showed no occupancy logits"
         );
+        if keep_novel {
+            relabel_by_cosine(&self.vocab, &t, &mut labels)?;
+        }
         Ok(Frame {
             scores: head_confidence(&t.logits, TINY.occ_classes),
             labels,

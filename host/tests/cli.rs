@@ -572,6 +572,71 @@ fn trace_takes_an_int8_model_and_writes_the_int8_pass_dequantised() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// `--novel-score cosine` against the pass's own outputs as `o3n trace` writes them: an
+/// unknown voxel (occupancy argmax 4, the first maximum) takes the novel entry of the largest
+/// cost at its half-resolution cell, every other voxel keeps the plain run's label; both
+/// passes, and some voxels change (OCA's p does decide some).
+#[test]
+fn novel_score_cosine_names_unknown_voxels_by_the_cost_alone() {
+    let dir = scratch("novel-score");
+    trained_blobs(&dir);
+    let image = sample("900002-day").join("image.png");
+    let image = image.to_str().unwrap();
+    let (names, _) = o3n_host::cmd::demo::default_vocabulary().unwrap();
+    let novel: Vec<usize> = (0..names.len())
+        .filter(|&l| ["vehicle", "road", "building"].contains(&names[l].as_str()))
+        .collect();
+    assert_eq!(novel.len(), 3, "{names:?}");
+    for m in ["int8", "f32"] {
+        let (model, vocab) = (format!("{m}.o3n"), format!("{m}.o3v"));
+        let args = |out: &str| {
+            ["run", "--model", &model, "--vocab", &vocab, "--image", image, "--out", out]
+                .map(str::to_string)
+                .to_vec()
+        };
+        let run = |a: Vec<String>| ok(o3n(&dir, &a.iter().map(String::as_str).collect::<Vec<_>>()));
+        run(args(&format!("plain-{m}")));
+        let mut a = args(&format!("cos-{m}"));
+        a.extend(["--novel-score", "cosine"].map(str::to_string));
+        let text = stdout(&run(a));
+        assert!(text.contains("novel entries by the cosine alone"), "{text}");
+        let trace = format!("trace-{m}");
+        ok(o3n(
+            &dir,
+            &["trace", "--model", &model, "--vocab", &vocab, "--image", image, "--out", &trace],
+        ));
+        let (_, logits) = read_f32(&dir.join(&trace).join("09_occupancy_logits.npy"));
+        let (_, cost) = read_f32(&dir.join(&trace).join("11_cost.npy"));
+        let plain = check_outputs(&dir.join(format!("plain-{m}")));
+        let got = check_outputs(&dir.join(format!("cos-{m}")));
+        let (n, half) = (64 * 64 * 8, 32 * 32 * 4);
+        assert_eq!((logits.len(), cost.len()), (5 * n, names.len() * half));
+        let mut changed = 0;
+        for i in 0..n {
+            let y =
+                (1..5).fold(0, |b, c| if logits[c * n + i] > logits[b * n + i] { c } else { b });
+            let want = if y == 4 {
+                let (x, yy, z) = (i / 512, (i / 8) % 64, i % 8);
+                let j = ((x / 2) * 32 + yy / 2) * 4 + z / 2;
+                let best = novel.iter().copied().fold(novel[0], |b, l| {
+                    if cost[l * half + j] > cost[b * half + j] {
+                        l
+                    } else {
+                        b
+                    }
+                });
+                best as u8
+            } else {
+                plain[i]
+            };
+            assert_eq!(got[i], want, "{m}: voxel {i} (occupancy {y})");
+            changed += usize::from(got[i] != plain[i]);
+        }
+        assert!(changed > 0, "{m}: p decides no voxel of this frame");
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
 /// The rows of eval's per-class table (`| class | group | IoU | TP | FP | FN |`).
 fn class_rows(text: &str) -> Vec<String> {
     let start = text.lines().position(|l| l.starts_with("| class | group |")).expect("table");

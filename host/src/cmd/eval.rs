@@ -10,7 +10,7 @@ use crate::blob::Aligned;
 use crate::calib::{self, CalibParams};
 use crate::console::{say, thousands};
 use crate::eval::{evaluate, tables, CLASSES};
-use crate::model::{precision_name, Blobs};
+use crate::model::{precision_name, Blobs, NovelScore};
 
 /// The long help: the data layout and how the scores are counted.
 pub const AFTER_HELP: &str = "\
@@ -59,6 +59,10 @@ pub struct Args {
     /// outside it blanked, only voxels in view scored.
     #[arg(long, value_name = "DEG")]
     pub fov: Option<f64>,
+    /// How an unknown voxel gets its novel entry: SPEC section 7's cosine + OCA's p, or, as
+    /// an ablation (what OCA adds), the cosine alone.
+    #[arg(long, value_enum, default_value_t = NovelScore::CosinePlusP)]
+    pub novel_score: NovelScore,
 }
 
 /// Run `o3n eval`.
@@ -79,7 +83,7 @@ pub fn run(a: Args) -> Result<()> {
         let p = CalibParams { fov_deg: f, ..*blobs.params() };
         blobs = blobs.with_calibration(Aligned::from_bytes(&calib::to_blob(&p)?), p)?;
     }
-    let ev = evaluate(&blobs, &a.data, a.fov, a.sectors)?;
+    let ev = evaluate(&blobs, &a.data, a.fov, a.sectors, a.novel_score)?;
     let engine = blobs.engine()?;
     let names: Vec<String> = engine
         .names()
@@ -94,6 +98,10 @@ pub fn run(a: Args) -> Result<()> {
             "field of view {f} deg forward-centred: columns outside blanked, voxels in view scored"
         ),
         None => "full 360 deg view: every voxel scored".to_string(),
+    };
+    let view = match a.novel_score {
+        NovelScore::CosinePlusP => view,
+        NovelScore::Cosine => format!("{view}; novel entries by the cosine alone (no OCA p)"),
     };
     let plural = if ev.frames == 1 { "" } else { "s" };
     say(format_args!("## o3n eval: {} frame{plural} of {}\n", ev.frames, a.data.display()));

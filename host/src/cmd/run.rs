@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 
 use crate::console::{progress, say};
-use crate::model::{precision_name, Blobs};
+use crate::model::{precision_name, Blobs, NovelScore};
 use crate::npy::StagedDir;
 use crate::output::{check_replaceable, write_outputs};
 use crate::panorama::{self, images_in, stem};
@@ -64,6 +64,10 @@ pub struct Args {
     /// Output folder, written whole or not at all.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// How an unknown voxel gets its novel entry: SPEC section 7's cosine + OCA's p, or, as
+    /// an ablation (what OCA adds), the cosine alone.
+    #[arg(long, value_enum, default_value_t = NovelScore::CosinePlusP)]
+    pub novel_score: NovelScore,
 }
 
 /// Run `o3n run`.
@@ -74,13 +78,18 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let blobs = Blobs::read(&a.model, &a.vocab, a.calib.as_deref())?;
     let mut engine = blobs.engine()?;
+    engine.novel = a.novel_score;
     let batch = a.image.is_dir();
     let images = if batch { images_in(&a.image)? } else { vec![a.image.clone()] };
     check_replaceable(&a.out)?;
     let stage = StagedDir::new(&a.out)?;
     let mut report = Report::new(&engine);
+    let ablation = match a.novel_score {
+        NovelScore::CosinePlusP => "",
+        NovelScore::Cosine => "; novel entries by the cosine alone (no OCA p)",
+    };
     say(format_args!(
-        "o3n run: {} ({} pass), vocabulary {}",
+        "o3n run: {} ({} pass), vocabulary {}{ablation}",
         a.model.display(),
         precision_name(engine.precision()),
         engine.names().join(", ")
