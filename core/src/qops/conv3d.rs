@@ -73,9 +73,11 @@ pub(super) fn conv3d_q_fast(
 ) -> bool {
     let groups = shape.groups;
     let taps = shape.taps();
+    // (The tap offsets below hold at most 3 taps per axis: a longer kernel runs the rows.)
     let exact = groups >= 1
         && shape.cin % groups == 0
         && shape.cout % groups == 0
+        && shape.kernel.iter().all(|&k| k <= 3)
         && taps <= T_MAX
         && shape.stride.iter().chain(&shape.dilation).all(|&v| v >= 1)
         && input.len() == shape.input_len()
@@ -536,6 +538,25 @@ mod tests {
                     assert_eq!(got, want, "case {n} {dot:?}: {s:?}");
                 }
             }
+        }
+    }
+
+    /// A kernel longer than 3 on an axis (the preset has none) is left to the rows, which
+    /// take any odd size: the fast path refuses it rather than dropping its outer taps.
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn kernels_longer_than_three_run_the_rows() {
+        let mut rng = Rng::new(405);
+        for n in 0..60 {
+            let mut s = random_shape(&mut rng);
+            s.kernel[n % 3] = 5;
+            let case = QCase::random(&mut rng, s.cout, s.taps() * s.cin / s.groups);
+            let (x, w) = (rng.i8s(s.input_len()), rng.i8s(s.weight_len()));
+            let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+            let mut got = vec![0x55; s.output_len()];
+            assert!(!conv3d_q_fast(columns::DOT, s, &x, layer, &mut got), "case {n}: {s:?}");
+            conv3d_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
+            assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
         }
     }
 
