@@ -127,12 +127,14 @@ pub(super) fn conv3d_q_fast(
             }
         }
     };
-    if cin_g == 1 && cout_g == 1 && groups > 1 {
+    if cout_g == 1 {
         let layer = Layer { weight, bias, rq, zx };
-        if depthwise_planes(layer, shape, input, output) {
+        if planes(layer, shape, input, output) {
             return true;
         }
-        return depthwise(layer, input, [in_vol, taps], [ox, oy, oz], output, offsets);
+        if cin_g == 1 && groups > 1 {
+            return depthwise(layer, input, [in_vol, taps], [ox, oy, oz], output, offsets);
+        }
     }
     let per_group = input
         .chunks_exact((cin_g * in_vol).max(1))
@@ -212,42 +214,50 @@ fn depthwise(
     true
 }
 
-/// Accumulators of one output x plane (`Y x Z`) of [`depthwise_planes`].
+/// Accumulators of one output x plane (`Y x Z`) of [`planes`].
 const DW_PLANE: usize = 512;
 
 /// Centred input values of one input x plane, transposed and y padded (`Z x (Y + 2 pad_y)`), of
-/// [`depthwise_planes`].
+/// [`planes`].
 const DW_PADDED: usize = 1024;
 
-/// The depthwise 3 x 3 x 3 conv of stride 1 (ASPP's, any dilation) by x planes, along y: per
+/// Most input channels per group of [`planes`]: `27 * 32 * 255 * 128 < 2^25`, the folded
+/// stage's range.
+const PLANES_MAX_CIN: usize = 32;
+
+/// The 3 x 3 x 3 convs of stride 1 (any dilation) with one output channel per group, by x
+/// planes, along y: the depthwise ones (ASPP's) and the dense ones to a single channel (OCA's
+/// head, 8 -> 1), whose column path gathers a whole column for every output value. Per output
 /// channel and output plane an i32 accumulator plane kept transposed (`Z x Y`, so a run is the
-/// 32 values of a y line rather than the 4 of a z row); per x tap the input plane it reads,
-/// centred (`x - zx`) and transposed into i16 lines padded along y with zeros (a padded tap adds
-/// 0, as in the row kernel); per z tap every output line inside gets its three y taps in one
-/// pass. The same exact sums as the row kernel over the taps inside the input, in another
-/// order. `false` (nothing written) for any other layer or a plane above [`DW_PLANE`] /
-/// [`DW_PADDED`].
-fn depthwise_planes(
+/// 32 values of a y line rather than the 4 of a z row); per input channel of its group and x tap
+/// the input plane it reads, centred (`x - zx`) and transposed into i16 lines padded along y
+/// with zeros (a padded tap adds 0, as in the row kernel); per z tap every output line inside
+/// gets its three y taps in one pass. The same exact sums as the row kernel over the taps
+/// inside the input, in another order. `false` (nothing written) for any other layer, more than
+/// [`PLANES_MAX_CIN`] input channels per group, or a plane above [`DW_PLANE`] / [`DW_PADDED`].
+fn planes(
     Layer { weight, bias, rq, zx }: Layer<'_>,
     shape: Conv3d,
     input: &[i8],
     output: &mut [i8],
 ) -> bool {
-    let c = shape.cin;
+    let c = shape.cout;
+    let cin_g = shape.cin.checked_div(shape.groups).unwrap_or(0);
     let [nx, ny, nz] = shape.size;
     let [dx, dy, dz] = shape.dilation;
     let (plane, yrow) = (ny * nz, ny + 2 * dy);
     let fits = shape.kernel == [3; 3]
         && shape.stride == [1; 3]
         && shape.groups == c
-        && shape.cout == c
+        && cin_g * c == shape.cin
+        && cin_g <= PLANES_MAX_CIN
         && plane <= DW_PLANE
         && nz * yrow <= DW_PADDED
-        && weight.len() == 27 * c
+        && weight.len() == 27 * shape.cin
         && bias.len() == c
-        && input.len() == c * nx * plane
-        && output.len() == input.len();
-    if !fits || any_zero([c, nx, ny, nz]) {
+        && input.len() == shape.cin * nx * plane
+        && output.len() == c * nx * plane;
+    if !fits || any_zero([c, cin_g, nx, ny, nz]) {
         return false;
     }
     let (zero, lo) = (rq.zero, rq.floor());
@@ -258,49 +268,54 @@ fn depthwise_planes(
     // floored at 1: nonzero after the check above, but not visibly so to the compiler.)
     let padded = padded.get_mut(..nz * yrow).unwrap_or_default();
     let vol = nx * plane;
-    for (ch, w) in weight.chunks_exact(27).enumerate() {
+    let gvol = cin_g * vol;
+    for (ch, w_o) in weight.chunks_exact(27 * cin_g).enumerate() {
         // (Slices by index, not a zip of chunks: LLVM outlined that zip with its division.)
-        let (Some(x), Some(out)) =
-            (input.get(ch * vol..(ch + 1) * vol), output.get_mut(ch * vol..(ch + 1) * vol))
+        let (Some(xg), Some(out)) =
+            (input.get(ch * gvol..(ch + 1) * gvol), output.get_mut(ch * vol..(ch + 1) * vol))
         else {
             break;
         };
         let q = Requantizer::new(rq.multiplier(ch), zero, lo);
         let b = bias.get(ch).copied().unwrap_or(0);
-        // 27 taps: |acc| <= 27 * 255 * 128 < 2^25, the folded stage's range.
+        // 27 cin_g taps: |acc| <= 27 * 32 * 255 * 128 < 2^25, the folded stage's range.
         let fold = q.folded(b, 0);
         for (i, out_plane) in out.chunks_exact_mut(plane.max(1)).enumerate() {
             acc.fill(0);
-            for tx in 0..3 {
-                let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
-                let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
-                for (j, s_row) in src.chunks_exact(nz.max(1)).enumerate() {
-                    for (line, &v) in padded.chunks_exact_mut(yrow.max(1)).zip(s_row) {
-                        if let Some(d) = line.get_mut(dy + j) {
-                            *d = (i32::from(v) - zx) as i16;
+            for (x, w) in xg.chunks_exact(vol.max(1)).zip(w_o.chunks_exact(27)) {
+                for tx in 0..3 {
+                    let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
+                    let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
+                    for (j, s_row) in src.chunks_exact(nz.max(1)).enumerate() {
+                        for (line, &v) in padded.chunks_exact_mut(yrow.max(1)).zip(s_row) {
+                            if let Some(d) = line.get_mut(dy + j) {
+                                *d = (i32::from(v) - zx) as i16;
+                            }
                         }
                     }
-                }
-                for tz in 0..3 {
-                    let wt = |ty: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
-                    let (w0, w1, w2) = (wt(0), wt(1), wt(2));
-                    // Output z k reads input z k + tz dz - dz when inside.
-                    let (k0, kk0) =
-                        if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
-                    let lines = acc
-                        .chunks_exact_mut(ny.max(1))
-                        .skip(k0)
-                        .zip(padded.chunks_exact(yrow.max(1)).skip(kk0));
-                    for (a_line, p_line) in lines {
-                        let (Some(r0), Some(r1), Some(r2)) = (
-                            p_line.get(..ny),
-                            p_line.get(dy..dy + ny),
-                            p_line.get(2 * dy..2 * dy + ny),
-                        ) else {
-                            continue;
-                        };
-                        for (((a, &v0), &v1), &v2) in a_line.iter_mut().zip(r0).zip(r1).zip(r2) {
-                            *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                    for tz in 0..3 {
+                        let wt =
+                            |ty: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
+                        let (w0, w1, w2) = (wt(0), wt(1), wt(2));
+                        // Output z k reads input z k + tz dz - dz when inside.
+                        let (k0, kk0) =
+                            if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
+                        let lines = acc
+                            .chunks_exact_mut(ny.max(1))
+                            .skip(k0)
+                            .zip(padded.chunks_exact(yrow.max(1)).skip(kk0));
+                        for (a_line, p_line) in lines {
+                            let (Some(r0), Some(r1), Some(r2)) = (
+                                p_line.get(..ny),
+                                p_line.get(dy..dy + ny),
+                                p_line.get(2 * dy..2 * dy + ny),
+                            ) else {
+                                continue;
+                            };
+                            for (((a, &v0), &v1), &v2) in a_line.iter_mut().zip(r0).zip(r1).zip(r2)
+                            {
+                                *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                            }
                         }
                     }
                 }
@@ -562,36 +577,49 @@ mod tests {
 
     #[test]
     #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
-    fn depthwise_planes_match_rows_bit_for_bit() {
+    fn planes_match_rows_bit_for_bit() {
         let mut rng = Rng::new(404);
-        let mut shapes: Vec<_> = (0..200)
-            .map(|_| {
+        let mut shapes: Vec<_> = (0..300)
+            .map(|i| {
                 let c = rng.range(1, 6);
                 let size = [rng.range(1, 7), rng.range(1, 12), rng.range(1, 10)];
                 let d = [rng.range(1, 5), rng.range(1, 5), rng.range(1, 5)];
-                Conv3d { dilation: d, ..Conv3d::depthwise(c, size, 1) }
+                // Depthwise, dense to one channel, grouped with one output channel per group.
+                let cin_g = [1, rng.range(1, 33), rng.range(1, 5)][i % 3];
+                let groups = if i % 3 == 1 { 1 } else { c };
+                let dense = Conv3d::dense(groups * cin_g, groups, size, [3, 3, 3]);
+                Conv3d { dilation: d, groups, ..dense }
             })
             .collect();
-        // ASPP's on the OCA level, the largest plane.
+        // ASPP's on the OCA level, the largest plane; OCA's head.
         shapes.extend((1..4).map(|d| Conv3d::depthwise(8, [32, 32, 4], d)));
         shapes.push(Conv3d::depthwise(2, [3, 16, 32], 2));
+        shapes.push(Conv3d::dense(8, 1, [32, 32, 4], [3, 3, 3]));
+        shapes.push(Conv3d::dense(32, 1, [2, 3, 4], [3, 3, 3]));
         for (n, s) in shapes.into_iter().enumerate() {
-            let case = QCase::random(&mut rng, s.cout, 27);
+            let case = QCase::random(&mut rng, s.cout, 27 * s.cin / s.groups);
             let x = rng.i8s(s.input_len());
             let w = rng.i8s(s.weight_len());
             let mut want = vec![0x55; s.output_len()];
             conv3d_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
             let mut got = vec![0x33; s.output_len()];
             let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
-            assert!(depthwise_planes(layer, s, &x, &mut got), "case {n}: {s:?}");
+            assert!(planes(layer, s, &x, &mut got), "case {n}: {s:?}");
             assert_eq!(got, want, "case {n}: {s:?}");
         }
-        // Outside it: a plane above DW_PLANE.
+        // Outside it: a plane above DW_PLANE; 33 input channels to one; two output channels.
         let case = QCase::random(&mut rng, 1, 27);
         let layer = Layer { weight: &[0; 27], bias: &case.bias, rq: case.rq(), zx: 0 };
         let big = Conv3d::depthwise(1, [1, 16, 33], 1);
         let mut out = vec![0; big.output_len()];
-        assert!(!depthwise_planes(layer, big, &vec![0; big.input_len()], &mut out));
+        assert!(!planes(layer, big, &vec![0; big.input_len()], &mut out));
+        for s in [Conv3d::dense(33, 1, [2, 2, 2], [3; 3]), Conv3d::dense(2, 2, [2, 2, 2], [3; 3])] {
+            let case = QCase::random(&mut rng, s.cout, 27 * s.cin);
+            let w = vec![0; s.weight_len()];
+            let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: 0 };
+            let mut out = vec![0; s.output_len()];
+            assert!(!planes(layer, s, &vec![0; s.input_len()], &mut out), "{s:?}");
+        }
     }
 
     #[test]
