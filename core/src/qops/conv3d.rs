@@ -98,10 +98,32 @@ pub(super) fn conv3d_q_fast(
     let [sx, sy, sz] = shape.stride;
     let [dx, dy, dz] = shape.dilation;
     let pad = [shape.pad(0), shape.pad(1), shape.pad(2)];
+    // A position whose taps are all inside: each tap's offset from its first tap's, in the
+    // column's (x, y, z) tap order.
+    let mut delta = [0usize; T_MAX];
+    let steps =
+        (0..kx).flat_map(|tx| (0..ky).flat_map(move |ty| (0..kz).map(move |tz| (tx, ty, tz))));
+    for (dl, (tx, ty, tz)) in delta.iter_mut().zip(steps) {
+        *dl = (tx * dx * ny + ty * dy) * nz + tz * dz;
+    }
+    // Output index o's taps on an axis all inside: o s >= pad, o s - pad + (k - 1) d < n.
+    let inside = |o: usize, k: usize, s: usize, d: usize, pd: usize, n: usize| {
+        o * s >= pd && o * s - pd + k.saturating_sub(1) * d < n
+    };
     // Tap offsets of output position p: per axis the input index of each tap or PAD.
     let offsets = |p: usize, offs: &mut [usize]| {
         let (i, rest) = columns::div_rem(p, oy * oz);
         let (j, kk) = columns::div_rem(rest, oz);
+        if inside(i, kx, sx, dx, pad[0], nx)
+            && inside(j, ky, sy, dy, pad[1], ny)
+            && inside(kk, kz, sz, dz, pad[2], nz)
+        {
+            let first = ((i * sx - pad[0]) * ny + (j * sy - pad[1])) * nz + (kk * sz - pad[2]);
+            for (o, &dl) in offs.iter_mut().zip(&delta) {
+                *o = first + dl;
+            }
+            return;
+        }
         let axis = |o: usize, n_taps: usize, s: usize, d: usize, pd: usize, n: usize| {
             let mut at = [PAD; 3];
             for (t, a) in at.iter_mut().enumerate().take(n_taps) {
