@@ -399,6 +399,16 @@ pub enum NovelScore {
     Cosine,
 }
 
+impl NovelScore {
+    /// What a command's header says of it: nothing for the SPEC's merge.
+    pub fn describe(self) -> &'static str {
+        match self {
+            NovelScore::CosinePlusP => "",
+            NovelScore::Cosine => "; novel entries by the cosine alone (no OCA p)",
+        }
+    }
+}
+
 impl Engine<'_> {
     /// The vocabulary's entry names, in order (label `i` is entry `i`).
     pub fn names(&self) -> &[String] {

@@ -589,16 +589,13 @@ fn novel_score_cosine_names_unknown_voxels_by_the_cost_alone() {
     assert_eq!(novel.len(), 3, "{names:?}");
     for m in ["int8", "f32"] {
         let (model, vocab) = (format!("{m}.o3n"), format!("{m}.o3v"));
-        let args = |out: &str| {
-            ["run", "--model", &model, "--vocab", &vocab, "--image", image, "--out", out]
-                .map(str::to_string)
-                .to_vec()
+        let run = |out: &str, extra: &[&str]| {
+            let mut a = vec!["run", "--model", &model, "--vocab", &vocab, "--image", image];
+            a.extend(["--out", out].iter().chain(extra));
+            ok(o3n(&dir, &a))
         };
-        let run = |a: Vec<String>| ok(o3n(&dir, &a.iter().map(String::as_str).collect::<Vec<_>>()));
-        run(args(&format!("plain-{m}")));
-        let mut a = args(&format!("cos-{m}"));
-        a.extend(["--novel-score", "cosine"].map(str::to_string));
-        let text = stdout(&run(a));
+        run(&format!("plain-{m}"), &[]);
+        let text = stdout(&run(&format!("cos-{m}"), &["--novel-score", "cosine"]));
         assert!(text.contains("novel entries by the cosine alone"), "{text}");
         let trace = format!("trace-{m}");
         ok(o3n(

@@ -99,10 +99,7 @@ pub fn run(a: Args) -> Result<()> {
         ),
         None => "full 360 deg view: every voxel scored".to_string(),
     };
-    let view = match a.novel_score {
-        NovelScore::CosinePlusP => view,
-        NovelScore::Cosine => format!("{view}; novel entries by the cosine alone (no OCA p)"),
-    };
+    let view = format!("{view}{}", a.novel_score.describe());
     let plural = if ev.frames == 1 { "" } else { "s" };
     say(format_args!("## o3n eval: {} frame{plural} of {}\n", ev.frames, a.data.display()));
     say(format_args!(

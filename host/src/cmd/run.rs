@@ -84,15 +84,12 @@ pub fn run(a: Args) -> Result<()> {
     check_replaceable(&a.out)?;
     let stage = StagedDir::new(&a.out)?;
     let mut report = Report::new(&engine);
-    let ablation = match a.novel_score {
-        NovelScore::CosinePlusP => "",
-        NovelScore::Cosine => "; novel entries by the cosine alone (no OCA p)",
-    };
     say(format_args!(
-        "o3n run: {} ({} pass), vocabulary {}{ablation}",
+        "o3n run: {} ({} pass), vocabulary {}{}",
         a.model.display(),
         precision_name(engine.precision()),
-        engine.names().join(", ")
+        engine.names().join(", "),
+        a.novel_score.describe()
     ));
     let pb = progress(images.len());
     for path in &images {
