@@ -14,7 +14,7 @@ def affinity(T0, P0, lam=spec.NMA_LAMBDA):
 
 def spectral_radius(T0, P0, beta=spec.NMA_BETA, lam=spec.NMA_LAMBDA):
     S = affinity(T0, P0, lam)
-    return float(torch.linalg.eigvalsh(beta * beta * (S @ S.t())).abs().max())
+    return float(torch.linalg.eigvalsh(beta * beta * (S @ S.t())).abs().max().detach())
 
 
 def closed_form(T0, P0, beta=spec.NMA_BETA, lam=spec.NMA_LAMBDA):
