@@ -38,7 +38,7 @@ step "rustfmt"
 cargo fmt --all --check
 
 step "clippy (all targets, warnings are errors)"
-cargo clippy --workspace --all-targets --locked -- -D warnings
+cargo clippy --workspace --all-targets --locked --features o3n-tests/golden-diff -- -D warnings
 
 step "unit, property and golden tests"
 cargo test --workspace --locked

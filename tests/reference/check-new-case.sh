@@ -28,7 +28,7 @@ if [ -z "$image" ]; then
 fi
 "$here/regen.sh" case --seed "$seed" --image "$image" --out "$work/ref"
 cd "$top"
-cargo build --release --quiet -p o3n-host -p o3n-tests --bin o3n --bin golden-diff
+cargo build --release --quiet -p o3n-host -p o3n-tests --features o3n-tests/golden-diff --bin o3n --bin golden-diff
 o3n=target/release/o3n
 "$o3n" convert --checkpoint "$work/ref/checkpoint.safetensors" --out "$work/model.o3n"
 "$o3n" vocab --model "$work/model.o3n" --texts "$work/ref/case/vocab/text.npy" --out "$work/vocab.o3v"
