@@ -450,7 +450,7 @@ class Trainer:
                 self.update_ema(fr)
                 self.step += 1
                 for k, v in L.items():
-                    acc[k] = acc.get(k, 0.0) + float(v)
+                    acc[k] = acc.get(k, 0.0) + float(v.detach())
                 acc["total"] = acc.get("total", 0.0) + float(total)
                 n_acc += 1
                 val = None
