@@ -8,7 +8,7 @@ use crate::calib::Calibration;
 use crate::error::Error;
 use crate::observer::Observer;
 use crate::qops::pointwise::{linear_batch_q, Pointwise};
-use crate::qops::rdbpot_i64;
+use crate::qops::{rdbpot, rdbpot_i64};
 use crate::qtensor as qt;
 use crate::span::Span;
 use crate::weights::QConv;
@@ -17,16 +17,35 @@ use crate::weights::QConv;
 pub type QFeats<'a> = Feats<'a, i8>;
 
 impl Feats<'_, i8> {
-    /// Channel `c` at full-resolution pixel `(u, v)`: the scales' sum in `out`'s quantisation.
-    fn at(&self, out: &Lift, [c, u, v]: [usize; 3]) -> i8 {
-        let mut sum: i64 = 0;
-        for (k, ((map, mhw), term)) in self.maps.iter().zip(&self.hw).zip(&out.terms).enumerate() {
+    /// Full-resolution pixel `(u, v)`'s offset in one channel of each map.
+    fn pixel(&self, u: usize, v: usize) -> [usize; 3] {
+        let mut at = [0usize; 3];
+        for (k, (a, mhw)) in at.iter_mut().zip(&self.hw).enumerate() {
             let s = 2usize << k;
-            let (vs, us) = (v / s, u / s);
-            let qv = map.get((c * mhw[0] + vs) * mhw[1] + us).copied().unwrap_or(0);
-            sum += i64::from(i32::from(qv) - term.zero) * i64::from(term.ratio);
+            *a = (v / s) * mhw[1] + u / s;
         }
-        (i64::from(out.zero) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
+        at
+    }
+
+    /// Channel `c` at the pixel whose offsets [`Self::pixel`] gave: the scales' sum in `out`'s
+    /// quantisation. (Inlined into the channel loops, which compute the pixel once.)
+    #[inline(always)]
+    fn at(&self, out: &Lift, px: [usize; 3], c: usize) -> i8 {
+        let maps = self.maps.iter().zip(&self.hw).zip(&out.terms).zip(px);
+        let values = maps.map(|(((map, mhw), term), off)| {
+            let qv = map.get(c * (mhw[0] * mhw[1]) + off).copied().unwrap_or(0);
+            (i32::from(qv), term)
+        });
+        if let Some(zsum) = out.narrow {
+            // The same integer sum as below, in i32 (Lift::narrow), the zero points' part
+            // taken out, and the same rounding.
+            let sum = values.fold(0i32, |s, (q, t)| s + q * t.ratio) - zsum;
+            (out.zero + rdbpot(sum, 16)).clamp(-128, 127) as i8
+        } else {
+            let values = values.map(|(q, t)| (q - t.zero, t.ratio));
+            let sum = values.fold(0i64, |s, (d, r)| s + i64::from(d) * i64::from(r));
+            (i64::from(out.zero) + rdbpot_i64(sum, 16)).clamp(-128, 127) as i8
+        }
     }
 }
 
@@ -35,12 +54,22 @@ impl Feats<'_, i8> {
 struct Lift {
     terms: [Rescale; 3],
     zero: i32,
+    /// `Some(sum of zero ratio)` when the sum fits an i32: each term `(q - zero) ratio` is at
+    /// most `255 |ratio|` (int8 values and zero points), so three of them, and the parts
+    /// `q ratio` and `zero ratio` (each at most `128 |ratio|`), stay within
+    /// `765 max |ratio| <= i32::MAX`.
+    narrow: Option<i32>,
 }
 
 impl Lift {
     fn to<O: Observer>(cx: &QContext<'_, '_, O>, out: u16) -> Self {
         let terms = [0, 1, 2].map(|k| cx.rescale(qt::HEAD + k, out));
-        Self { terms, zero: cx.zero(out) }
+        let zero = cx.zero(out);
+        let fits = terms.iter().all(|t| {
+            (-128..=127).contains(&t.zero) && t.ratio.unsigned_abs() <= i32::MAX as u32 / 765
+        }) && (-128..=127).contains(&zero);
+        let narrow = fits.then(|| terms.iter().map(|t| t.zero * t.ratio).sum());
+        Self { terms, zero, narrow }
     }
 }
 
@@ -60,10 +89,19 @@ pub fn cube<O: Observer>(
     let lift = Lift::to(cx, qt::VC1);
     let voxels = cal.cube_u.iter().zip(cal.cube_v).zip(cal.cube_mask);
     for (i, ((&u, &v), &mask)) in voxels.enumerate() {
-        let (u, v) = (usize::from(u), usize::from(v));
-        for (c, vc) in out.chunks_exact_mut(n.max(1)).take(f.f).enumerate() {
-            if let Some(x) = vc.get_mut(i) {
-                *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zc };
+        let channels = out.chunks_exact_mut(n.max(1)).take(f.f);
+        if mask == 1 {
+            let px = f.pixel(usize::from(u), usize::from(v));
+            for (c, vc) in channels.enumerate() {
+                if let Some(x) = vc.get_mut(i) {
+                    *x = f.at(&lift, px, c);
+                }
+            }
+        } else {
+            for vc in channels {
+                if let Some(x) = vc.get_mut(i) {
+                    *x = zc;
+                }
             }
         }
     }
@@ -107,10 +145,10 @@ pub fn cylinder<O: Observer>(
             let cm = cal.cyl_mask.span(cell * z, z)?;
             let (cu, cv) = (cal.cyl_u.span(cell * z, z)?, cal.cyl_v.span(cell * z, z)?);
             for (iz, ((&u, &v), &mask)) in cu.iter().zip(cv).zip(cm).enumerate() {
-                let (u, v) = (usize::from(u), usize::from(v));
+                let px = f.pixel(usize::from(u), usize::from(v));
                 for (c, gc) in g.chunks_exact_mut(z).enumerate() {
                     if let Some(x) = gc.get_mut(iz) {
-                        *x = if mask == 1 { f.at(&lift, [c, u, v]) } else { zg };
+                        *x = if mask == 1 { f.at(&lift, px, c) } else { zg };
                     }
                 }
             }
@@ -179,6 +217,52 @@ mod tests {
 
         fn dequantised(&self, heads: &[QParams; 3]) -> [Vec<f32>; 3] {
             [0, 1, 2].map(|k| self.maps[k].iter().map(|&q| heads[k].dequantize(q)).collect())
+        }
+    }
+
+    /// `Feats::at` in both of its sums (i32 where `Lift::narrow` allows it, i64 otherwise)
+    /// against the naive sum in i128 of the same terms, with ratios up to the i32 sum's limit
+    /// and past it, and zero points at the extremes.
+    #[test]
+    fn at_sums_in_i32_and_i64_as_the_naive_sum() {
+        let mut rng = Rng::new(31);
+        let (h, w, f) = (16, 32, 3);
+        let limit = i32::MAX / 765;
+        for case in 0..200 {
+            let maps = Maps::random(&mut rng, [h, w], f);
+            let feats = maps.feats();
+            let ratio = |rng: &mut Rng| match case % 4 {
+                0 => rng.int(-i64::from(limit), i64::from(limit)) as i32,
+                1 => rng.pick(&[limit, -limit]),
+                2 => rng.int(i64::from(limit) + 1, i64::from(i32::MAX)) as i32,
+                _ => rng.int(-65_536 * 4, 65_536 * 4) as i32,
+            };
+            let zero = |rng: &mut Rng| {
+                let any = rng.int(-128, 127) as i32;
+                rng.pick(&[-128, 127, any])
+            };
+            let terms = [0; 3].map(|_| Rescale { zero: zero(&mut rng), ratio: ratio(&mut rng) });
+            let out_zero = zero(&mut rng);
+            let fits = terms.iter().all(|t| t.ratio.unsigned_abs() <= limit as u32);
+            let zsum =
+                terms.iter().map(|t| t.zero.wrapping_mul(t.ratio)).fold(0, i32::wrapping_add);
+            let wide = Lift { terms, zero: out_zero, narrow: None };
+            let narrow = Lift { terms, zero: out_zero, narrow: Some(zsum) };
+            for _ in 0..20 {
+                let (c, u, v) = (rng.range(0, f), rng.range(0, w), rng.range(0, h));
+                let mut sum = 0i128;
+                for (k, (map, [mh, mw])) in maps.maps.iter().zip(maps.hw).enumerate() {
+                    let s = 2 << k;
+                    let q = map[(c * mh + v / s) * mw + u / s];
+                    sum += i128::from(i32::from(q) - terms[k].zero) * i128::from(terms[k].ratio);
+                }
+                let want = (i128::from(out_zero) + ref_rdbpot(sum, 16)).clamp(-128, 127) as i8;
+                let px = feats.pixel(u, v);
+                assert_eq!(feats.at(&wide, px, c), want, "i64 sum, case {case}");
+                if fits {
+                    assert_eq!(feats.at(&narrow, px, c), want, "i32 sum, case {case}");
+                }
+            }
         }
     }
 
