@@ -79,8 +79,8 @@ const BY_ROWS_MAX_COUT: usize = 8;
 
 /// The fast path of the layers with few output channels: per output channel and tile of
 /// positions, i32 sums `sum_c w[o, c] x[c, j]` over the contiguous input rows, four input
-/// channels per pass over the tile (Cortex-M7: -0.9 % of the pass; M55 unchanged) (the zero point
-/// folded out, `zx sum_c w[o, c]` subtracted in the epilogue, as on the column path), then
+/// channels per pass over the tile (the zero point folded out, `zx sum_c w[o, c]` subtracted
+/// in the epilogue, as on the column path), then
 /// the channel's lean output stage ([`Requantizer::folded`] where it has one). `false`
 /// (nothing written) when the slice lengths do not match or `cin` is above `K_MAX`.
 fn pointwise_q_by_rows(
@@ -131,8 +131,8 @@ fn pointwise_q_by_rows(
                         + w3 * i32::from(v3);
                 }
             }
-            let rest = input.get(4 * n * (cin / 4)..).unwrap_or_default();
-            for (&wt, x_row) in w4.remainder().iter().zip(rest.chunks_exact(n.max(1))) {
+            let rest = x4.remainder().chunks_exact(n.max(1));
+            for (&wt, x_row) in w4.remainder().iter().zip(rest) {
                 let x = tile(x_row, j0, len);
                 let wt = i32::from(wt);
                 for (a, &v) in acc.iter_mut().zip(x) {
