@@ -204,15 +204,21 @@ mod tests {
 
         /// Channel `c` at pixel `(u, v)`: the three maps (nearest, `k`-th at `2^(k+1)`) in
         /// `to`'s quantisation, one rounding.
-        fn lift(&self, heads: &[QParams; 3], to: QParams, [c, u, v]: [usize; 3]) -> i8 {
+        fn lift(&self, heads: &[QParams; 3], to: QParams, at: [usize; 3]) -> i8 {
+            let terms = heads.map(|h| (h.zero, ratio(h.scale, to.scale)));
+            self.lift_with(terms, to.zero, at)
+        }
+
+        /// [`Maps::lift`] with each map's `(zero, ratio)` and the output's zero point given.
+        fn lift_with(&self, terms: [(i32, i64); 3], zero: i32, [c, u, v]: [usize; 3]) -> i8 {
             let mut sum = 0i128;
             for (k, (map, [mh, mw])) in self.maps.iter().zip(self.hw).enumerate() {
                 let s = 2 << k;
                 let q = map[(c * mh + v / s) * mw + u / s];
-                let d = i128::from(i32::from(q) - heads[k].zero);
-                sum += d * i128::from(ratio(heads[k].scale, to.scale));
+                let (z, r) = terms[k];
+                sum += i128::from(i32::from(q) - z) * i128::from(r);
             }
-            (i128::from(to.zero) + ref_rdbpot(sum, 16)).clamp(-128, 127) as i8
+            (i128::from(zero) + ref_rdbpot(sum, 16)).clamp(-128, 127) as i8
         }
 
         fn dequantised(&self, heads: &[QParams; 3]) -> [Vec<f32>; 3] {
@@ -248,15 +254,10 @@ mod tests {
                 terms.iter().map(|t| t.zero.wrapping_mul(t.ratio)).fold(0, i32::wrapping_add);
             let wide = Lift { terms, zero: out_zero, narrow: None };
             let narrow = Lift { terms, zero: out_zero, narrow: Some(zsum) };
+            let naive = terms.map(|t| (t.zero, i64::from(t.ratio)));
             for _ in 0..20 {
                 let (c, u, v) = (rng.range(0, f), rng.range(0, w), rng.range(0, h));
-                let mut sum = 0i128;
-                for (k, (map, [mh, mw])) in maps.maps.iter().zip(maps.hw).enumerate() {
-                    let s = 2 << k;
-                    let q = map[(c * mh + v / s) * mw + u / s];
-                    sum += i128::from(i32::from(q) - terms[k].zero) * i128::from(terms[k].ratio);
-                }
-                let want = (i128::from(out_zero) + ref_rdbpot(sum, 16)).clamp(-128, 127) as i8;
+                let want = maps.lift_with(naive, out_zero, [c, u, v]);
                 let px = feats.pixel(u, v);
                 assert_eq!(feats.at(&wide, px, c), want, "i64 sum, case {case}");
                 if fits {
