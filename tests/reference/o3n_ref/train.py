@@ -451,7 +451,7 @@ class Trainer:
                 self.step += 1
                 for k, v in L.items():
                     acc[k] = acc.get(k, 0.0) + float(v.detach())
-                acc["total"] = acc.get("total", 0.0) + float(total)
+                acc["total"] = acc.get("total", 0.0) + float(total.detach())
                 n_acc += 1
                 val = None
                 if self.val_every and (self.step % self.val_every == 0 or self.step == self.steps):
