@@ -284,11 +284,12 @@ fn planes(
     }
     let (zero, lo) = (rq.zero, rq.floor());
     let mut acc = [0i32; DW_PLANE];
-    let mut padded = [0i16; DW_PADDED];
+    let mut sums = [0i32; DW_PLANE];
     let acc = acc.get_mut(..plane).unwrap_or_default();
-    // The y borders stay 0; each line's middle is rewritten per input plane. (Chunk sizes
-    // floored at 1: nonzero after the check above, but not visibly so to the compiler.)
-    let padded = padded.get_mut(..nz * yrow).unwrap_or_default();
+    let sums = sums.get_mut(..plane).unwrap_or_default();
+    // Three transposed input planes. The y borders stay 0; a slot's line middles are rewritten
+    // when it takes another input plane.
+    let mut slots = [[0i16; DW_PADDED]; 3];
     let vol = nx * plane;
     let gvol = cin_g * vol;
     for (ch, w_o) in weight.chunks_exact(27 * cin_g).enumerate() {
@@ -302,18 +303,31 @@ fn planes(
         let b = bias.get(ch).copied().unwrap_or(0);
         // 27 cin_g taps: |acc| <= 27 * 32 * 255 * 128 < 2^25, the folded stage's range.
         let fold = q.folded(b, 0);
-        for (i, out_plane) in out.chunks_exact_mut(plane.max(1)).enumerate() {
+        // The input plane (`c nx + xi`, of this group) each slot holds.
+        let mut held = [usize::MAX; 3];
+        // Output planes by residue mod dx: plane i reads input planes i - dx, i, i + dx, which
+        // then sit in three different slots ((xi / dx) mod 3), two of them still there for
+        // plane i + dx (with one input channel per group: the depthwise convs).
+        let order = (0..dx).flat_map(|r| (r..nx).step_by(dx.max(1)));
+        for i in order {
+            let Some(out_plane) = out.get_mut(i * plane..(i + 1) * plane) else { continue };
             acc.fill(0);
-            for (x, w) in xg.chunks_exact(vol.max(1)).zip(w_o.chunks_exact(27)) {
+            for (c, (x, w)) in xg.chunks_exact(vol.max(1)).zip(w_o.chunks_exact(27)).enumerate() {
                 for tx in 0..3 {
                     let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
-                    let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
-                    for (j, s_row) in src.chunks_exact(nz.max(1)).enumerate() {
-                        for (line, &v) in padded.chunks_exact_mut(yrow.max(1)).zip(s_row) {
-                            if let Some(d) = line.get_mut(dy + j) {
-                                *d = (i32::from(v) - zx) as i16;
-                            }
-                        }
+                    let s = xi.checked_div(dx).unwrap_or(0) % 3;
+                    let (Some(slot), Some(tag)) = (slots.get_mut(s), held.get_mut(s)) else {
+                        continue;
+                    };
+                    let padded = slot.get_mut(..nz * yrow).unwrap_or_default();
+                    if *tag != c * nx + xi {
+                        *tag = c * nx + xi;
+                        transpose(
+                            x.get(xi * plane..(xi + 1) * plane).unwrap_or_default(),
+                            zx,
+                            [ny, nz, dy],
+                            padded,
+                        );
                     }
                     for tz in 0..3 {
                         let wt =
@@ -342,16 +356,69 @@ fn planes(
                     }
                 }
             }
-            for (j, out_row) in out_plane.chunks_exact_mut(nz.max(1)).enumerate() {
-                let sums = acc.iter().copied().skip(j).step_by(ny);
-                match fold {
-                    Some(f) => f.apply_row(sums, out_row),
-                    None => q.apply_row(b, sums, out_row),
-                }
+            // The plane's sums back in the output's order (y, then z), then one row.
+            untranspose(acc, [ny, nz], sums);
+            let sums = sums.iter().copied();
+            match fold {
+                Some(f) => f.apply_row(sums, out_plane),
+                None => q.apply_row(b, sums, out_plane),
             }
         }
     }
     true
+}
+
+/// One input plane (`Y x Z`, z fastest) of [`planes`], centred (`x - zx`) into the middles of
+/// its `Z` lines of `ny + 2 dy` (the y borders untouched): line z is every nz-th value from z
+/// on. The four lines of the `tiny` model's planes (`nz = 4`) are written side by side.
+#[inline(always)]
+fn transpose(src: &[i8], zx: i32, [ny, nz, dy]: [usize; 3], padded: &mut [i16]) {
+    let yrow = (ny + 2 * dy).max(1);
+    let centred = |v: i8| (i32::from(v) - zx) as i16;
+    if let (4, Some((l0, rest))) = (nz, padded.split_at_mut_checked(yrow)) {
+        let (l1, rest) = rest.split_at_mut(yrow.min(rest.len()));
+        let (l2, l3) = rest.split_at_mut(yrow.min(rest.len()));
+        let r = dy..dy + ny;
+        let mids =
+            (l0.get_mut(r.clone()), l1.get_mut(r.clone()), l2.get_mut(r.clone()), l3.get_mut(r));
+        if let (Some(m0), Some(m1), Some(m2), Some(m3)) = mids {
+            for ((((row, d0), d1), d2), d3) in src.chunks_exact(4).zip(m0).zip(m1).zip(m2).zip(m3) {
+                if let &[v0, v1, v2, v3] = row {
+                    (*d0, *d1, *d2, *d3) = (centred(v0), centred(v1), centred(v2), centred(v3));
+                }
+            }
+            return;
+        }
+    }
+    for (z, line) in padded.chunks_exact_mut(yrow).enumerate() {
+        let mid = line.get_mut(dy..dy + ny).unwrap_or_default();
+        for (j, d) in mid.iter_mut().enumerate() {
+            *d = src.get(j * nz + z).map_or(0, |&v| centred(v));
+        }
+    }
+}
+
+/// [`planes`]' accumulators (`Z x Y`) back in the output's order (`Y x Z`) into `sums`; four
+/// lines side by side for `nz = 4`, as in [`transpose`].
+#[inline(always)]
+fn untranspose(acc: &[i32], [ny, nz]: [usize; 2], sums: &mut [i32]) {
+    if nz == 4 {
+        let mut lines = acc.chunks_exact(ny.max(1));
+        if let (Some(a0), Some(a1), Some(a2), Some(a3)) =
+            (lines.next(), lines.next(), lines.next(), lines.next())
+        {
+            let lines = a0.iter().zip(a1).zip(a2).zip(a3);
+            for (row, (((&v0, &v1), &v2), &v3)) in sums.chunks_exact_mut(4).zip(lines) {
+                row.copy_from_slice(&[v0, v1, v2, v3]);
+            }
+            return;
+        }
+    }
+    for (j, row) in sums.chunks_exact_mut(nz.max(1)).enumerate() {
+        for (z, s) in row.iter_mut().enumerate() {
+            *s = acc.get(z * ny + j).copied().unwrap_or(0);
+        }
+    }
 }
 
 /// Channels per block of the depthwise fast path.
