@@ -138,17 +138,15 @@ pub(super) fn conv_transpose3d_x2_q_fast(
             let o_end = (o_start + chunk).min(cout);
             let mut wk = [0i8; REPACK];
             let mut dst = wk.iter_mut();
+            // Tap-major rows (`[tap][c]`), as the gather below writes the columns.
             for o in o_start..o_end {
-                for c in 0..cin {
-                    let base = (c * cout + o) * 27;
-                    for &kx in kxs {
-                        for &ky in kys {
-                            for &kz in kzs {
+                for &kx in kxs {
+                    for &ky in kys {
+                        for &kz in kzs {
+                            for c in 0..cin {
                                 if let Some(d) = dst.next() {
-                                    *d = weight
-                                        .get(base + (kx * 3 + ky) * 3 + kz)
-                                        .copied()
-                                        .unwrap_or(0);
+                                    let at = (c * cout + o) * 27 + (kx * 3 + ky) * 3 + kz;
+                                    *d = weight.get(at).copied().unwrap_or(0);
                                 }
                             }
                         }
@@ -193,11 +191,16 @@ pub(super) fn conv_transpose3d_x2_q_fast(
                     }
                 }
                 let offs = offs.get(..taps).unwrap_or_default();
-                let parts =
-                    col.chunks_exact_mut(taps.max(1)).zip(input.chunks_exact(in_vol.max(1)));
-                for (part, x) in parts {
-                    for (c, &off) in part.iter_mut().zip(offs) {
-                        *c = x.get(off).copied().unwrap_or(zx8);
+                // Per tap every channel's value at its offset (a stride-in_vol walk), or the
+                // zero point for a tap in the padding.
+                for (part, &off) in col.chunks_exact_mut(cin.max(1)).zip(offs) {
+                    match input.get(off..) {
+                        Some(x) if off != PAD => {
+                            for (c, &v) in part.iter_mut().zip(x.iter().step_by(in_vol.max(1))) {
+                                *c = v;
+                            }
+                        }
+                        _ => part.fill(zx8),
                     }
                 }
             };
