@@ -231,22 +231,64 @@ fn source_q(i: usize, n_in: usize, n_out: usize) -> (usize, usize, i64) {
     (i0, (i0 + 1).min(n_in - 1), lambda)
 }
 
+/// Most output columns whose source taps [`UpCols`] holds (a wider row computes them per
+/// value).
+const UP_COLS: usize = 512;
+
+/// The source taps `(c0, c1, lambda)` ([`source_q`]) of every output column of a `w -> 2w`
+/// row upsample, computed once per layer rather than per row and channel; empty when `2w` is
+/// above [`UP_COLS`].
+struct UpCols {
+    taps: [(u32, u32, i32); UP_COLS],
+    len: usize,
+}
+
+impl UpCols {
+    fn new(w: usize) -> Self {
+        let mut taps = [(0, 0, 0); UP_COLS];
+        let len = if 2 * w <= UP_COLS { 2 * w } else { 0 };
+        for (j, t) in taps.iter_mut().enumerate().take(len) {
+            let (c0, c1, lw) = source_q(j, w, 2 * w);
+            // (c0, c1 < w <= 256 and lambda <= 2^14: no truncation.)
+            *t = (c0 as u32, c1 as u32, lw as i32);
+        }
+        Self { taps, len }
+    }
+
+    /// The taps of `2w` columns: the table's, or `None` for another width.
+    fn get(&self, n: usize) -> Option<&[(u32, u32, i32)]> {
+        self.taps.get(..self.len).filter(|t| t.len() == n)
+    }
+}
+
 /// Output row `y` (of `2h`) of the integer upsample of one channel map `x` (`h x w`) into
 /// `out` (`2w`): `rdbpot(sum q * w_h * w_w, 28)` over the 2 x 2 neighbours, weights
-/// `(2^14 - lambda) or lambda` per axis, in i64.
+/// `(2^14 - lambda) or lambda` per axis, in i64; the column taps from `cols` where it holds
+/// this width's.
 #[inline]
-fn upsample_row_q(x: &[i8], h: usize, w: usize, y: usize, out: &mut [i8]) {
+fn upsample_row_q(x: &[i8], (h, w): (usize, usize), y: usize, cols: &UpCols, out: &mut [i8]) {
     let (r0, r1, lh) = source_q(y, h, 2 * h);
     let row = |r: usize| x.get(r * w..r * w + w).unwrap_or_default();
     let (top, bottom) = (row(r0), row(r1));
-    for (j, o) in out.iter_mut().enumerate() {
-        let (c0, c1, lw) = source_q(j, w, 2 * w);
+    let blend = |(c0, c1, lw): (usize, usize, i64)| {
         let q = |row: &[i8], c: usize| row.get(c).map_or(0, |&v| i64::from(v));
         let t = (LAMBDA_ONE - lw) * q(top, c0) + lw * q(top, c1);
         let b = (LAMBDA_ONE - lw) * q(bottom, c0) + lw * q(bottom, c1);
         // The weights are non-negative and sum to 2^28: the blend stays within the inputs'
         // range, the clamp never bites.
-        *o = rdbpot_i64((LAMBDA_ONE - lh) * t + lh * b, 28).clamp(-128, 127) as i8;
+        rdbpot_i64((LAMBDA_ONE - lh) * t + lh * b, 28).clamp(-128, 127) as i8
+    };
+    match cols.get(out.len()) {
+        Some(taps) => {
+            for (o, &(c0, c1, lw)) in out.iter_mut().zip(taps) {
+                *o = blend((c0 as usize, c1 as usize, i64::from(lw)));
+            }
+        }
+        None => {
+            for (j, o) in out.iter_mut().enumerate() {
+                *o = blend(source_q(j, w, 2 * w));
+            }
+        }
     }
 }
 
@@ -271,9 +313,10 @@ pub fn upsample_bilinear2x_q(shape: Upsample2x, input: &[i8], output: &mut [i8])
     if any_zero([w, 2 * w, plane, 4 * plane]) {
         return;
     }
+    let cols = UpCols::new(w);
     for (out_c, x) in output.chunks_exact_mut(4 * plane).zip(input.chunks_exact(plane)) {
         for (y, out_row) in out_c.chunks_exact_mut(2 * w).enumerate() {
-            upsample_row_q(x, h, w, y, out_row);
+            upsample_row_q(x, (h, w), y, &cols, out_row);
         }
     }
 }
@@ -366,6 +409,7 @@ pub(super) fn up_concat_q_fast(
     };
     let plane = h * w;
     let rows_len = (shape.cout - 1) * plane + w;
+    let cols = UpCols::new(dw);
     for i in 0..h {
         // Rows i - 1, i, i + 1 of up2(deep) at slot (row mod 3) of each channel's three.
         let first_new = if i == 0 { 0 } else { i + 1 };
@@ -373,7 +417,7 @@ pub(super) fn up_concat_q_fast(
             let maps = deep.chunks_exact(dh * dw).zip(scratch.chunks_exact_mut(3 * w));
             for (x, rows) in maps.take(cd) {
                 if let Some(slot) = rows.chunks_exact_mut(w).nth(y % 3) {
-                    upsample_row_q(x, dh, dw, y, slot);
+                    upsample_row_q(x, (dh, dw), y, &cols, slot);
                 }
             }
         }
@@ -427,6 +471,7 @@ pub fn conv2d_erp_up_concat_q_rows(
         return;
     }
     let mut tile = [0i32; TILE];
+    let cols = UpCols::new(dw);
     for i in 0..h {
         // Rows i - 1, i, i + 1 of up2(deep) at slot (row mod 3) of each channel's three.
         let first_new = if i == 0 { 0 } else { i + 1 };
@@ -434,7 +479,7 @@ pub fn conv2d_erp_up_concat_q_rows(
             let maps = deep.chunks_exact(dh * dw).zip(scratch.chunks_exact_mut(3 * w));
             for (x, rows) in maps.take(shape.c_deep) {
                 if let Some(slot) = rows.chunks_exact_mut(w).nth(y % 3) {
-                    upsample_row_q(x, dh, dw, y, slot);
+                    upsample_row_q(x, (dh, dw), y, &cols, slot);
                 }
             }
         }
