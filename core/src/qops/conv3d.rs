@@ -253,8 +253,11 @@ const PLANES_MAX_CIN: usize = 32;
 /// channel and output plane an i32 accumulator plane kept transposed (`Z x Y`, so a run is the
 /// 32 values of a y line rather than the 4 of a z row); per input channel of its group and x tap
 /// the input plane it reads, centred (`x - zx`) and transposed into i16 lines padded along y
-/// with zeros (a padded tap adds 0, as in the row kernel); per z tap every output line inside
-/// gets its three y taps in one pass. The same exact sums as the row kernel over the taps
+/// with zeros (a padded tap adds 0, as in the row kernel), held in one of three slots until
+/// another plane needs the slot (the output planes taken by residue mod the x dilation, so that
+/// a depthwise conv transposes each input plane about once); per z tap every output line
+/// inside gets its three y taps in one pass; the plane's sums moved back to the output's order
+/// before one epilogue for the plane. The same exact sums as the row kernel over the taps
 /// inside the input, in another order. `false` (nothing written) for any other layer, more than
 /// [`PLANES_MAX_CIN`] input channels per group, or a plane above [`DW_PLANE`] / [`DW_PADDED`].
 fn planes(
@@ -288,7 +291,8 @@ fn planes(
     let acc = acc.get_mut(..plane).unwrap_or_default();
     let sums = sums.get_mut(..plane).unwrap_or_default();
     // Three transposed input planes. The y borders stay 0; a slot's line middles are rewritten
-    // when it takes another input plane.
+    // when it takes another input plane. (Chunk sizes below floored at 1: nonzero after the
+    // check above, but not visibly so to the compiler.)
     let mut slots = [[0i16; DW_PADDED]; 3];
     let vol = nx * plane;
     let gvol = cin_g * vol;

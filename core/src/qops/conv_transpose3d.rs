@@ -85,8 +85,9 @@ const REPACK: usize = 4096;
 /// [`conv_transpose3d_x2_planes_q`] on the column fast path with the dot flavour `dot`: per
 /// parity class of the output (even or odd along each axis), a gather conv over the 1 or 2 taps
 /// per axis that land there, for the input x planes whose outputs of that class fall in
-/// `planes`, its weights repacked to `[o][c][tap]` on the stack for a block of output channels
-/// at a time; `false` (nothing written) when the layer is outside it.
+/// `planes`, its weights repacked to `[o][tap][c]` on the stack for a block of output channels
+/// at a time (the column gathered in the same order); `false` (nothing written) when the layer
+/// is outside it.
 pub(super) fn conv_transpose3d_x2_q_fast(
     dot: Dot,
     shape: ConvTranspose3dX2,
