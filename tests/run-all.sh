@@ -7,7 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-step() { printf '\n==> %s\n' "$*"; }
+# Each step's header carries the seconds since the start, so a CI log shows where the time went.
+step() { printf '\n==> [%ss] %s\n' "$SECONDS" "$*"; }
 
 step "rustup targets"
 rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf aarch64-unknown-linux-gnu
@@ -89,4 +90,4 @@ bash tests/panic-sites.sh
 step "Miri over o3n-core's and o3n-capi's unit tests (armv7; the slow ones are gated, docs/ROBUSTNESS.md)"
 bash tests/miri.sh
 
-printf '\nall checks passed\n'
+printf '\nall checks passed in %ss\n' "$SECONDS"
