@@ -7,14 +7,16 @@
 # The tests run for armv7-unknown-linux-gnueabihf, not the host: libm computes sqrtf with
 # inline assembly on x86_64 (SSE2) and aarch64 (NEON), which Miri cannot interpret, and uses
 # its portable code on 32-bit ARM, as on the Cortex-M firmware; usize is 32 bits there too.
-# Miri interprets the target, so no cross toolchain is needed. About 2 minutes once the Miri
-# sysroot is built (the first run builds it: about a minute more).
+# Miri interprets the target, so no cross toolchain is needed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 target=armv7-unknown-linux-gnueabihf
+# Miri on the nightly already installed (adding two components); a nightly only if there is
+# none: updating one downloads a whole toolchain, a minute of CI.
 if ! cargo +nightly miri --version >/dev/null 2>&1; then
-    rustup toolchain install nightly --profile minimal --component miri,rust-src
+    rustup component add --toolchain nightly miri rust-src ||
+        rustup toolchain install nightly --profile minimal --component miri,rust-src
 fi
 cargo +nightly miri setup --target "$target"
 cargo +nightly miri test -p o3n-core --lib --locked --target "$target" "$@"

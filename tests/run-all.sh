@@ -10,8 +10,26 @@ cd "$(dirname "$0")/.."
 # Each step's header carries the seconds since the start, so a CI log shows where the time went.
 step() { printf '\n==> [%ss] %s\n' "$SECONDS" "$*"; }
 
-step "rustup targets"
+step "rustup targets and llvm-tools (the panic probe's objdump)"
 rustup target add thumbv7em-none-eabihf thumbv8m.main-none-eabihf aarch64-unknown-linux-gnu
+rustup component add llvm-tools
+
+# Two checks keep one core busy for minutes each and need nothing the steps below build: Miri
+# interprets on one thread, the panic probe is two fat-LTO links of one codegen unit. They run
+# in the background beside the rest, each with its own target directory (target/miri,
+# tests/panic-probe/target), into a log that is printed, with its verdict, at the end.
+# The lane is its own process group (setsid), so a failure of the main line stops all of it.
+lanes=$(mktemp -d)
+step "in the background: tests/panic-sites.sh, then tests/miri.sh (printed at the end)"
+setsid bash -c 'bash tests/panic-sites.sh >"$1/panic-sites.log" 2>&1; echo $? >"$1/panic-sites.rc"
+  bash tests/miri.sh >"$1/miri.log" 2>&1; echo $? >"$1/miri.rc"' lane "$lanes" &
+lane_pid=$!
+trap 'kill -- -"$lane_pid" 2>/dev/null || true; rm -rf "$lanes"' EXIT
+# The log of a background check and its exit status; fails the run if the check failed.
+lane() {
+  cat "$lanes/$1.log"
+  [ "$(cat "$lanes/$1.rc")" = 0 ] || { printf '\n%s failed\n' "$1"; exit 1; }
+}
 
 step "firmware tools: qemu-system-arm (Debian's), gcc (the QEMU plugin), and for the C API: cmake, g++, gcc-arm-none-eabi with newlib; for aarch64: qemu-user (qemu-aarch64), gcc-aarch64-linux-gnu and its glibc"
 missing=()
@@ -84,10 +102,13 @@ tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
     -p o3n-firmware-malformed --target "$t" -- -D warnings
 done)
 
-step "no reachable panic on the firmware path: the parsers, the int8 pass and the C API's entry points link for Cortex-M7 and Cortex-M55 with a panic handler that calls an undefined symbol (docs/ROBUSTNESS.md)"
-bash tests/panic-sites.sh
+step "waiting for the background checks"
+wait "$lane_pid"
 
-step "Miri over o3n-core's and o3n-capi's unit tests (armv7; the slow ones are gated, docs/ROBUSTNESS.md)"
-bash tests/miri.sh
+step "no reachable panic on the firmware path: the parsers, the int8 pass and the C API's entry points link for Cortex-M7 and Cortex-M55 with a panic handler that calls an undefined symbol (docs/ROBUSTNESS.md; ran in the background)"
+lane panic-sites
+
+step "Miri over o3n-core's and o3n-capi's unit tests (armv7; the slow ones are gated or smaller under Miri, docs/ROBUSTNESS.md; ran in the background)"
+lane miri
 
 printf '\nall checks passed in %ss\n' "$SECONDS"

@@ -234,7 +234,9 @@ mod tests {
         let mut rng = Rng::new(31);
         let (h, w, f) = (16, 32, 3);
         let limit = i32::MAX / 765;
-        for case in 0..200 {
+        // Under Miri 12 cases (each of the four ratio kinds three times) instead of 200.
+        let cases = if cfg!(miri) { 12 } else { 200 };
+        for case in 0..cases {
             let maps = Maps::random(&mut rng, [h, w], f);
             let feats = maps.feats();
             let ratio = |rng: &mut Rng| match case % 4 {

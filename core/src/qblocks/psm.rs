@@ -1076,7 +1076,9 @@ mod tests {
 
     #[test]
     fn block_reports_in_the_f32_passs_order() {
-        let run = run_both(521);
+        // Under Miri a smaller grid (every tensor of the block, a fraction of the work): this
+        // is the one test that takes the whole int8 block through the interpreter.
+        let run = if cfg!(miri) { run_on(521, Polar { c: 4, rp: [2, 6] }) } else { run_both(521) };
         let got: Vec<(u16, usize)> = run.q[0].1.iter().map(|t| (t.0, t.1.len())).collect();
         let want: Vec<(u16, usize)> = run.real.1 .0.iter().map(|t| (t.0, t.1.len())).collect();
         assert_eq!(got, want);
