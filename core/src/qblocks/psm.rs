@@ -277,6 +277,9 @@ struct Gate<'b> {
     z_b: &'b [i32],
     qs: [QParams; 4],
     ids: [u16; 2],
+    /// `SiLU(z)` of every int8 `z` (index `z as u8`): the same f32 values as computing it per
+    /// position, one `expf` per code instead of one per position and channel.
+    silu_z: [f32; 256],
 }
 
 impl<'b> Gate<'b> {
@@ -298,7 +301,10 @@ impl<'b> Gate<'b> {
             Requant { mult: ip.rq.span(2 * d, 2 * d)?, zero: cx.zero(base + k::Z), relu: false };
         let (z_id, out_id) = (base + k::Z, base + k::GATED);
         let qs = [cx.params(u.id), cx.params(z_id), cx.params(out_id), cx.params(ln1.id)];
-        Ok(Self { g, u: u.data, ln1: ln1.data, z_rq, z_w, z_b, qs, ids: [z_id, out_id] })
+        let qz = qs[1];
+        let silu_z = core::array::from_fn(|code| silu(qz.dequantize(code as u8 as i8)));
+        let (u, ln1, ids) = (u.data, ln1.data, [z_id, out_id]);
+        Ok(Self { g, u, ln1, z_rq, z_w, z_b, qs, ids, silu_z })
     }
 
     /// Gates ring `ring` (rings up to `ring + REACH` scanned, none past `ring + REACH` yet
@@ -312,7 +318,7 @@ impl<'b> Gate<'b> {
         out: &mut [i8],
     ) -> Result<(), Error> {
         let (c, d, l, rp) = (self.g.c, 2 * self.g.c, self.g.positions(), self.g.rp);
-        let [qu, qz, qg, qln] = self.qs;
+        let [qu, _, qg, qln] = self.qs;
         let (slots, pp) = (h_rings(rp[0]), rp[1]);
         let window = slots * pp;
         if l == 0 || window == 0 {
@@ -411,7 +417,7 @@ impl<'b> Gate<'b> {
             cx.report(self.ids[0], zt);
             for ((&v, &zv), oc) in yn.iter().zip(zt.iter()).zip(out.chunks_exact_mut(l)) {
                 if let Some(o) = oc.get_mut(tt) {
-                    *o = qg.quantize(v * silu(qz.dequantize(zv)));
+                    *o = qg.quantize(v * self.silu_z[usize::from(zv as u8)]);
                 }
             }
         }
