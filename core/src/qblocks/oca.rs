@@ -118,7 +118,7 @@ pub fn oca<O: Observer>(
 }
 
 /// Tokens per batch of [`aggregate`]'s MLP: whole voxels' classes, at least one voxel.
-const MLP_TOKENS: usize = 32;
+const MLP_TOKENS: usize = 128;
 const _: () = assert!(MLP_TOKENS >= MAX_NC);
 
 /// Class aggregation per voxel (tokens = the classes), in place in `x`: LN1, the q / k / v

@@ -426,7 +426,7 @@ impl<'b> Gate<'b> {
 }
 
 /// Positions per batch of the gate's `z` projection ([`linear_batch_q`]).
-const Z_BATCH: usize = 16;
+const Z_BATCH: usize = 32;
 
 /// Positions per group of the gate's vectorised state fusion ([`taps9x4`]).
 const QUAD: usize = 4;
@@ -485,7 +485,7 @@ fn taps9<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> f32 {
 }
 
 /// Positions per batch of [`mlp`]'s layers.
-const MLP_BATCH: usize = 16;
+const MLP_BATCH: usize = 32;
 
 /// `x = x + MLP(LN2(x))` per position (LN an f32 island, fc1, GELU as a table, fc2 int8), in
 /// place: `x` from `base + X3` to `base + X4`. The positions go in batches of [`MLP_BATCH`],
