@@ -330,12 +330,12 @@ impl<'b> Gate<'b> {
         let mut xs = [0i8; Z_BATCH * 64];
         let mut zs = [0i8; Z_BATCH * 128];
         let (y, yn) = (y.head_mut(d)?, yn.head_mut(d)?);
-        let (rr, ppi) = (rp[0] as isize, pp as isize);
         let [f1, f3, f5] = w.ssm.fuse;
-        // The fused state of QUAD positions from `q0` on, per channel (QUAD_MAX_D channels).
-        let mut hf4 = [[0.0f32; QUAD]; QUAD_MAX_D];
+        // `y` of the QUAD positions from `q0` on, per channel (QUAD_MAX_D channels).
+        let mut y4 = [[0.0f32; QUAD]; QUAD_MAX_D];
         let mut q0 = usize::MAX;
-        for (p, &ct) in cc.span(ring * pp, pp)?.iter().enumerate() {
+        let cring = cc.span(ring * pp, pp)?;
+        for (p, &ct) in cring.iter().enumerate() {
             let tt = ring * pp + p;
             if p % Z_BATCH == 0 {
                 let nb = Z_BATCH.min(pp - p);
@@ -350,68 +350,69 @@ impl<'b> Gate<'b> {
                 linear_batch_q(shape, xs, qln.zero, self.z_w, self.z_b, self.z_rq, zs);
             }
             let zt = zs.span((p % Z_BATCH) * d, d)?;
-            let (ri, pi) = (ring as isize, p as isize);
-            // The window offsets of the 27 taps (3 dilations x 3 x 3), the same for every
-            // channel: ring clamped, then its slot; azimuth wrapped.
-            let mut taps = [[0usize; 9]; 3];
-            for (row, dil) in taps.iter_mut().zip([1isize, 3, 5]) {
-                for (dr, three) in (-1..=1isize).zip(row.chunks_exact_mut(3)) {
-                    // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
-                    let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
-                    let at = rr_i.checked_rem(slots).unwrap_or(0) * pp;
-                    for (dp, t) in (-1..=1isize).zip(three) {
-                        *t = at + (pi + dil * dp).checked_rem_euclid(ppi).unwrap_or(0) as usize;
-                    }
-                }
-            }
-            // Away from the azimuth seam each dilation's three taps of a ring are one slice
-            // of the window row, read at fixed steps (no per-tap range check); the same terms
-            // in the same order as the 27 offsets.
-            let interior = p >= 5 && p + 5 < pp;
-            let starts = taps.map(|row| [row[0], row[3], row[6]]);
             // Four interior positions at a time (their taps one step apart along the row): the
             // same terms in the same order per position, four lanes per multiply and add.
-            if p % QUAD == 0 && p >= 5 && p + QUAD + 4 < pp && d <= QUAD_MAX_D {
-                let [s1, s3, s5] = starts;
-                for (ch, (hf_ch, hrow)) in
-                    hf4.iter_mut().zip(h.chunks_exact(window)).enumerate().take(d)
-                {
-                    let (k1, k3, k5) =
-                        (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
-                    let (a1, a3, a5) = (
-                        taps9x4::<1>(k1, hrow, s1),
-                        taps9x4::<3>(k3, hrow, s3),
-                        taps9x4::<5>(k5, hrow, s5),
-                    );
-                    for (q, hf) in hf_ch.iter_mut().enumerate() {
-                        *hf = 0.0f32 + a1[q] + a3[q] + a5[q];
-                    }
-                }
-                q0 = p;
-            }
-            let quad = p.checked_sub(q0).filter(|&q| q < QUAD);
-            let per_ch =
-                y.iter_mut().zip(h.chunks_exact(window)).zip(self.u.chunks_exact(l)).zip(w.ssm.d);
-            for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
-                let (k1, k3, k5) = (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
-                let mut hf = 0.0f32;
-                if let Some(q) = quad {
-                    hf = hf4.get(ch).and_then(|v| v.get(q)).copied().unwrap_or(0.0);
-                } else if interior {
-                    let [s1, s3, s5] = starts;
-                    hf += taps9::<1>(k1, hrow, s1);
-                    hf += taps9::<3>(k3, hrow, s3);
-                    hf += taps9::<5>(k5, hrow, s5);
-                } else {
-                    for (kw, at) in [k1, k3, k5].into_iter().zip(&taps) {
-                        let mut acc = 0.0f32;
-                        for (&kv, &i) in kw.iter().zip(at) {
-                            acc += kv * hrow.get(i).copied().unwrap_or(0.0);
+            let quad_start = p % QUAD == 0 && p >= 5 && p + QUAD + 4 < pp && d <= QUAD_MAX_D;
+            let in_quad = p.checked_sub(q0).is_some_and(|q| q < QUAD);
+            if quad_start || !in_quad {
+                let taps = self.taps(ring, p, slots);
+                if quad_start {
+                    let ct4 = cring.span(p, QUAD)?;
+                    let [s1, s3, s5] = taps.map(|row| [row[0], row[3], row[6]]);
+                    let per_ch = y4.iter_mut().zip(h.chunks_exact(window));
+                    let per_ch = per_ch.zip(self.u.chunks_exact(l)).zip(w.ssm.d);
+                    for (ch, (((y_ch, hrow), uc), &dc)) in per_ch.enumerate().take(d) {
+                        let (k1, k3, k5) =
+                            (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
+                        let (a1, a3, a5) = (
+                            taps9x4::<1>(k1, hrow, s1),
+                            taps9x4::<3>(k3, hrow, s3),
+                            taps9x4::<5>(k5, hrow, s5),
+                        );
+                        let u4 = uc.span(tt, QUAD)?;
+                        for (q, yq) in y_ch.iter_mut().enumerate() {
+                            let hf = 0.0f32 + a1[q] + a3[q] + a5[q];
+                            let (ctq, uq) = (ct4.get(q), u4.get(q));
+                            let (ctq, uq) = (ctq.copied().unwrap_or(0.0), uq.copied().unwrap_or(0));
+                            *yq = ctq * hf + dc * qu.dequantize(uq);
                         }
-                        hf += acc;
+                    }
+                    q0 = p;
+                } else {
+                    // Away from the azimuth seam each dilation's three taps of a ring are one
+                    // slice of the window row, read at fixed steps (no per-tap range check);
+                    // the same terms in the same order as the 27 offsets.
+                    let interior = p >= 5 && p + 5 < pp;
+                    let starts = taps.map(|row| [row[0], row[3], row[6]]);
+                    let per_ch = y.iter_mut().zip(h.chunks_exact(window));
+                    let per_ch = per_ch.zip(self.u.chunks_exact(l)).zip(w.ssm.d);
+                    for (ch, (((yc, hrow), uc), &dc)) in per_ch.enumerate() {
+                        let (k1, k3, k5) =
+                            (f1.span(9 * ch, 9)?, f3.span(9 * ch, 9)?, f5.span(9 * ch, 9)?);
+                        let mut hf = 0.0f32;
+                        if interior {
+                            let [s1, s3, s5] = starts;
+                            hf += taps9::<1>(k1, hrow, s1);
+                            hf += taps9::<3>(k3, hrow, s3);
+                            hf += taps9::<5>(k5, hrow, s5);
+                        } else {
+                            for (kw, at) in [k1, k3, k5].into_iter().zip(&taps) {
+                                let mut acc = 0.0f32;
+                                for (&kv, &i) in kw.iter().zip(at) {
+                                    acc += kv * hrow.get(i).copied().unwrap_or(0.0);
+                                }
+                                hf += acc;
+                            }
+                        }
+                        *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
                     }
                 }
-                *yc = ct * hf + dc * qu.dequantize(uc.get(tt).copied().unwrap_or(0));
+            }
+            // A quad's position: its `y`, computed above for the four.
+            if let Some(q) = p.checked_sub(q0).filter(|&q| q < QUAD) {
+                for (yc, y_ch) in y.iter_mut().zip(&y4) {
+                    *yc = y_ch.get(q).copied().unwrap_or(0.0);
+                }
             }
             layer_norm_vec(y, w.ssm.out_norm.gamma, w.ssm.out_norm.beta, yn);
             cx.report(self.ids[0], zt);
@@ -422,6 +423,27 @@ impl<'b> Gate<'b> {
             }
         }
         Ok(())
+    }
+}
+
+impl Gate<'_> {
+    /// The window offsets of position `p` of ring `ring`'s 27 fusion taps (3 dilations x 3 x
+    /// 3), the same for every channel: the ring clamped, then its slot; the azimuth wrapped.
+    fn taps(&self, ring: usize, p: usize, slots: usize) -> [[usize; 9]; 3] {
+        let (rr, pp) = (self.g.rp[0] as isize, self.g.rp[1]);
+        let (ri, pi, ppi) = (ring as isize, p as isize, pp as isize);
+        let mut taps = [[0usize; 9]; 3];
+        for (row, dil) in taps.iter_mut().zip([1isize, 3, 5]) {
+            for (dr, three) in (-1..=1isize).zip(row.chunks_exact_mut(3)) {
+                // (max, min and checked_rem_euclid: clamp and rem_euclid can panic.)
+                let rr_i = (ri + dil * dr).max(0).min(rr - 1) as usize;
+                let at = rr_i.checked_rem(slots).unwrap_or(0) * pp;
+                for (dp, t) in (-1..=1isize).zip(three) {
+                    *t = at + (pi + dil * dp).checked_rem_euclid(ppi).unwrap_or(0) as usize;
+                }
+            }
+        }
+        taps
     }
 }
 
