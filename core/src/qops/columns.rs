@@ -330,7 +330,7 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             }
             let dense = if self.dense { out.get_mut(base + p0..base + p0 + n) } else { None };
             match (dense, ch.fold) {
-                (Some(dst), Some(f)) => f.apply_row(row.iter().copied(), dst),
+                (Some(dst), Some(f)) => f.apply_slice(row, dst),
                 (None, Some(f)) => {
                     for (t, &dot) in row.iter().enumerate() {
                         if let Some(y) = out.get_mut(base + (self.place)(p0 + t)) {

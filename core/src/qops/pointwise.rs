@@ -140,7 +140,7 @@ fn pointwise_q_by_rows(
                 }
             }
             match fold {
-                Some(f) => f.apply_row(acc.iter().copied(), out_tile),
+                Some(f) => f.apply_slice(acc, out_tile),
                 None => q.apply_row(b, acc.iter().map(|&s| s.wrapping_sub(zsum)), out_tile),
             }
         }

@@ -118,7 +118,7 @@ fn polar_fast(
                 }
             }
             match fold {
-                Some(f) => f.apply_row(acc.iter().copied(), out_row),
+                Some(f) => f.apply_slice(acc, out_row),
                 None => q.apply_row(b, acc.iter().copied(), out_row),
             }
         }

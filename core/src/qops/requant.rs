@@ -312,6 +312,15 @@ impl Folded {
         }
     }
 
+    /// [`Folded::apply_row`] over a slice of dot products. Out of line except on the cores of
+    /// the packed dot (the Cortex-M7): inlined into a kernel's loop nest, LLVM kept the
+    /// stage's constants on the stack and reloaded them for every value on the Cortex-M55.
+    #[cfg_attr(o3n_dot_packed, inline(always))]
+    #[cfg_attr(not(o3n_dot_packed), inline(never))]
+    pub fn apply_slice(&self, dots: &[i32], out: &mut [i8]) {
+        self.apply_row(dots.iter().copied(), out);
+    }
+
     /// [`Folded::apply`], the lower clamp applied when `FLOOR` (without it, right only for a
     /// lower clamp of -128).
     #[inline(always)]
