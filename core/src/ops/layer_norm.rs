@@ -112,9 +112,20 @@ pub fn layer_norm_inplace(shape: LayerNorm, data: &mut [f32], gamma: &[f32], bet
 /// # Panics
 /// Debug builds assert the slice lengths and `c >= 1`; the pipeline guarantees them from the
 /// fixed preset. A release build never panics: a too-short slice leaves outputs unwritten.
+///
+/// The same operations in the same order as [`layer_norm`] with `n = 1`, on the slices
+/// directly (no strided index per value: the per-position LayerNorms of P-SMamba and OCA run
+/// this once per position).
 pub fn layer_norm_vec(input: &[f32], gamma: &[f32], beta: &[f32], output: &mut [f32]) {
     let shape = LayerNorm { c: input.len(), n: 1 };
-    layer_norm(shape, input, gamma, beta, output);
+    check(shape, gamma, beta);
+    debug_assert_eq!(output.len(), shape.len());
+    let (mean, rstd) = moments(shape.c, |k| input.get(k).copied().unwrap_or(0.0));
+    for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
+        if let Some(y) = output.get_mut(k) {
+            *y = (input.get(k).copied().unwrap_or(0.0) - mean) * rstd * g + b;
+        }
+    }
 }
 
 fn check(shape: LayerNorm, gamma: &[f32], beta: &[f32]) {
