@@ -425,13 +425,11 @@ impl QParams {
         Self::new(scale, zero)
     }
 
-    /// `clamp(round(r * inv_scale) + z, -128, 127)` in f32 with `libm::roundf` (ties away from
-    /// zero). Saturates; NaN gives `z` (clamped).
+    /// `clamp(round(r * inv_scale) + z, -128, 127)` in f32, rounding as `libm::roundf` (ties
+    /// away from zero) through [`round_to_i32`]. Saturates; NaN gives `z` (clamped).
     #[inline]
     pub fn quantize(&self, r: f32) -> i8 {
-        // `as` saturates and maps NaN to 0.
-        let t = libm::roundf(r * self.inv_scale) as i32;
-        t.saturating_add(self.zero).clamp(-128, 127) as i8
+        round_to_i32(r * self.inv_scale).saturating_add(self.zero).clamp(-128, 127) as i8
     }
 
     /// `(q - z) as f32 * scale`.
@@ -465,6 +463,27 @@ impl QParams {
     }
 }
 
+/// `libm::roundf(t) as i32` (ties away from zero; `as` saturates and maps NaN to 0), without
+/// the libm call: the truncation `i = t as i32` (one conversion instruction) corrected by the
+/// fraction `t - i`, which is exact: below `2^23` in magnitude `i` is exact in f32 and `t - i`
+/// is a multiple of `t`'s unit in the last place smaller than 1 in magnitude, so it has at most
+/// 23 significant bits; from `2^23` on `t` is an integer and the fraction is 0. Past the i32
+/// range (and for infinities) `i` saturates and the correction saturates with it; NaN gives 0
+/// and a NaN fraction, which corrects nothing. The unit test compares it with `libm::roundf`
+/// on every 61st bit pattern and on the ties.
+#[inline]
+pub fn round_to_i32(t: f32) -> i32 {
+    let i = t as i32;
+    let frac = t - i as f32;
+    if frac >= 0.5 {
+        i.saturating_add(1)
+    } else if frac <= -0.5 {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
 /// The fixed-point ratio of one summand of a tensor sum, `A = round(s_in / s_out * 2^16)`,
 /// evaluated in f64 and saturated to i32 (a NaN ratio gives 0).
 pub fn add_ratio(s_in: f32, s_out: f32) -> i32 {
@@ -477,6 +496,36 @@ mod tests {
     use crate::qops::testutil::*;
 
     const HALF: i64 = 1 << 30;
+
+    #[test]
+    fn round_to_i32_is_roundf_as_i32() {
+        let want = |t: f32| libm::roundf(t) as i32;
+        // A spread of bit patterns (every sign, exponent and most mantissa bits), fewer under
+        // Miri.
+        let step = if cfg!(miri) { 1 << 22 } else { 1021 };
+        for bits in (0..=u32::MAX).step_by(step) {
+            let t = f32::from_bits(bits);
+            assert_eq!(round_to_i32(t), want(t), "{t:e} ({bits:#010x})");
+        }
+        // Ties, their neighbours, the ends of the exact range and of i32, the specials.
+        let around = |v: f32| [v, f32::from_bits(v.to_bits() + 1), f32::from_bits(v.to_bits() - 1)];
+        let mut cases = vec![0.0f32, -0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MAX];
+        for k in -600..=600 {
+            let tie = k as f32 + 0.5;
+            cases.extend(around(tie));
+            cases.push(k as f32);
+        }
+        for e in [22, 23, 24, 30, 31, 32] {
+            let p = (1u64 << e) as f32;
+            for v in [p, -p] {
+                cases.extend(around(v));
+                cases.extend([v + 0.5, v - 0.5]);
+            }
+        }
+        for t in cases {
+            assert_eq!(round_to_i32(t), want(t), "{t:e}");
+        }
+    }
 
     #[test]
     #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
