@@ -21,7 +21,9 @@ case $board in
   *) echo "board: m7 or m55" >&2; exit 2 ;;
 esac
 elf=firmware-sim/target/$target/release/o3n-firmware
-runs=${CARGO_TARGET_DIR:-target}/tmp/firmware/runs
+# The firmware test's run directory, in the integration tests' temporary directory.
+tmpdir=${CARGO_TARGET_DIR:-target}/tmp
+runs=$tmpdir/firmware/runs
 [ -f "$elf" ] && [ -d "$runs" ] || { echo "no firmware build: run the firmware test first" >&2; exit 1; }
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT

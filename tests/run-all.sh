@@ -65,10 +65,14 @@ cargo test --workspace --locked
 step "int8 bit-exactness in the release profile (the same committed hashes)"
 cargo test --release --locked -p o3n-tests --test golden_int8
 
+# The integration tests' temporary directory (cargo's CARGO_TARGET_TMPDIR), absolute: the
+# calibrated int8 model, the firmware blobs and the malformed-corpus bases the steps below read.
+tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
+
 step "int8 bit-exactness on aarch64-unknown-linux-gnu (Cortex-A Linux): golden_int8 cross-compiled with aarch64-linux-gnu-gcc and run under qemu-aarch64 (user mode) on the int8 model the step above calibrated; the same committed hashes (docs/ARCHITECTURE.md, \"Targets\")"
 # Linker and runner here, not in a checked-in .cargo/config.toml: they are Debian's cross
 # packages installed above, and a config would also apply on a native aarch64 host.
-O3N_INT8_MODEL="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp/golden-int8/model.o3n" \
+O3N_INT8_MODEL="$tmp/golden-int8/model.o3n" \
   CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
   CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
   cargo test --release --locked -p o3n-tests --test golden_int8 --target aarch64-unknown-linux-gnu
@@ -95,7 +99,6 @@ step "the C API from C: capi/examples/golden through capi/CMakeLists.txt, with g
 cargo test --release --locked -p o3n-tests --test capi_c -- --ignored --nocapture
 
 step "firmware-sim: clippy of the firmware and the corpus runner for both thumb targets (the blobs the steps above wrote)"
-tmp="$(cd "${CARGO_TARGET_DIR:-target}" && pwd)/tmp"
 (cd firmware-sim && for t in thumbv7em-none-eabihf thumbv8m.main-none-eabihf; do
   O3N_FW_BLOBS="$tmp/firmware/blobs" cargo clippy --locked --release --target "$t" -- -D warnings
   O3N_FW_MALFORMED="$tmp/firmware-malformed/bases" cargo clippy --locked --release \
