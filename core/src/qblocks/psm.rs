@@ -369,11 +369,9 @@ impl<'b> Gate<'b> {
                             taps9x4::<3>(k3, hrow, s3),
                             taps9x4::<5>(k5, hrow, s5),
                         );
-                        let u4 = uc.span(tt, QUAD)?;
-                        for (q, yq) in y_ch.iter_mut().enumerate() {
+                        let lanes = y_ch.iter_mut().zip(ct4).zip(uc.span(tt, QUAD)?);
+                        for (q, ((yq, &ctq), &uq)) in lanes.enumerate() {
                             let hf = 0.0f32 + a1[q] + a3[q] + a5[q];
-                            let (ctq, uq) = (ct4.get(q), u4.get(q));
-                            let (ctq, uq) = (ctq.copied().unwrap_or(0.0), uq.copied().unwrap_or(0));
                             *yq = ctq * hf + dc * qu.dequantize(uq);
                         }
                     }
@@ -424,9 +422,7 @@ impl<'b> Gate<'b> {
         }
         Ok(())
     }
-}
 
-impl Gate<'_> {
     /// The window offsets of position `p` of ring `ring`'s 27 fusion taps (3 dilations x 3 x
     /// 3), the same for every channel: the ring clamped, then its slot; the azimuth wrapped.
     fn taps(&self, ring: usize, p: usize, slots: usize) -> [[usize; 9]; 3] {

@@ -470,7 +470,7 @@ impl QParams {
 /// 23 significant bits; from `2^23` on `t` is an integer and the fraction is 0. Past the i32
 /// range (and for infinities) `i` saturates and the correction saturates with it; NaN gives 0
 /// and a NaN fraction, which corrects nothing. The unit test compares it with `libm::roundf`
-/// on every 61st bit pattern and on the ties.
+/// on every 1021st bit pattern and on the ties.
 #[inline]
 pub fn round_to_i32(t: f32) -> i32 {
     let i = t as i32;
