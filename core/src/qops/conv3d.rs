@@ -9,7 +9,7 @@
 pub use crate::ops::conv3d::Conv3d;
 
 use super::columns::{self, Columns, Dot, Layer, PAD, T_MAX};
-use super::requant::{Folded, Multiplier, Requant, Requantizer};
+use super::requant::{Multiplier, Requant, Requantizer};
 use super::row::{mac_zero, tiles3, Stage, TILE};
 use super::{any_zero, check_layer};
 
@@ -360,32 +360,15 @@ fn planes(
                     }
                 }
             }
-            plane_epilogue(acc, [ny, nz], sums, (fold, q, b), out_plane);
+            // The plane's sums back in the output's order (y, then z), then one row.
+            untranspose(acc, [ny, nz], sums);
+            match fold {
+                Some(f) => f.apply_slice(sums, out_plane),
+                None => q.apply_row(b, sums.iter().copied(), out_plane),
+            }
         }
     }
     true
-}
-
-/// [`planes`]' epilogue of one output plane: the sums back in the output's order (y, then z),
-/// then one row through the channel's output stage. Out of line on the Cortex-M55, so that the
-/// stage's constants stay in registers (inlined, LLVM reloaded them from the stack for every
-/// value: 0.7 % of the pass); inlined on the cores of the packed dot, the M7, where out of line
-/// cost 0.4 %.
-#[cfg_attr(o3n_dot_packed, inline(always))]
-#[cfg_attr(not(o3n_dot_packed), inline(never))]
-fn plane_epilogue(
-    acc: &[i32],
-    [ny, nz]: [usize; 2],
-    sums: &mut [i32],
-    (fold, q, b): (Option<Folded>, Requantizer, i32),
-    out_plane: &mut [i8],
-) {
-    untranspose(acc, [ny, nz], sums);
-    let sums = sums.iter().copied();
-    match fold {
-        Some(f) => f.apply_row(sums, out_plane),
-        None => q.apply_row(b, sums, out_plane),
-    }
 }
 
 /// One input plane (`Y x Z`, z fastest) of [`planes`], centred (`x - zx`) into the middles of
