@@ -47,6 +47,21 @@ fn moments(c: usize, at: impl Fn(usize) -> f32) -> (f32, f32) {
     (mean, 1.0 / libm::sqrtf(var + LAYER_NORM_EPS))
 }
 
+/// One position of [`layer_norm`]: `put(k, (at(k) - mean) * rstd * gamma[k] + beta[k])` for
+/// every channel `k` of `gamma` and `beta`, the moments over `c` values.
+#[inline(always)]
+fn normalise(
+    c: usize,
+    (gamma, beta): (&[f32], &[f32]),
+    at: impl Fn(usize) -> f32,
+    mut put: impl FnMut(usize, f32),
+) {
+    let (mean, rstd) = moments(c, &at);
+    for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
+        put(k, (at(k) - mean) * rstd * g + b);
+    }
+}
+
 /// LayerNorm over channels at every position, out of place:
 /// `out[k, j] = (x[k, j] - mean_j) * rstd_j * gamma[k] + beta[k]`.
 ///
@@ -70,12 +85,16 @@ pub fn layer_norm(
     let (c, n) = (shape.c, shape.n);
     let at = |k: usize, j: usize| input.get(k * n + j).copied().unwrap_or(0.0);
     for j in 0..n {
-        let (mean, rstd) = moments(c, |k| at(k, j));
-        for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
-            if let Some(y) = output.get_mut(k * n + j) {
-                *y = (at(k, j) - mean) * rstd * g + b;
-            }
-        }
+        normalise(
+            c,
+            (gamma, beta),
+            |k| at(k, j),
+            |k, v| {
+                if let Some(y) = output.get_mut(k * n + j) {
+                    *y = v;
+                }
+            },
+        );
     }
 }
 
@@ -120,12 +139,12 @@ pub fn layer_norm_vec(input: &[f32], gamma: &[f32], beta: &[f32], output: &mut [
     let shape = LayerNorm { c: input.len(), n: 1 };
     check(shape, gamma, beta);
     debug_assert_eq!(output.len(), shape.len());
-    let (mean, rstd) = moments(shape.c, |k| input.get(k).copied().unwrap_or(0.0));
-    for (k, (&g, &b)) in gamma.iter().zip(beta).enumerate() {
+    let at = |k: usize| input.get(k).copied().unwrap_or(0.0);
+    normalise(shape.c, (gamma, beta), at, |k, v| {
         if let Some(y) = output.get_mut(k) {
-            *y = (input.get(k).copied().unwrap_or(0.0) - mean) * rstd * g + b;
+            *y = v;
         }
-    }
+    });
 }
 
 fn check(shape: LayerNorm, gamma: &[f32], beta: &[f32]) {
