@@ -77,6 +77,12 @@ O3N_INT8_MODEL="$tmp/golden-int8/model.o3n" \
   CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
   cargo test --release --locked -p o3n-tests --test golden_int8 --target aarch64-unknown-linux-gnu
 
+step "int8 bit-exactness built for this machine's CPU (-C target-cpu=native: AVX2 or AVX-512 where it has them, the build tests/reference/bench.sh times; docs/PERFORMANCE.md): golden_int8 on the model calibrated above, the same committed hashes"
+# Its own target folder (inside the workspace's), so the portable build above is not rebuilt.
+O3N_INT8_MODEL="$tmp/golden-int8/model.o3n" RUSTFLAGS="-C target-cpu=native" \
+  CARGO_TARGET_DIR="$(dirname "$tmp")/cpu-native" \
+  cargo test --release --locked -p o3n-tests --test golden_int8
+
 step "o3n-core for Cortex-M7 (thumbv7em-none-eabihf, no alloc); the C API's bare-metal code (its panic handler) through clippy"
 cargo build -p o3n-core --release --locked --target thumbv7em-none-eabihf
 cargo clippy -p o3n-capi --release --locked --target thumbv7em-none-eabihf --features panic-handler -- -D warnings

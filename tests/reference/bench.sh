@@ -3,7 +3,15 @@
 # float32 (bench_torch.py), then the Rust f32 and int8 passes (the `passes` bench, the two in
 # turn); a table of medians and their ratios to PyTorch's (docs/PERFORMANCE.md).
 #
-#   tests/reference/bench.sh [--runs N] [--warmup N]     (default 11 timed runs after 2)
+#   tests/reference/bench.sh [--runs N] [--warmup N] [--target-cpu CPU]
+#                            (default 11 timed runs after 2, target CPU `native`)
+#
+# The Rust bench is built for --target-cpu (rustc's `-C target-cpu`): `native`, the default,
+# for the vector units of the machine it runs on, as PyTorch's wheel picks its kernels for the
+# machine at run time; `x86-64` is the workspace's portable build (SSE2). Any other than
+# `x86-64` builds into its own folder, target/cpu-<CPU>, leaving target/release alone. The
+# int8 bits are the same in every build (tests/run-all.sh checks the committed hashes in a
+# `native` one).
 #
 # It makes the reference's virtual environment as regen.sh does, builds the bench before any
 # timing, and reports how busy the whole machine was during each part (/proc/stat): one thread
@@ -14,12 +22,13 @@
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 top=$(cd "$here/../.." && pwd)
-runs=11 warmup=2
+runs=11 warmup=2 target_cpu=native
 while [ $# -gt 0 ]; do
   case "$1" in
     --runs) runs=$2; shift 2 ;;
     --warmup) warmup=$2; shift 2 ;;
-    *) echo "usage: $0 [--runs N] [--warmup N]" >&2; exit 2 ;;
+    --target-cpu) target_cpu=$2; shift 2 ;;
+    *) echo "usage: $0 [--runs N] [--warmup N] [--target-cpu CPU]" >&2; exit 2 ;;
   esac
 done
 
@@ -31,6 +40,9 @@ fi
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONHASHSEED=0
 
 cd "$top"
+if [ "$target_cpu" != x86-64 ]; then
+  export RUSTFLAGS="-C target-cpu=$target_cpu" CARGO_TARGET_DIR="$top/target/cpu-$target_cpu"
+fi
 cargo bench --locked -q -p o3n-tests --bench passes --no-run 2>/dev/null
 
 # Busy, stolen and total jiffies of all CPUs (user nice system idle iowait irq softirq steal).
@@ -64,7 +76,7 @@ cpus=$(getconf _NPROCESSORS_ONLN)
 commit=$(git -C "$top" describe --always --dirty 2>/dev/null || echo unknown)
 cpu=$(awk -F': ' '/^model name/ { m = $2 } /^cpu family/ { f = $2 } /^model\t/ { n = $2 } END { printf "%s (family %s, model %s)", m, f, n }' /proc/cpuinfo)
 echo "Host passes, case a-default, one thread each: $cpu, $cpus CPUs; commit $commit;"
-echo "$(rustc --version); $runs timed runs after $warmup warm-up each."
+echo "$(rustc --version), \`-C target-cpu=$target_cpu\`; $runs timed runs after $warmup warm-up each."
 echo
 echo "| pass | median ms | min ms | median / PyTorch f32 | PyTorch f32 / median |"
 echo "|---|---:|---:|---:|---:|"
