@@ -539,13 +539,33 @@ pub(super) fn dot_packed2(pk: &[i32], [w0, w1]: [&[i8]; 2]) -> ([i32; 2], [i32; 
 }
 
 /// One run of [`dot_packed2`] (at most [`PACK_RUN`] terms): `(lo0, hi0, lo1, hi1)`.
-#[inline(always)]
+///
+/// Out of line, in chunks of four terms, the three slices cut to one length first: LLVM then
+/// walks each operand with its own pointer and one counter, 22 instructions per 16
+/// multiply-adds on the Cortex-M7 with the loop test. Inlined into a kernel's loop nest, or
+/// as one zip of the three slices, it re-derived two row addresses, shuffled registers and
+/// reloaded the end from the stack: 26 to 28 (about 40 setup instructions a call against
+/// that, for reductions of 16 to 432).
+#[inline(never)]
 fn run_packed2(p: &[i32], v0: &[i8], v1: &[i8]) -> (i32, i32, i32, i32) {
+    let n = p.len().min(v0.len()).min(v1.len());
+    let (p, v0, v1) = (p.get(..n), v0.get(..n), v1.get(..n));
+    let (p, v0, v1) = (p.unwrap_or_default(), v0.unwrap_or_default(), v1.unwrap_or_default());
     let (mut a0, mut a1) = (0i64, 0i64);
-    for ((&p, &x0), &x1) in p.iter().zip(v0).zip(v1) {
+    let mut mac = |p: i32, x0: i8, x1: i8| {
         let p = i64::from(p);
         a0 += i64::from(x0) * p;
         a1 += i64::from(x1) * p;
+    };
+    let (mut pc, mut c0, mut c1) = (p.chunks_exact(4), v0.chunks_exact(4), v1.chunks_exact(4));
+    for ((p, x0), x1) in (&mut pc).zip(&mut c0).zip(&mut c1) {
+        for ((&p, &x0), &x1) in p.iter().zip(x0).zip(x1) {
+            mac(p, x0, x1);
+        }
+    }
+    let tail = pc.remainder().iter().zip(c0.remainder()).zip(c1.remainder());
+    for ((&p, &x0), &x1) in tail {
+        mac(p, x0, x1);
     }
     let ((l0, h0), (l1, h1)) = (unpack(a0), unpack(a1));
     (l0, h0, l1, h1)
