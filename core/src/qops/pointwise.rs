@@ -122,14 +122,8 @@ fn pointwise_q_by_rows(
                 let (r0, rest) = x.split_at(n.min(x.len()));
                 let (r1, rest) = rest.split_at(n.min(rest.len()));
                 let (r2, r3) = rest.split_at(n.min(rest.len()));
-                let rows = tile(r0, j0, len).iter().zip(tile(r1, j0, len));
-                let rows = rows.zip(tile(r2, j0, len)).zip(tile(r3, j0, len));
-                for (a, (((&v0, &v1), &v2), &v3)) in acc.iter_mut().zip(rows) {
-                    *a += w0 * i32::from(v0)
-                        + w1 * i32::from(v1)
-                        + w2 * i32::from(v2)
-                        + w3 * i32::from(v3);
-                }
+                let x = [r0, r1, r2, r3].map(|r| tile(r, j0, len));
+                four_rows_in::<{ cfg!(o3n_dot_packed) }>(acc, x, [w0, w1, w2, w3]);
             }
             let rest = x4.remainder().chunks_exact(n.max(1));
             for (&wt, x_row) in w4.remainder().iter().zip(rest) {
@@ -150,6 +144,49 @@ fn pointwise_q_by_rows(
 
 /// Positions `j0 .. j0 + len` of one input channel's row (empty outside it).
 #[inline(always)]
+/// Four input rows of [`pointwise_q_by_rows`] into a tile's sums: `acc[j] += w0 r0[j] + w1
+/// r1[j] + w2 r2[j] + w3 r3[j]` over the shortest of the five slices. `CHUNKED` (the cores of
+/// the packed dot, the Cortex-M7) walks them in chunks of four values, cut to one length
+/// first: as one zip of the five slices LLVM re-derived the four row addresses and reloaded
+/// the weights from the stack for every value (67 instructions per four values against 47;
+/// out of line it costs more than it saves). Otherwise the plain zipped loop, which Helium
+/// vectorises. The same sums either way (a test compares the two).
+fn four_rows_in<const CHUNKED: bool>(
+    acc: &mut [i32],
+    [r0, r1, r2, r3]: [&[i8]; 4],
+    [w0, w1, w2, w3]: [i32; 4],
+) {
+    let mac = |a: &mut i32, v0: i8, v1: i8, v2: i8, v3: i8| {
+        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2) + w3 * i32::from(v3);
+    };
+    if !CHUNKED {
+        let rows = r0.iter().zip(r1).zip(r2).zip(r3);
+        for (a, (((&v0, &v1), &v2), &v3)) in acc.iter_mut().zip(rows) {
+            mac(a, v0, v1, v2, v3);
+        }
+        return;
+    }
+    let n = acc.len().min(r0.len()).min(r1.len()).min(r2.len()).min(r3.len());
+    let (Some(acc), Some(r0), Some(r1), Some(r2), Some(r3)) =
+        (acc.get_mut(..n), r0.get(..n), r1.get(..n), r2.get(..n), r3.get(..n))
+    else {
+        return;
+    };
+    let mut ca = acc.chunks_exact_mut(4);
+    let (mut c0, mut c1) = (r0.chunks_exact(4), r1.chunks_exact(4));
+    let (mut c2, mut c3) = (r2.chunks_exact(4), r3.chunks_exact(4));
+    let chunks = (&mut ca).zip(&mut c0).zip(&mut c1).zip(&mut c2).zip(&mut c3);
+    for ((((a, v0), v1), v2), v3) in chunks {
+        for ((((a, &v0), &v1), &v2), &v3) in a.iter_mut().zip(v0).zip(v1).zip(v2).zip(v3) {
+            mac(a, v0, v1, v2, v3);
+        }
+    }
+    let tail = ca.into_remainder().iter_mut().zip(c0.remainder()).zip(c1.remainder());
+    for ((((a, &v0), &v1), &v2), &v3) in tail.zip(c2.remainder()).zip(c3.remainder()) {
+        mac(a, v0, v1, v2, v3);
+    }
+}
+
 fn tile(x_row: &[i8], j0: usize, len: usize) -> &[i8] {
     x_row.get(j0..j0 + len).unwrap_or_default()
 }
@@ -356,6 +393,25 @@ mod tests {
 
     fn random_shape(rng: &mut Rng) -> Pointwise {
         Pointwise { cin: rng.range(1, 300), cout: rng.range(1, 70), n: rng.range(1, 100) }
+    }
+
+    #[test]
+    fn four_rows_chunked_matches_plain() {
+        // Tiles of every length up to 41 (whole chunks, tails), rows of unequal lengths (the
+        // shortest slice bounds the sums), weights at their extremes.
+        let mut rng = Rng::new(78);
+        for n in 0..42 {
+            let lens: Vec<usize> = (0..4).map(|_| n + rng.range(0, 3)).collect();
+            let rows: Vec<Vec<i8>> = lens.iter().map(|&len| rng.i8s(len)).collect();
+            let w = [rng.int(-128, 127) as i32, -128, 127, rng.int(-128, 127) as i32];
+            let acc: Vec<i32> =
+                (0..n + rng.range(0, 3)).map(|_| rng.int(-1 << 24, 1 << 24) as i32).collect();
+            let x = [&rows[0][..], &rows[1][..], &rows[2][..], &rows[3][..]];
+            let (mut want, mut got) = (acc.clone(), acc);
+            four_rows_in::<false>(&mut want, x, w);
+            four_rows_in::<true>(&mut got, x, w);
+            assert_eq!(got, want, "n = {n}");
+        }
     }
 
     #[test]
