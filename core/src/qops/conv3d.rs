@@ -10,7 +10,7 @@ pub use crate::ops::conv3d::Conv3d;
 
 use super::columns::{self, Columns, Dot, Layer, PAD, T_MAX};
 use super::requant::{Multiplier, Requant, Requantizer};
-use super::row::{mac_zero, tiles3, Stage, TILE};
+use super::row::{mac_zero, three_taps, tiles3, Stage, TILE};
 use super::{any_zero, check_layer};
 
 /// Input index read by output `o` and tap `k` along one axis, or `None` in the padding.
@@ -352,7 +352,7 @@ fn planes(
                             ) else {
                                 continue;
                             };
-                            y_taps(a_line, [r0, r1, r2], [w0, w1, w2]);
+                            three_taps(a_line, [r0, r1, r2], [w0, w1, w2]);
                         }
                     }
                 }
@@ -366,54 +366,6 @@ fn planes(
         }
     }
     true
-}
-
-/// One output line of [`planes`] gets its three y taps: `a[j] += w0 r0[j] + w1 r1[j] + w2
-/// r2[j]` over the shortest of the four slices. On the cores of the packed dot (the
-/// Cortex-M7) out of line and in chunks of four over the slices cut to one length: inlined
-/// into the plane loops, or as one zip of the four slices, LLVM reloaded the weights from the
-/// stack and re-derived the three row addresses for every value (49 instructions per 4 values
-/// against 38). Elsewhere the plain zipped loop, inlined, which Helium vectorises (the chunked
-/// one it does not: +10 % on the Cortex-M55).
-#[cfg_attr(o3n_dot_packed, inline(never))]
-#[cfg_attr(not(o3n_dot_packed), inline(always))]
-fn y_taps(a_line: &mut [i32], rows: [&[i16]; 3], w: [i32; 3]) {
-    y_taps_in::<{ cfg!(o3n_dot_packed) }>(a_line, rows, w);
-}
-
-/// [`y_taps`], in chunks when `CHUNKED` (the same sums either way; a test compares the two).
-#[inline(always)]
-fn y_taps_in<const CHUNKED: bool>(
-    a_line: &mut [i32],
-    [r0, r1, r2]: [&[i16]; 3],
-    [w0, w1, w2]: [i32; 3],
-) {
-    let tap = |a: &mut i32, v0: i16, v1: i16, v2: i16| {
-        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
-    };
-    if !CHUNKED {
-        for (((a, &v0), &v1), &v2) in a_line.iter_mut().zip(r0).zip(r1).zip(r2) {
-            tap(a, v0, v1, v2);
-        }
-        return;
-    }
-    let n = a_line.len().min(r0.len()).min(r1.len()).min(r2.len());
-    let (Some(a_line), Some(r0), Some(r1), Some(r2)) =
-        (a_line.get_mut(..n), r0.get(..n), r1.get(..n), r2.get(..n))
-    else {
-        return;
-    };
-    let mut ca = a_line.chunks_exact_mut(4);
-    let (mut c0, mut c1, mut c2) = (r0.chunks_exact(4), r1.chunks_exact(4), r2.chunks_exact(4));
-    for (((a, v0), v1), v2) in (&mut ca).zip(&mut c0).zip(&mut c1).zip(&mut c2) {
-        for (((a, &v0), &v1), &v2) in a.iter_mut().zip(v0).zip(v1).zip(v2) {
-            tap(a, v0, v1, v2);
-        }
-    }
-    let tail = ca.into_remainder().iter_mut().zip(c0.remainder()).zip(c1.remainder());
-    for (((a, &v0), &v1), &v2) in tail.zip(c2.remainder()) {
-        tap(a, v0, v1, v2);
-    }
 }
 
 /// One input plane (`Y x Z`, z fastest) of [`planes`], centred (`x - zx`) into the middles of
@@ -709,26 +661,6 @@ mod tests {
             assert!(!conv3d_q_fast(columns::DOT, s, &x, layer, &mut got), "case {n}: {s:?}");
             conv3d_q(s, &x, case.zx, &w, &case.bias, case.rq(), &mut got);
             assert_eq!(got, oracle(s, &x, &w, &case), "case {n}: {s:?}");
-        }
-    }
-
-    #[test]
-    fn y_taps_chunked_matches_plain() {
-        // Lines of every length up to 41 (whole chunks, tails), rows of unequal lengths (the
-        // shortest slice bounds both), centred int8 values and weights at their extremes.
-        let mut rng = Rng::new(77);
-        for n in 0..42 {
-            let (l0, l1) = (n + rng.range(0, 3), n + rng.range(0, 3));
-            let mut row =
-                |len: usize| -> Vec<i16> { (0..len).map(|_| rng.int(-255, 255) as i16).collect() };
-            let rows = [row(l0), row(l1), row(n)];
-            let w = [rng.int(-128, 127) as i32, -128, 127];
-            let acc: Vec<i32> =
-                (0..n + rng.range(0, 3)).map(|_| rng.int(-1 << 24, 1 << 24) as i32).collect();
-            let (mut want, mut got) = (acc.clone(), acc);
-            y_taps_in::<false>(&mut want, [&rows[0], &rows[1], &rows[2]], w);
-            y_taps_in::<true>(&mut got, [&rows[0], &rows[1], &rows[2]], w);
-            assert_eq!(got, want, "n = {n}");
         }
     }
 
