@@ -142,8 +142,6 @@ fn pointwise_q_by_rows(
     true
 }
 
-/// Positions `j0 .. j0 + len` of one input channel's row (empty outside it).
-#[inline(always)]
 /// Four input rows of [`pointwise_q_by_rows`] into a tile's sums: `acc[j] += w0 r0[j] + w1
 /// r1[j] + w2 r2[j] + w3 r3[j]` over the shortest of the five slices. `CHUNKED` (the cores of
 /// the packed dot, the Cortex-M7) walks them in chunks of four values, cut to one length
@@ -151,6 +149,7 @@ fn pointwise_q_by_rows(
 /// the weights from the stack for every value (67 instructions per four values against 47;
 /// out of line it costs more than it saves). Otherwise the plain zipped loop, which Helium
 /// vectorises. The same sums either way (a test compares the two).
+#[inline(always)]
 fn four_rows_in<const CHUNKED: bool>(
     acc: &mut [i32],
     [r0, r1, r2, r3]: [&[i8]; 4],
@@ -187,6 +186,8 @@ fn four_rows_in<const CHUNKED: bool>(
     }
 }
 
+/// Positions `j0 .. j0 + len` of one input channel's row (empty outside it).
+#[inline(always)]
 fn tile(x_row: &[i8], j0: usize, len: usize) -> &[i8] {
     x_row.get(j0..j0 + len).unwrap_or_default()
 }
