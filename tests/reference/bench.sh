@@ -9,7 +9,7 @@
 # The Rust bench is built for --target-cpu (rustc's `-C target-cpu`): `native`, the default,
 # for the vector units of the machine it runs on, as PyTorch's wheel picks its kernels for the
 # machine at run time; `x86-64` is the workspace's portable build (SSE2). Any other than
-# `x86-64` builds into its own folder, target/cpu-<CPU>, leaving target/release alone. The
+# `x86-64` builds into its own folder, cpu-<CPU> in cargo's target folder, leaving release/ alone. The
 # int8 bits are the same in every build (tests/run-all.sh checks the committed hashes in a
 # `native` one).
 #
@@ -41,7 +41,9 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONHASHSEED=0
 
 cd "$top"
 if [ "$target_cpu" != x86-64 ]; then
-  export RUSTFLAGS="-C target-cpu=$target_cpu" CARGO_TARGET_DIR="$top/target/cpu-$target_cpu"
+  # Inside the workspace's target folder, as tests/run-all.sh's native step puts it.
+  export RUSTFLAGS="-C target-cpu=$target_cpu" \
+    CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$top/target}/cpu-$target_cpu"
 fi
 cargo bench --locked -q -p o3n-tests --bench passes --no-run 2>/dev/null
 
