@@ -458,6 +458,37 @@ const QUAD_MAX_D: usize = 64;
 /// same order from 0, a tap outside `hrow` read as 0.
 #[inline(always)]
 fn taps9x4<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> [f32; QUAD] {
+    match taps9x4_inside::<D>(kw, hrow, starts) {
+        Some(acc) => acc,
+        None => taps9x4_checked::<D>(kw, hrow, starts),
+    }
+}
+
+/// [`taps9x4`] when each of the three rows' taps lies inside `hrow` (`None` otherwise): one
+/// range check a row, then no branch, which LLVM makes four-lane `vmul.f32` / `vadd.f32` on
+/// Helium (the same terms in the same order; it kept the per-tap form scalar).
+#[inline(always)]
+fn taps9x4_inside<const D: usize>(
+    kw: &[f32],
+    hrow: &[f32],
+    starts: [usize; 3],
+) -> Option<[f32; QUAD]> {
+    let mut acc = [0.0f32; QUAD];
+    for (k3, s) in kw.chunks_exact(3).zip(starts) {
+        let row = hrow.get(s..s.checked_add(2 * D + QUAD)?)?;
+        for (j, &k) in k3.iter().enumerate() {
+            let h = row.get(D * j..D * j + QUAD)?;
+            for (a, &v) in acc.iter_mut().zip(h) {
+                *a += k * v;
+            }
+        }
+    }
+    Some(acc)
+}
+
+/// [`taps9x4`] with a range check per tap, a tap outside `hrow` read as 0.
+#[inline(always)]
+fn taps9x4_checked<const D: usize>(kw: &[f32], hrow: &[f32], starts: [usize; 3]) -> [f32; QUAD] {
     let mut acc = [0.0f32; QUAD];
     for (k3, s) in kw.chunks_exact(3).zip(starts) {
         for (j, &k) in k3.iter().enumerate() {
@@ -651,6 +682,37 @@ mod tests {
     use std::format;
     use std::vec;
     use std::vec::Vec;
+
+    /// The four-position fusion taps against the one-position form at each of the four
+    /// positions, bit for bit, starts inside, across and past the end of the row; the
+    /// branch-free form answers exactly where every row's taps lie inside.
+    fn fusion_taps_case<const D: usize>(rng: &mut Rng) {
+        let n = rng.range(1, 40);
+        let hrow = rng.vec(n, -3.0, 3.0);
+        let kw = rng.vec(9, -1.0, 1.0);
+        let starts = [0; 3].map(|_| rng.range(0, n + 4));
+        let four = taps9x4::<D>(&kw, &hrow, starts);
+        for (q, &v) in four.iter().enumerate() {
+            let one = taps9::<D>(&kw, &hrow, starts.map(|s| s + q));
+            assert_eq!(v.to_bits(), one.to_bits(), "D {D} starts {starts:?} q {q}");
+        }
+        let inside = starts.iter().all(|&s| s + 2 * D + QUAD <= n);
+        let fast = taps9x4_inside::<D>(&kw, &hrow, starts);
+        assert_eq!(fast.is_some(), inside, "D {D} n {n} starts {starts:?}");
+        if let Some(fast) = fast {
+            assert_eq!(fast.map(f32::to_bits), four.map(f32::to_bits));
+        }
+    }
+
+    #[test]
+    fn fusion_taps_of_four_positions_are_those_of_one_at_a_time() {
+        let mut rng = Rng::new(502);
+        for _ in 0..400 {
+            fusion_taps_case::<1>(&mut rng);
+            fusion_taps_case::<3>(&mut rng);
+            fusion_taps_case::<5>(&mut rng);
+        }
+    }
 
     #[test]
     #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
