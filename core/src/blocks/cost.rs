@@ -80,6 +80,51 @@ pub(crate) fn cosine(v: &Vocab<'_>, hv: &[f32], mut emit: impl FnMut(usize, f32)
     }
 }
 
+/// Voxels per call of [`cosine4`].
+pub(crate) const LANES: usize = 4;
+
+/// [`cosine`] of [`LANES`] voxels at once, `hv4[k]` the voxels' hidden channel `k`: per voxel
+/// the same operations in the same order (so the same bits), one voxel per lane, which LLVM
+/// makes four-lane `vmul.f32` / `vadd.f32` on Helium (`cosine`'s sums are sequential).
+pub(crate) fn cosine4(
+    v: &Vocab<'_>,
+    hv4: &[[f32; LANES]],
+    mut emit: impl FnMut(usize, [f32; LANES]),
+) {
+    let hid = hv4.len();
+    if hid == 0 {
+        return;
+    }
+    let mut q = [v.b_sq; LANES];
+    for ((hr, gram_r), &gr) in hv4.iter().zip(v.gram.chunks_exact(hid)).zip(v.g) {
+        let mut gh = [0.0f32; LANES];
+        for (&gv, hc) in gram_r.iter().zip(hv4) {
+            for (a, &h) in gh.iter_mut().zip(hc) {
+                *a += gv * h;
+            }
+        }
+        for ((qv, &h), &g) in q.iter_mut().zip(hr).zip(&gh) {
+            *qv += h * g + 2.0 * gr * h;
+        }
+    }
+    let nv = q.map(|qv| libm::sqrtf(qv.max(0.0)).max(1e-8));
+    let entries = v.t_b.iter().zip(v.m.chunks_exact(hid)).zip(v.t_norm).take(v.len());
+    for (l, ((&tb, m_l), &tn)) in entries.enumerate() {
+        let mut dot = [tb; LANES];
+        for (&mk, x) in m_l.iter().zip(hv4) {
+            for (d, &h) in dot.iter_mut().zip(x) {
+                *d += mk * h;
+            }
+        }
+        let tn = tn.max(1e-8);
+        let mut c = [0.0f32; LANES];
+        for ((c, &d), &n) in c.iter_mut().zip(&dot).zip(&nv) {
+            *c = d / (n * tn);
+        }
+        emit(l, c);
+    }
+}
+
 /// The folded cost against the cosine of the explicit embedding `V = W h + b` (f64), and the
 /// distiller against a naive three-layer 1x1 MLP.
 #[cfg(test)]
@@ -114,6 +159,36 @@ mod tests {
         }
         d.b_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() as f32;
         d
+    }
+
+    #[test]
+    fn cosine_of_four_voxels_is_that_of_each_voxel_bit_for_bit() {
+        let mut rng = Rng::new(1102);
+        for _ in 0..40 {
+            let (emb, nc) = (rng.range(1, 24), rng.range(1, 17));
+            let w = rng.vec(emb * HID, -0.3, 0.3);
+            let b = rng.vec(emb, -1.0, 1.0);
+            let t: Vec<Vec<f32>> = (0..nc).map(|_| rng.vec(emb, -1.0, 1.0)).collect();
+            let words = folded(&w, &b, &t).blob();
+            let v = parse(&words);
+            // Some voxels all zero (the 1e-8 floor), the others in [-1, 1].
+            let zero = rng.range(0, LANES + 1);
+            let hv4: Vec<[f32; LANES]> = (0..HID)
+                .map(|_| {
+                    core::array::from_fn(|q| if q == zero { 0.0 } else { rng.uniform(-1.0, 1.0) })
+                })
+                .collect();
+            let mut four = vec![[f32::NAN; LANES]; nc];
+            cosine4(&v, &hv4, |l, c| four[l] = c);
+            for q in 0..LANES {
+                let hv: Vec<f32> = hv4.iter().map(|x| x[q]).collect();
+                let mut one = vec![f32::NAN; nc];
+                cosine(&v, &hv, |l, c| one[l] = c);
+                for l in 0..nc {
+                    assert_eq!(four[l][q].to_bits(), one[l].to_bits(), "lane {q} entry {l}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! f32 island on the dequantised hidden, quantised as [`qt::COST`]).
 
 use super::{QContext, QTensor};
-use crate::blocks::cost::cosine;
+use crate::blocks::cost::{cosine, cosine4, LANES};
 use crate::error::Error;
 use crate::observer::Observer;
 use crate::ops::pointwise::Pointwise;
@@ -82,9 +82,28 @@ pub fn cost<O: Observer>(
         return Err(Error::Internal);
     }
     let (qh, qc) = (cx.params(qt::DIST + 2), cx.params(qt::COST));
+    // Four voxels at a time (one per lane), the rest one by one: the same f32 island.
+    let mut hv4 = [[0.0f32; LANES]; 64];
+    let hv4 = hv4.head_mut(hid)?;
+    let quads = n - n % LANES;
+    for i in (0..quads).step_by(LANES) {
+        for (x, row) in hv4.iter_mut().zip(h.chunks_exact(n)) {
+            let r = row.span(i, LANES)?;
+            for (x, &q) in x.iter_mut().zip(r) {
+                *x = qh.dequantize(q);
+            }
+        }
+        cosine4(v, hv4, |l, c| {
+            if let Some(o) = out.get_mut(l * n + i..l * n + i + LANES) {
+                for (o, &c) in o.iter_mut().zip(&c) {
+                    *o = qc.quantize(c);
+                }
+            }
+        });
+    }
     let mut hv = [0.0f32; 64];
     let hv = hv.head_mut(hid)?;
-    for i in 0..n {
+    for i in quads..n {
         for (x, row) in hv.iter_mut().zip(h.chunks_exact(n)) {
             *x = qh.dequantize(row.get(i).copied().unwrap_or(0));
         }

@@ -352,7 +352,7 @@ impl<'b> Gate<'b> {
             let zt = zs.span((p % Z_BATCH) * d, d)?;
             // Four interior positions at a time (their taps one step apart along the row): the
             // same terms in the same order per position, four lanes per multiply and add.
-            let quad_start = p % QUAD == 0 && p >= 5 && p + QUAD + 4 < pp && d <= QUAD_MAX_D;
+            let quad_start = p >= 5 && (p - 5) % QUAD == 0 && p + QUAD + 4 < pp && d <= QUAD_MAX_D;
             let in_quad = p.checked_sub(q0).is_some_and(|q| q < QUAD);
             if quad_start || !in_quad {
                 let taps = self.taps(ring, p, slots);
