@@ -10,7 +10,9 @@
 pub use crate::ops::conv2d::{Conv2dErp, UpConcatConv2dErp, Upsample2x};
 
 use super::columns::{self, Dot, Layer};
-use super::requant::{rdbpot_i64, Requant};
+#[cfg(test)]
+use super::requant::rdbpot_i64;
+use super::requant::Requant;
 use super::row::{finish, mac_wrap, Stage, TILE};
 use super::{any_zero, check_layer, check_zero};
 
@@ -212,7 +214,7 @@ pub fn conv2d_erp_q_rows(
 }
 
 /// One of the `2^14` fixed-point bilinear weights.
-const LAMBDA_ONE: i64 = 1 << 14;
+const LAMBDA_ONE: i32 = 1 << 14;
 
 /// Source taps of output index `i` along one axis of an `n_in -> n_out` align-corners resize,
 /// in integers: `i0 = floor(i (n_in - 1) / (n_out - 1))`, `i1 = min(i0 + 1, n_in - 1)`,
@@ -261,6 +263,38 @@ impl UpCols {
     }
 }
 
+/// The bilinear blend of the 2 x 2 neighbours `[top c0, top c1, bottom c0, bottom c1]` with
+/// the column and row weights `lw, lh` in `[0, 2^14]`: `rdbpot(sum q * w_h * w_w, 28)`, the
+/// weights `(2^14 - lambda) or lambda` per axis (a test checks it against that i64 sum,
+/// [`blend_i64`]). In i32: the row blends `t` and `b` are within `2^21`; the sum is
+/// `S = 2^14 t + lh (b - t)`, and with `b - t = 2^11 dh + dl` (`0 <= dl < 2^11`) and
+/// `lh dl = 2^11 u + rem` (`0 <= rem < 2^11`), `S = 2^11 V + rem` for
+/// `V = 8 t + lh dh + u` (`|V| < 2^26`), so `S < 0` exactly when `V < 0`. The rounding divide
+/// `(S + 2^27 - (S < 0)) >> 28` is then `(V + 2^16 - (S < 0 && rem = 0)) >> 17`: the low
+/// `rem - (S < 0)`, in `[-1, 2^11)`, moves the quotient only when it is -1. The weights are
+/// non-negative and sum to 2^28: the blend stays within the inputs' range, the clamp never
+/// bites.
+#[inline(always)]
+fn blend_i32([q00, q01, q10, q11]: [i32; 4], lw: i32, lh: i32) -> i8 {
+    let t = (LAMBDA_ONE - lw) * q00 + lw * q01;
+    let b = (LAMBDA_ONE - lw) * q10 + lw * q11;
+    let d = b - t;
+    let p = lh * (d & 2047);
+    let v = 8 * t + lh * (d >> 11) + (p >> 11);
+    let exact_neg = i32::from(v < 0 && p & 2047 == 0);
+    ((v + (1 << 16) - exact_neg) >> 17).clamp(-128, 127) as i8
+}
+
+/// [`blend_i32`] as the i64 sum it equals (the test oracle).
+#[cfg(test)]
+fn blend_i64([q00, q01, q10, q11]: [i32; 4], lw: i32, lh: i32) -> i8 {
+    let (one, lw, lh) = (i64::from(LAMBDA_ONE), i64::from(lw), i64::from(lh));
+    let [q00, q01, q10, q11] = [q00, q01, q10, q11].map(i64::from);
+    let t = (one - lw) * q00 + lw * q01;
+    let b = (one - lw) * q10 + lw * q11;
+    rdbpot_i64((one - lh) * t + lh * b, 28).clamp(-128, 127) as i8
+}
+
 /// Output row `y` (of `2h`) of the integer upsample of one channel map `x` (`h x w`) into
 /// `out` (`2w`): `rdbpot(sum q * w_h * w_w, 28)` over the 2 x 2 neighbours, weights
 /// `(2^14 - lambda) or lambda` per axis, in i64; the column taps from `cols` where it holds
@@ -270,13 +304,11 @@ fn upsample_row_q(x: &[i8], (h, w): (usize, usize), y: usize, cols: &UpCols, out
     let (r0, r1, lh) = source_q(y, h, 2 * h);
     let row = |r: usize| x.get(r * w..r * w + w).unwrap_or_default();
     let (top, bottom) = (row(r0), row(r1));
+    let lh = lh as i32;
     let blend = |(c0, c1, lw): (usize, usize, i64)| {
-        let q = |row: &[i8], c: usize| row.get(c).map_or(0, |&v| i64::from(v));
-        let t = (LAMBDA_ONE - lw) * q(top, c0) + lw * q(top, c1);
-        let b = (LAMBDA_ONE - lw) * q(bottom, c0) + lw * q(bottom, c1);
-        // The weights are non-negative and sum to 2^28: the blend stays within the inputs'
-        // range, the clamp never bites.
-        rdbpot_i64((LAMBDA_ONE - lh) * t + lh * b, 28).clamp(-128, 127) as i8
+        let q = |row: &[i8], c: usize| row.get(c).map_or(0, |&v| i32::from(v));
+        let q = [q(top, c0), q(top, c1), q(bottom, c0), q(bottom, c1)];
+        blend_i32(q, lw as i32, lh)
     };
     match cols.get(out.len()) {
         Some(taps) => {
@@ -788,6 +820,33 @@ mod tests {
             cout: rng.range(1, 5),
             h: 2 * rng.range(1, 6),
             w: 2 * rng.range(1, 45),
+        }
+    }
+
+    /// The upsample's i32 blend against the i64 sum it stands for, bit for bit.
+    #[test]
+    fn blend_in_i32_is_the_i64_blend() {
+        // Every weight pair on a grid through both ends and the ties' neighbourhood, each with
+        // the extreme and random corners; then random weights.
+        let mut rng = Rng::new(2301);
+        let edges = [-128, 127, 0, -1, 1];
+        let grid: Vec<i32> =
+            (0..=64).map(|k| k * 256).chain([1, 8191, 8192, 8193, 16383]).collect();
+        let mut check = |q: [i32; 4], lw: i32, lh: i32| {
+            assert_eq!(blend_i32(q, lw, lh), blend_i64(q, lw, lh), "q {q:?} lw {lw} lh {lh}");
+        };
+        for &lw in &grid {
+            for &lh in &grid {
+                for _ in 0..4 {
+                    let q = [0; 4].map(|_| rng.pick(&edges));
+                    check(q, lw, lh);
+                    check([0; 4].map(|_| rng.int(-128, 127) as i32), lw, lh);
+                }
+            }
+        }
+        for _ in 0..200_000 {
+            let q = [0; 4].map(|_| rng.int(-128, 127) as i32);
+            check(q, rng.int(0, 1 << 14) as i32, rng.int(0, 1 << 14) as i32);
         }
     }
 
