@@ -313,6 +313,9 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
     /// [`Requantizer::apply_row`]; the row written as one slice where `place` is the identity).
     #[inline(always)]
     fn flush(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
+        if !self.dense && self.step.is_none() {
+            return self.flush_scattered(out, p0, n, tile);
+        }
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
             let ch = *ch;
             let row = row.get(..n).unwrap_or_default();
@@ -349,6 +352,34 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                         }
                     }
                 }
+            }
+        }
+    }
+
+    /// [`Block::flush`] for a `place` that is neither the identity nor a step (the transposed
+    /// conv's parity classes): the tile's places worked out once for all its channels (two
+    /// divisions a position there).
+    #[inline(never)]
+    fn flush_scattered(&self, out: &mut [i8], p0: usize, n: usize, tile: &Tile) {
+        let mut at = [0usize; TILE_POS];
+        for (t, a) in at.iter_mut().enumerate().take(n) {
+            *a = (self.place)(p0 + t);
+        }
+        let at = at.get(..n).unwrap_or_default();
+        for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
+            let base = (self.o0 + o) * self.stride;
+            let dsts = row.iter().zip(at);
+            match ch.fold {
+                Some(f) => dsts.for_each(|(&dot, &a)| {
+                    if let Some(y) = out.get_mut(base + a) {
+                        *y = f.apply(dot);
+                    }
+                }),
+                None => dsts.for_each(|(&dot, &a)| {
+                    if let Some(y) = out.get_mut(base + a) {
+                        *y = ch.output(dot);
+                    }
+                }),
             }
         }
     }
