@@ -385,10 +385,12 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
     }
 }
 
-/// Positions per tile of raw dot products (even: the packed dot fills two at a time).
-const TILE_POS: usize = 16;
+/// Positions per tile of raw dot products (even: the packed dot fills two at a time). Each
+/// channel's epilogue runs once a tile: 64 rather than 16 positions took 1.1 % (M7) and 1.7 %
+/// (M55) off the pass for 6 KiB more stack (the high-water mark 52 KiB of 64 on the M7).
+const TILE_POS: usize = 64;
 
-/// One block's raw dot products over a tile of positions, `[channel][position]` (2 KiB).
+/// One block's raw dot products over a tile of positions, `[channel][position]` (8 KiB).
 type Tile = [[i32; TILE_POS]; C_BLOCK];
 
 /// Stores `v` at `tile[o][t]` (nothing outside the tile).
