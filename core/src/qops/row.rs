@@ -9,8 +9,9 @@
 
 use super::requant::{requantize, Multiplier, Requant};
 
-/// Accumulators per tile (256 bytes of stack).
-pub(super) const TILE: usize = 64;
+/// Accumulators per tile (1 KiB of stack). The 1x1 by rows runs its epilogue once a tile row:
+/// 256 rather than 64 took 0.3 % (M7) and 0.8 % (M55) off the pass.
+pub(super) const TILE: usize = 256;
 
 /// `acc[j] += w * (src[first + stride * j] - z)` for every `j < acc.len()`, skipping the
 /// columns outside `src` (zero padding: a padded input is real 0, `q = z`).
