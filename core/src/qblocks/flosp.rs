@@ -129,7 +129,7 @@ pub fn cylinder<O: Observer>(
         return Err(Error::Internal);
     }
     // The cells go through the collapse in batches, position-major.
-    const B: usize = 16;
+    const B: usize = 32;
     let (k, mut g, mut o) = (f.f * z, [0i8; B * 256], [0i8; B * 64]);
     if k == 0 || k > 256 || cout == 0 || cout > 64 {
         return Err(Error::Internal);

@@ -443,8 +443,11 @@ impl<'b> Gate<'b> {
     }
 }
 
-/// Positions per batch of the gate's `z` projection ([`linear_batch_q`]).
-const Z_BATCH: usize = 32;
+/// Positions per batch of the gate's `z` projection ([`linear_batch_q`]): 64 rather than 32
+/// (one call, its 8 KiB tile zeroed, per 64) took 0.14 % (M7) and 0.2 % (M55) off the pass for
+/// 6 KiB of stack. (The MLP's batches at 64 took 0.4 % more but raised the stack's high-water
+/// mark to 63 KiB of 64 on the M7: they stay at 32.)
+const Z_BATCH: usize = 64;
 
 /// Positions per group of the gate's vectorised state fusion ([`taps9x4`]).
 const QUAD: usize = 4;
