@@ -74,8 +74,10 @@ pub(super) fn pointwise_q_fast(
 }
 
 /// Output channels up to which [`pointwise_q`]'s fast path runs [`pointwise_q_by_rows`]: with
-/// so few rows a column's gather and the per-position epilogue cost more than its dots.
-const BY_ROWS_MAX_COUT: usize = 8;
+/// so few rows a column's gather and the per-position epilogue cost more than its dots. (16
+/// since the tiles grew to 64 positions and 256 accumulators: against 8, M7 -0.2 %, M55
+/// -0.7 %; 32 lost on both.)
+const BY_ROWS_MAX_COUT: usize = 16;
 
 /// The fast path of the layers with few output channels: per output channel and tile of
 /// positions, i32 sums `sum_c w[o, c] x[c, j]` over the contiguous input rows, four input
