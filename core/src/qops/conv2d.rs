@@ -832,7 +832,7 @@ mod tests {
         let edges = [-128, 127, 0, -1, 1];
         let grid: Vec<i32> =
             (0..=64).map(|k| k * 256).chain([1, 8191, 8192, 8193, 16383]).collect();
-        let mut check = |q: [i32; 4], lw: i32, lh: i32| {
+        let check = |q: [i32; 4], lw: i32, lh: i32| {
             assert_eq!(blend_i32(q, lw, lh), blend_i64(q, lw, lh), "q {q:?} lw {lw} lh {lh}");
         };
         for &lw in &grid {
