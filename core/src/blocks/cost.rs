@@ -162,6 +162,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn cosine_of_four_voxels_is_that_of_each_voxel_bit_for_bit() {
         let mut rng = Rng::new(1102);
         for _ in 0..40 {

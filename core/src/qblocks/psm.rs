@@ -708,6 +708,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn fusion_taps_of_four_positions_are_those_of_one_at_a_time() {
         let mut rng = Rng::new(502);
         for _ in 0..400 {

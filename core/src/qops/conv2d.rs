@@ -297,8 +297,8 @@ fn blend_i64([q00, q01, q10, q11]: [i32; 4], lw: i32, lh: i32) -> i8 {
 
 /// Output row `y` (of `2h`) of the integer upsample of one channel map `x` (`h x w`) into
 /// `out` (`2w`): `rdbpot(sum q * w_h * w_w, 28)` over the 2 x 2 neighbours, weights
-/// `(2^14 - lambda) or lambda` per axis, in i64; the column taps from `cols` where it holds
-/// this width's.
+/// `(2^14 - lambda) or lambda` per axis, in i32 ([`blend_i32`]); the column taps from `cols`
+/// where it holds this width's.
 #[inline]
 fn upsample_row_q(x: &[i8], (h, w): (usize, usize), y: usize, cols: &UpCols, out: &mut [i8]) {
     let (r0, r1, lh) = source_q(y, h, 2 * h);
@@ -825,6 +825,7 @@ mod tests {
 
     /// The upsample's i32 blend against the i64 sum it stands for, bit for bit.
     #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
     fn blend_in_i32_is_the_i64_blend() {
         // Every weight pair on a grid through both ends and the ties' neighbourhood, each with
         // the extreme and random corners; then random weights.
