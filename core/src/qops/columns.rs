@@ -547,7 +547,7 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
 
 /// The two fields of a packed run's sum `lo + hi 2^23`, `lo` in `[-2^22, 2^22)`.
 #[inline(always)]
-fn unpack(acc: i64) -> (i32, i32) {
+pub(super) fn unpack(acc: i64) -> (i32, i32) {
     let lo = (acc << 41) >> 41;
     (lo as i32, ((acc - lo) >> 23) as i32)
 }

@@ -59,6 +59,9 @@ pub(super) fn pointwise_q_fast(
         return false;
     }
     if shape.cout <= BY_ROWS_MAX_COUT {
+        if dot == Dot::Packed {
+            return pointwise_q_by_row_pairs(shape, input, layer, output);
+        }
         return pointwise_q_by_rows(shape, input, layer, output);
     }
     let (n, zx) = (shape.n, layer.zx);
@@ -142,6 +145,161 @@ fn pointwise_q_by_rows(
         }
     }
     true
+}
+
+/// Positions per tile of [`pointwise_q_by_row_pairs`] (its i64 sums and the two channels' i32
+/// sums: 2 KiB of stack).
+const PAIR_TILE: usize = 128;
+
+/// [`pointwise_q_by_rows`] for [`Dot::Packed`] (the Cortex-M7): two output channels per pass
+/// over the tile, their weights packed in one i32 word per input channel, `w[o, c] + w[o + 1,
+/// c] 2^23`, so that one i64 multiply-add (`smlal`) of an input value does both channels'
+/// multiply-adds, in runs of at most [`columns::PACK_RUN`] input channels (the low field's
+/// partial sum then stays in `[-2^22, 2^22)`, as on the column path), each run's fields taken
+/// apart into the two channels' i32 sums. An odd last channel runs [`pointwise_q_by_rows`].
+/// The same exact sums and epilogues; `false` (nothing written) as [`pointwise_q_by_rows`].
+fn pointwise_q_by_row_pairs(
+    shape: Pointwise,
+    input: &[i8],
+    layer: Layer<'_>,
+    output: &mut [i8],
+) -> bool {
+    let Layer { weight, bias, rq, zx } = layer;
+    let (cin, cout, n) = (shape.cin, shape.cout, shape.n);
+    let fits = cin > 0
+        && cin <= columns::K_MAX
+        && input.len() == cin * n
+        && weight.len() == cout * cin
+        && bias.len() == cout
+        && rq.mult.len() == 2 * cout
+        && output.len() == cout * n;
+    if !fits {
+        return false;
+    }
+    let pairs = cout / 2;
+    if cout % 2 == 1 {
+        let o = cout - 1;
+        let last = Layer {
+            weight: weight.get(o * cin..).unwrap_or_default(),
+            bias: bias.get(o..).unwrap_or_default(),
+            rq: Requant { mult: rq.mult.get(2 * o..).unwrap_or_default(), ..rq },
+            zx,
+        };
+        let one = Pointwise { cout: 1, ..shape };
+        if !pointwise_q_by_rows(one, input, last, output.get_mut(o * n..).unwrap_or_default()) {
+            return false;
+        }
+    }
+    let (zero, lo) = (rq.zero, rq.floor());
+    let mut packed = [0i32; columns::PACK_RUN];
+    let mut acc = [0i64; PAIR_TILE];
+    let mut sums = [[0i32; PAIR_TILE]; 2];
+    let w_pairs =
+        weight.chunks_exact((2 * cin).max(1)).zip(output.chunks_exact_mut((2 * n).max(1)));
+    for (pair, (w2, out2)) in w_pairs.take(pairs).enumerate() {
+        let (w_a, w_b) = w2.split_at(cin.min(w2.len()));
+        let (out_a, out_b) = out2.split_at_mut(n.min(out2.len()));
+        let stage = |o: usize, w_row: &[i8]| {
+            let b = bias.get(o).copied().unwrap_or(0);
+            let zsum = zx.wrapping_mul(w_row.iter().map(|&v| i32::from(v)).sum::<i32>());
+            let q = Requantizer::new(rq.multiplier(o), zero, lo);
+            (q, q.folded(b, zsum), b, zsum)
+        };
+        let stages = [stage(2 * pair, w_a), stage(2 * pair + 1, w_b)];
+        let tiles = out_a.chunks_mut(PAIR_TILE).zip(out_b.chunks_mut(PAIR_TILE));
+        for (t, (tile_a, tile_b)) in tiles.enumerate() {
+            let (j0, len) = (t * PAIR_TILE, tile_a.len());
+            let [sa, sb] = &mut sums;
+            let (sa, sb) =
+                (sa.get_mut(..len).unwrap_or_default(), sb.get_mut(..len).unwrap_or_default());
+            let runs = w_a.chunks(columns::PACK_RUN).zip(w_b.chunks(columns::PACK_RUN));
+            for (r, (ra, rb)) in runs.enumerate() {
+                let packed = packed.get_mut(..ra.len()).unwrap_or_default();
+                for ((p, &a), &b) in packed.iter_mut().zip(ra).zip(rb) {
+                    *p = i32::from(a) + (i32::from(b) << 23);
+                }
+                let acc = acc.get_mut(..len).unwrap_or_default();
+                let c0 = r * columns::PACK_RUN;
+                let x_run = input.get(c0 * n..(c0 + ra.len()) * n).unwrap_or_default();
+                let mut p4 = packed.chunks_exact(4);
+                let mut x4 = x_run.chunks_exact((4 * n).max(1));
+                // The first four rows store the sums (no zeroing pass), the others add.
+                let mut first = true;
+                for (p, x) in (&mut p4).zip(&mut x4) {
+                    let [p0, p1, p2, p3] = [0, 1, 2, 3].map(|i| p.get(i).copied().unwrap_or(0));
+                    let (r0, rest) = x.split_at(n.min(x.len()));
+                    let (r1, rest) = rest.split_at(n.min(rest.len()));
+                    let (r2, r3) = rest.split_at(n.min(rest.len()));
+                    let x = [r0, r1, r2, r3].map(|r| tile(r, j0, len));
+                    if first {
+                        four_rows_packed::<true>(acc, x, [p0, p1, p2, p3]);
+                    } else {
+                        four_rows_packed::<false>(acc, x, [p0, p1, p2, p3]);
+                    }
+                    first = false;
+                }
+                if first {
+                    acc.fill(0);
+                }
+                let rest = x4.remainder().chunks_exact(n.max(1));
+                for (&p, x_row) in p4.remainder().iter().zip(rest) {
+                    let p = i64::from(p);
+                    for (a, &v) in acc.iter_mut().zip(tile(x_row, j0, len)) {
+                        *a += i64::from(v) * p;
+                    }
+                }
+                // The first run's fields are the sums; later runs' are added.
+                let fields =
+                    acc.iter().map(|&a| columns::unpack(a)).zip(sa.iter_mut().zip(&mut *sb));
+                if r == 0 {
+                    fields.for_each(|((l, h), (s_a, s_b))| (*s_a, *s_b) = (l, h));
+                } else {
+                    fields.for_each(|((l, h), (s_a, s_b))| (*s_a, *s_b) = (*s_a + l, *s_b + h));
+                }
+            }
+            for ((q, fold, b, zsum), (s, out)) in
+                stages.iter().zip([(&*sa, tile_a), (&*sb, tile_b)])
+            {
+                match fold {
+                    Some(f) => f.apply_slice(s, out),
+                    None => q.apply_row(*b, s.iter().map(|&v| v.wrapping_sub(*zsum)), out),
+                }
+            }
+        }
+    }
+    true
+}
+
+/// Four input rows of [`pointwise_q_by_row_pairs`] into a tile's packed sums: `acc[j] +=
+/// r0[j] p0 + r1[j] p1 + r2[j] p2 + r3[j] p3` in i64 over the shortest of the five slices, in
+/// chunks of four values cut to one length first (as [`four_rows_in`] on the Cortex-M7);
+/// `acc[j] = ..` (the first rows of a run, over whatever `acc` held) when `STORE`.
+#[inline(always)]
+fn four_rows_packed<const STORE: bool>(acc: &mut [i64], [r0, r1, r2, r3]: [&[i8]; 4], p: [i32; 4]) {
+    let [p0, p1, p2, p3] = p.map(i64::from);
+    let mac = |a: &mut i64, v0: i8, v1: i8, v2: i8, v3: i8| {
+        let s = i64::from(v0) * p0 + i64::from(v1) * p1 + i64::from(v2) * p2 + i64::from(v3) * p3;
+        *a = if STORE { s } else { *a + s };
+    };
+    let n = acc.len().min(r0.len()).min(r1.len()).min(r2.len()).min(r3.len());
+    let (Some(acc), Some(r0), Some(r1), Some(r2), Some(r3)) =
+        (acc.get_mut(..n), r0.get(..n), r1.get(..n), r2.get(..n), r3.get(..n))
+    else {
+        return;
+    };
+    let mut ca = acc.chunks_exact_mut(4);
+    let (mut c0, mut c1) = (r0.chunks_exact(4), r1.chunks_exact(4));
+    let (mut c2, mut c3) = (r2.chunks_exact(4), r3.chunks_exact(4));
+    let chunks = (&mut ca).zip(&mut c0).zip(&mut c1).zip(&mut c2).zip(&mut c3);
+    for ((((a, v0), v1), v2), v3) in chunks {
+        for ((((a, &v0), &v1), &v2), &v3) in a.iter_mut().zip(v0).zip(v1).zip(v2).zip(v3) {
+            mac(a, v0, v1, v2, v3);
+        }
+    }
+    let tail = ca.into_remainder().iter_mut().zip(c0.remainder()).zip(c1.remainder());
+    for ((((a, &v0), &v1), &v2), &v3) in tail.zip(c2.remainder()).zip(c3.remainder()) {
+        mac(a, v0, v1, v2, v3);
+    }
 }
 
 /// Four input rows of [`pointwise_q_by_rows`] into a tile's sums: `acc[j] += w0 r0[j] + w1
