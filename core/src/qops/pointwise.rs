@@ -117,18 +117,28 @@ fn pointwise_q_by_rows(
         for (t, out_tile) in out_row.chunks_mut(TILE).enumerate() {
             let j0 = t * TILE;
             let acc = acc.get_mut(..out_tile.len()).unwrap_or_default();
-            acc.fill(0);
             let len = acc.len();
-            // Four input channels per pass over the tile's sums, then the rest one by one.
+            // Four input channels per pass over the tile's sums (the first four storing them:
+            // no zeroing pass), then the rest one by one.
             let mut w4 = w_row.chunks_exact(4);
             let mut x4 = input.chunks_exact((4 * n).max(1));
+            let mut first = true;
             for (w, x) in (&mut w4).zip(&mut x4) {
                 let [w0, w1, w2, w3] = [0, 1, 2, 3].map(|i| w.get(i).map_or(0, |&v| i32::from(v)));
                 let (r0, rest) = x.split_at(n.min(x.len()));
                 let (r1, rest) = rest.split_at(n.min(rest.len()));
                 let (r2, r3) = rest.split_at(n.min(rest.len()));
                 let x = [r0, r1, r2, r3].map(|r| tile(r, j0, len));
-                four_rows_in::<{ cfg!(o3n_dot_packed) }>(acc, x, [w0, w1, w2, w3]);
+                const CHUNKED: bool = cfg!(o3n_dot_packed);
+                if first {
+                    four_rows_in::<CHUNKED, true>(acc, x, [w0, w1, w2, w3]);
+                } else {
+                    four_rows_in::<CHUNKED, false>(acc, x, [w0, w1, w2, w3]);
+                }
+                first = false;
+            }
+            if first {
+                acc.fill(0);
             }
             let rest = x4.remainder().chunks_exact(n.max(1));
             for (&wt, x_row) in w4.remainder().iter().zip(rest) {
@@ -308,15 +318,17 @@ fn four_rows_packed<const STORE: bool>(acc: &mut [i64], [r0, r1, r2, r3]: [&[i8]
 /// first: as one zip of the five slices LLVM re-derived the four row addresses and reloaded
 /// the weights from the stack for every value (67 instructions per four values against 47;
 /// out of line it costs more than it saves). Otherwise the plain zipped loop, which Helium
-/// vectorises. The same sums either way (a test compares the two).
+/// vectorises. The same sums either way (a test compares the two). `acc[j] = ..` (over whatever
+/// `acc` held) when `STORE`.
 #[inline(always)]
-fn four_rows_in<const CHUNKED: bool>(
+fn four_rows_in<const CHUNKED: bool, const STORE: bool>(
     acc: &mut [i32],
     [r0, r1, r2, r3]: [&[i8]; 4],
     [w0, w1, w2, w3]: [i32; 4],
 ) {
     let mac = |a: &mut i32, v0: i8, v1: i8, v2: i8, v3: i8| {
-        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2) + w3 * i32::from(v3);
+        let s = w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2) + w3 * i32::from(v3);
+        *a = if STORE { s } else { *a + s };
     };
     if !CHUNKED {
         let rows = r0.iter().zip(r1).zip(r2).zip(r3);
@@ -569,8 +581,8 @@ mod tests {
                 (0..n + rng.range(0, 3)).map(|_| rng.int(-1 << 24, 1 << 24) as i32).collect();
             let x = [&rows[0][..], &rows[1][..], &rows[2][..], &rows[3][..]];
             let (mut want, mut got) = (acc.clone(), acc);
-            four_rows_in::<false>(&mut want, x, w);
-            four_rows_in::<true>(&mut got, x, w);
+            four_rows_in::<false, false>(&mut want, x, w);
+            four_rows_in::<true, false>(&mut got, x, w);
             assert_eq!(got, want, "n = {n}");
         }
     }
