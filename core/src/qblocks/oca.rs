@@ -150,13 +150,34 @@ fn aggregate<O: Observer>(
     let mut qv = [[0.0f32; MAX_D]; MAX_NC];
     let mut kv = [[0.0f32; MAX_D]; MAX_NC];
     let mut vv = [[0.0f32; MAX_D]; MAX_NC];
-    let (mut xn, mut acc, mut x2q) = ([0.0f32; MAX_D], [0i32; MAX_D], [0i8; MAX_D]);
-    let (xn, acc, x2q) = (xn.head_mut(d)?, acc.head_mut(d)?, x2q.head_mut(d)?);
+    let mut xn = [0.0f32; MAX_D];
+    let xn = xn.head_mut(d)?;
+    // The q, k and v rows as one `3 d x d` layer (q's and k's first d columns: the rest of
+    // their d + 8 act on the guidance, which the vocabulary's bias carries), and per class its
+    // bias `[q_bias_l; k_bias_l; v.bias]`: one raw-sum pass per token for the three.
+    let cin_qk = d + GUIDE;
+    let mut w_qkv = [0i8; 3 * MAX_D * MAX_D];
+    let w_qkv = w_qkv.head_mut(3 * d * d)?;
+    let (wq, wk) = (w.q.w.head(d * cin_qk)?, w.k.w.head(d * cin_qk)?);
+    let rows_qk = wq.chunks_exact(cin_qk).chain(wk.chunks_exact(cin_qk));
+    for (dst, src) in w_qkv.chunks_exact_mut(d).zip(rows_qk) {
+        dst.copy_from_slice(src.head(d)?);
+    }
+    w_qkv.span_mut(2 * d * d, d * d)?.copy_from_slice(w.v.w.head(d * d)?);
+    let mut b_qkv = [[0i32; 3 * MAX_D]; MAX_NC];
+    for (l, b_l) in b_qkv.iter_mut().enumerate().take(nc) {
+        b_l.span_mut(0, d)?.copy_from_slice(v.q_bias.span(l * d, d)?);
+        b_l.span_mut(d, d)?.copy_from_slice(v.k_bias.span(l * d, d)?);
+        b_l.span_mut(2 * d, d)?.copy_from_slice(w.v.bias.head(d)?);
+    }
+    let (deq_q, deq_k, deq_v) = (w.q.deq.head(d)?, w.k.deq.head(d)?, w.v.deq.head(d)?);
+    let mut acc = [0i32; 3 * MAX_D];
+    let acc = acc.head_mut(3 * d)?;
     // Per token of a batch, position-major: LN1, X1, LN2, FC1, FC2.
     const T: usize = MLP_TOKENS;
     let (mut ln1, mut x1) = ([0i8; T * MAX_D], [0i8; T * MAX_D]);
     let (mut ln2, mut hid, mut f2) = ([0i8; T * MAX_D], [0i8; T * 2 * MAX_D], [0i8; T * MAX_D]);
-    let cin_qk = d + GUIDE;
+    let mut x2 = [0i8; T * MAX_D];
     let (rq1, rq2) = (cx.requant(&w.fc1, o(k::FC1), true), cx.requant(&w.fc2, o(k::FC2), false));
     let (x1_in, fc2_in) = (cx.rescale(o(k::X1), o(k::X2)), cx.rescale(o(k::FC2), o(k::X2)));
     let per_batch = (T / nc).max(1);
@@ -167,7 +188,7 @@ fn aggregate<O: Observer>(
         let nv = per_batch.min(n - i0);
         let nt = nv * nc;
         let (ln1, x1, ln2) = (ln1.head_mut(nt * d)?, x1.head_mut(nt * d)?, ln2.head_mut(nt * d)?);
-        let (hid, f2) = (hid.head_mut(nt * 2 * d)?, f2.head_mut(nt * d)?);
+        let (hid, f2, x2) = (hid.head_mut(nt * 2 * d)?, f2.head_mut(nt * d)?, x2.head_mut(nt * d)?);
         let voxels = ln1.chunks_exact_mut(ncd).zip(x1.chunks_exact_mut(ncd));
         for (vi, ((ln1_v, x1_v), ln2_v)) in voxels.zip(ln2.chunks_exact_mut(ncd)).enumerate() {
             let i = i0 + vi;
@@ -181,20 +202,19 @@ fn aggregate<O: Observer>(
                 }
                 layer_norm_vec(tok_l, w.ln1.gamma, w.ln1.beta, xn);
                 qln1.quantize_slice(xn, xnq);
-                for (lin, bias, out) in [(&w.q, &v.q_bias, qv_l), (&w.k, &v.k_bias, kv_l)] {
-                    let lanes = out.iter_mut().zip(lin.w.chunks_exact(cin_qk)).zip(lin.deq);
-                    for (((y, w_row), &deq), &b) in lanes.zip(bias.span(l * d, d)?) {
-                        // The taps cannot overflow (d + 8 of them); the vocabulary's bias can,
-                        // so it is added with saturation, as the kernels add theirs.
-                        let mut a: i32 = 0;
-                        for (&xq, &wq) in xnq.iter().zip(w_row) {
-                            a += (i32::from(xq) - qln1.zero) * i32::from(wq);
-                        }
-                        *y = elu_plus_one(a.saturating_add(b) as f32 * deq);
-                    }
+                // The taps cannot overflow (d of them); the vocabulary's bias can, so it is
+                // added with saturation, as the kernels add theirs.
+                let b_l = b_qkv.get(l).ok_or(Error::Internal)?.head(3 * d)?;
+                linear_q(xnq, qln1.zero, w_qkv, b_l, acc);
+                let (a_q, a_kv) = acc.split_at(d);
+                let (a_k, a_v) = a_kv.split_at(d);
+                for ((y, &a), &deq) in qv_l.iter_mut().zip(a_q).zip(deq_q) {
+                    *y = elu_plus_one(a as f32 * deq);
                 }
-                linear_q(xnq, qln1.zero, w.v.w, w.v.bias, acc);
-                for ((y, &a), &deq) in vv_l.iter_mut().zip(acc.iter()).zip(w.v.deq) {
+                for ((y, &a), &deq) in kv_l.iter_mut().zip(a_k).zip(deq_k) {
+                    *y = elu_plus_one(a as f32 * deq);
+                }
+                for ((y, &a), &deq) in vv_l.iter_mut().zip(a_v).zip(deq_v) {
                     *y = a as f32 * deq;
                 }
             }
@@ -216,6 +236,8 @@ fn aggregate<O: Observer>(
         linear_batch_q(fc1, ln2, qln2.zero, w.fc1.w, w.fc1.bias, rq1, hid);
         let fc2 = Pointwise { cin: 2 * d, cout: d, n: nt };
         linear_batch_q(fc2, hid, cx.zero(o(k::FC1)), w.fc2.w, w.fc2.bias, rq2, f2);
+        // X2 = X1 + FC2, element by element: the batch's tokens at once.
+        add_q(&[x1_in.of(x1), fc2_in.of(f2)], qx2.zero, false, x2);
         for (t, ln1_t) in ln1.chunks_exact(d1).enumerate() {
             cx.report(o(k::LN1), ln1_t);
             if (t + 1) % nc != 0 {
@@ -230,7 +252,7 @@ fn aggregate<O: Observer>(
                 cx.report(o(k::LN2), ln2.span(d * (t0 + l), d)?);
                 cx.report(o(k::FC1), hid.span(2 * d * (t0 + l), 2 * d)?);
                 cx.report(o(k::FC2), f2_l);
-                add_q(&[x1_in.of(x1q), fc2_in.of(f2_l)], qx2.zero, false, x2q);
+                let x2q = x2.span(d * (t0 + l), d)?;
                 cx.report(o(k::X2), x2q);
                 for (row, &xq) in x.span_mut(l * dn, dn)?.chunks_exact_mut(n).zip(x2q.iter()) {
                     if let Some(xo) = row.get_mut(i) {
