@@ -159,7 +159,9 @@ pub(super) struct Columns<'a> {
 /// kernels, both in the tests):
 /// `out[o * npos + p] = requant(sat(bias[o] + sum_k w[o, k] (col_p[k] - zx)))`, where column
 /// `col_p` is, for each of the `cin_g` channels of `cols.input`, the values at the `taps`
-/// offsets `offsets(p, ..)` writes ([`PAD`] for the zero point).
+/// offsets `offsets(p, ..)` writes ([`PAD`] for the zero point). `offsets` returns `true` only
+/// where every tap is inside and the taps come in runs of three consecutive offsets (`o, o + 1,
+/// o + 2`, a 3-tap z kernel of dilation 1): such a column is gathered a run at a time.
 ///
 /// Returns `false`, writing nothing, when the layer is outside the fast path (`k = cin_g taps`
 /// of 0 or above [`K_MAX`], `taps` above [`T_MAX`]) or the slice lengths do not match
@@ -171,7 +173,7 @@ pub(super) fn run(
     layer: Layer<'_>,
     Columns { input, in_vol, taps, npos }: Columns<'_>,
     output: &mut [i8],
-    mut offsets: impl FnMut(usize, &mut [usize]),
+    mut offsets: impl FnMut(usize, &mut [usize]) -> bool,
 ) -> bool {
     let cin_g = input.len().checked_div(in_vol).unwrap_or(0);
     let k = cin_g * taps;
@@ -180,11 +182,24 @@ pub(super) fn run(
     }
     let zx = layer.zx;
     let zx8 = zx.clamp(-128, 127) as i8;
+    // (One offsets buffer for every position: `offsets` writes all `taps` of it each time.)
+    let mut offs = [PAD; T_MAX];
     let gather = |p: usize, col: &mut [i8]| {
-        let mut offs = [PAD; T_MAX];
         let offs = offs.get_mut(..taps).unwrap_or_default();
-        offsets(p, offs);
         let parts = col.chunks_exact_mut(taps.max(1)).zip(input.chunks_exact(in_vol.max(1)));
+        if offsets(p, offs) && taps % 3 == 0 {
+            // Every tap inside, in runs of three consecutive values: one range check a run.
+            for (part, x) in parts {
+                for (c3, o3) in part.chunks_exact_mut(3).zip(offs.chunks_exact(3)) {
+                    let at = o3.first().copied().unwrap_or(PAD);
+                    if let (Some(&[v0, v1, v2]), [c0, c1, c2]) = (x.get(at..at.wrapping_add(3)), c3)
+                    {
+                        (*c0, *c1, *c2) = (v0, v1, v2);
+                    }
+                }
+            }
+            return;
+        }
         for (part, x) in parts {
             for (c, &off) in part.iter_mut().zip(offs.iter()) {
                 *c = x.get(off).copied().unwrap_or(zx8);

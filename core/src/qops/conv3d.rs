@@ -106,6 +106,8 @@ pub(super) fn conv3d_q_fast(
     for (dl, (tx, ty, tz)) in delta.iter_mut().zip(steps) {
         *dl = (tx * dx * ny + ty * dy) * nz + tz * dz;
     }
+    // An inside position's taps come in runs of three consecutive values (the z taps).
+    let runs3 = kz == 3 && dz == 1;
     // Output index o's taps on an axis all inside: o s >= pad, o s - pad + (k - 1) d < n.
     let inside = |o: usize, k: usize, s: usize, d: usize, pd: usize, n: usize| {
         o * s >= pd && o * s - pd + k.saturating_sub(1) * d < n
@@ -122,7 +124,7 @@ pub(super) fn conv3d_q_fast(
             for (o, &dl) in offs.iter_mut().zip(&delta) {
                 *o = first + dl;
             }
-            return;
+            return runs3;
         }
         let axis = |o: usize, n_taps: usize, s: usize, d: usize, pd: usize, n: usize| {
             let mut at = [PAD; 3];
@@ -148,6 +150,7 @@ pub(super) fn conv3d_q_fast(
                 }
             }
         }
+        false
     };
     if cout_g == 1 {
         let layer = Layer { weight, bias, rq, zx };
@@ -183,7 +186,7 @@ fn depthwise(
     [in_vol, taps]: [usize; 2],
     [ox, oy, oz]: [usize; 3],
     output: &mut [i8],
-    offsets: impl Fn(usize, &mut [usize]),
+    offsets: impl Fn(usize, &mut [usize]) -> bool,
 ) -> bool {
     let npos = ox * oy * oz;
     let c = bias.len();
