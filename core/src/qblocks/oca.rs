@@ -14,7 +14,7 @@ use crate::ops::conv3d::Conv3d;
 use crate::ops::layer_norm::layer_norm_vec;
 use crate::ops::pointwise::Pointwise;
 use crate::qops::elementwise::add_q;
-use crate::qops::pointwise::{linear_batch_q, linear_q};
+use crate::qops::pointwise::{linear_batch_q, PreparedLinear};
 use crate::qtensor::{self as qt, oca as k};
 use crate::schedule::{vox, Volume};
 use crate::span::Span;
@@ -170,6 +170,7 @@ fn aggregate<O: Observer>(
         b_l.span_mut(d, d)?.copy_from_slice(v.k_bias.span(l * d, d)?);
         b_l.span_mut(2 * d, d)?.copy_from_slice(w.v.bias.head(d)?);
     }
+    let qkv = PreparedLinear::new(w_qkv, d, qln1.zero);
     let (deq_q, deq_k, deq_v) = (w.q.deq.head(d)?, w.k.deq.head(d)?, w.v.deq.head(d)?);
     let mut acc = [0i32; 3 * MAX_D];
     let acc = acc.head_mut(3 * d)?;
@@ -205,7 +206,7 @@ fn aggregate<O: Observer>(
                 // The taps cannot overflow (d of them); the vocabulary's bias can, so it is
                 // added with saturation, as the kernels add theirs.
                 let b_l = b_qkv.get(l).ok_or(Error::Internal)?.head(3 * d)?;
-                linear_q(xnq, qln1.zero, w_qkv, b_l, acc);
+                qkv.sums(xnq, b_l, acc);
                 let (a_q, a_kv) = acc.split_at(d);
                 let (a_k, a_v) = a_kv.split_at(d);
                 for ((y, &a), &deq) in qv_l.iter_mut().zip(a_q).zip(deq_q) {

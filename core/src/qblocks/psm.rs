@@ -13,7 +13,7 @@ use crate::ops::layer_norm::{layer_norm_vec, LayerNorm};
 use crate::ops::pointwise::Pointwise;
 use crate::ops::polar::PolarDw3x3;
 use crate::qops::elementwise::{add_q, lut_q, lut_q_inplace};
-use crate::qops::pointwise::{linear_batch_q, linear_q, pointwise_q};
+use crate::qops::pointwise::{linear_batch_q, pointwise_q, PreparedLinear};
 use crate::qops::polar::polar_dw3x3_q;
 use crate::qops::{QParams, Requant};
 use crate::qtensor as qt;
@@ -230,12 +230,13 @@ impl<'u> Scan<'u> {
         let mut acc = [0i32; 8];
         let (ut, acc) = (ut.head_mut(d)?, acc.head_mut(r + 2)?);
         let xp = &w.ssm.x_proj;
+        let x_proj = PreparedLinear::new(xp.w, d, self.qu.zero);
         for (p, ctt) in cc.span_mut(ring * pp, pp)?.iter_mut().enumerate() {
             let tt = ring * pp + p;
             for (o, row) in ut.iter_mut().zip(self.u.chunks_exact(l)) {
                 *o = row.get(tt).copied().unwrap_or(0);
             }
-            linear_q(ut, self.qu.zero, xp.w, xp.bias, acc);
+            x_proj.sums(ut, xp.bias, acc);
             let mut dr = [0.0f32; 8];
             for ((v, &aj), &deq) in dr.iter_mut().zip(acc.iter()).zip(xp.deq) {
                 *v = aj as f32 * deq;

@@ -440,6 +440,86 @@ pub fn linear_q(input: &[i8], zx: i32, weight: &[i8], bias: &[i32], acc: &mut [i
     }
 }
 
+/// Most weight words of a [`PreparedLinear`] on the packed dot (`ceil(cout / 2) cin`, 1 KiB).
+const PREPARED_WORDS: usize = 256;
+
+/// Most rows of a [`PreparedLinear`] on the packed dot.
+const PREPARED_ROWS: usize = 32;
+
+/// A small linear layer applied to many vectors, its weights laid out once for the build's
+/// dot: [`PreparedLinear::sums`] gives [`linear_q`]'s accumulators. On the packed dot (the
+/// Cortex-M7) the rows are packed in pairs, one i32 word `w[o, c] + w[o + 1, c] 2^23` per
+/// input, so that one `smlal` of an input value does both rows' multiply-adds (at most
+/// [`columns::PACK_RUN`] inputs: the low field's sum stays in `[-2^22, 2^22)`), the zero point
+/// folded out (`sum_c w x - zx sum_c w`, the same integer, `zx sum_c w` worked out once per
+/// row for the layer's input zero point `zx`); elsewhere, or for a layer above
+/// [`PREPARED_WORDS`] words or [`PREPARED_ROWS`] rows, [`linear_q`] on the rows as they are.
+pub struct PreparedLinear<'a> {
+    weight: &'a [i8],
+    cin: usize,
+    zx: i32,
+    packed: bool,
+    words: [i32; PREPARED_WORDS],
+    zsum: [i32; PREPARED_ROWS],
+}
+
+impl<'a> PreparedLinear<'a> {
+    /// `weight` (`[cout, cin]`) laid out for this build's dot, for inputs of zero point `zx`.
+    pub fn new(weight: &'a [i8], cin: usize, zx: i32) -> Self {
+        Self::with(columns::DOT, weight, cin, zx)
+    }
+
+    /// [`PreparedLinear::new`] for the dot flavour `dot` (both tested on the host).
+    fn with(dot: Dot, weight: &'a [i8], cin: usize, zx: i32) -> Self {
+        let cout = weight.len().checked_div(cin).unwrap_or(0);
+        let packed = dot == Dot::Packed
+            && cin > 0
+            && cin <= columns::PACK_RUN
+            && cout * cin == weight.len()
+            && cout <= PREPARED_ROWS
+            && cout.div_ceil(2) * cin <= PREPARED_WORDS;
+        let (words, zsum) = ([0; PREPARED_WORDS], [0; PREPARED_ROWS]);
+        let mut p = Self { weight, cin, zx, packed, words, zsum };
+        if packed {
+            let rows = weight.chunks(2 * cin).zip(p.words.chunks_exact_mut(cin));
+            for (pair, words) in rows {
+                let (w0, w1) = pair.split_at(cin.min(pair.len()));
+                for (c, word) in words.iter_mut().enumerate() {
+                    let (a, b) = (w0.get(c).copied().unwrap_or(0), w1.get(c).copied().unwrap_or(0));
+                    *word = i32::from(a) + (i32::from(b) << 23);
+                }
+            }
+            for (z, row) in p.zsum.iter_mut().zip(weight.chunks_exact(cin)) {
+                *z = zx.wrapping_mul(row.iter().map(|&v| i32::from(v)).sum::<i32>());
+            }
+        }
+        p
+    }
+
+    /// [`linear_q`] of `input` with this layer's weights and zero point:
+    /// `acc[o] = sat(bias[o] + sum_c (x[c] - zx) * w[o, c])`, the same shapes and bits.
+    pub fn sums(&self, input: &[i8], bias: &[i32], acc: &mut [i32]) {
+        let cin = self.cin;
+        let fits = self.packed
+            && input.len() == cin
+            && acc.len() * cin == self.weight.len()
+            && bias.len() == acc.len();
+        if !fits {
+            return linear_q(input, self.zx, self.weight, bias, acc);
+        }
+        let pairs = acc.chunks_mut(2).zip(self.words.chunks_exact(cin.max(1)));
+        for (o2, (a2, words)) in pairs.enumerate() {
+            let (lo, hi) = columns::dot_packed1(words, input);
+            let (b2, z2) = (bias.get(2 * o2..).unwrap_or_default(), self.zsum.get(2 * o2..));
+            for (((a, dot), &b), &z) in
+                a2.iter_mut().zip([lo, hi]).zip(b2).zip(z2.unwrap_or_default())
+            {
+                *a = b.saturating_add(dot.wrapping_sub(z));
+            }
+        }
+    }
+}
+
 /// int8 linear layer on one vector, requantised: [`linear_q`]'s accumulators through
 /// [`Requant`], `out[o] = clamp(z_y + M[o] acc[o], lo, 127)`.
 ///
@@ -637,12 +717,47 @@ mod tests {
                     assert_eq!(fast, want_t, "case {n} {dot:?}: batch {s:?}");
                 }
             }
+            for dot in Dot::ALL {
+                let prepared = PreparedLinear::with(dot, &w, s.cin, case.zx);
+                let mut got = vec![0x5555; s.cout];
+                prepared.sums(&col, &case.bias, &mut got);
+                let mut want = vec![0x5555; s.cout];
+                linear_q(&col, case.zx, &w, &case.bias, &mut want);
+                assert_eq!(got, want, "case {n} {dot:?}: prepared {s:?}");
+            }
             let mut acc = vec![0x5555; s.cout];
             linear_q(&col, case.zx, &w, &case.bias, &mut acc);
             for (o, &a) in acc.iter().enumerate() {
                 let exact = i64::from(case.bias[o]) + sum[o * s.n + j];
                 assert_eq!(i64::from(a), exact.clamp(i32::MIN.into(), i32::MAX.into()));
             }
+        }
+    }
+
+    #[test]
+    #[cfg_attr(miri, ignore = "slow under Miri (tests/miri.sh)")]
+    fn prepared_packed_rows_match_linear_q() {
+        // Layers inside the packed layout (up to 255 inputs, 32 rows, 256 words), random values
+        // and every value at an extreme (the packed low field's largest sums), odd row counts.
+        let mut rng = Rng::new(202);
+        for case in 0..600 {
+            let cout = rng.range(1, PREPARED_ROWS + 1);
+            let most = (PREPARED_WORDS / cout.div_ceil(2)).min(columns::PACK_RUN);
+            let cin = if case % 7 == 0 { most } else { rng.range(1, most + 1) };
+            let (x, w) = match case % 3 {
+                0 => (vec![-128i8; cin], vec![-128i8; cin * cout]),
+                1 => (vec![-128i8; cin], vec![127i8; cin * cout]),
+                _ => (rng.i8s(cin), rng.i8s(cin * cout)),
+            };
+            let zx = rng.zero();
+            let bias: Vec<i32> = (0..cout).map(|_| rng.int(-1 << 20, 1 << 20) as i32).collect();
+            let prepared = PreparedLinear::with(Dot::Packed, &w, cin, zx);
+            assert!(prepared.packed, "case {case}: {cin} x {cout}");
+            let mut got = vec![0x5555; cout];
+            prepared.sums(&x, &bias, &mut got);
+            let mut want = vec![0x5555; cout];
+            linear_q(&x, zx, &w, &bias, &mut want);
+            assert_eq!(got, want, "case {case}: {cin} x {cout}");
         }
     }
 
