@@ -243,6 +243,7 @@ impl Requantizer {
     /// form then).
     pub fn folded(&self, bias: i32, zsum: i32) -> Option<Folded> {
         let fits = self.is_lean()
+            && self.m >= 0
             && self.left == 0
             && (1..=22).contains(&self.right)
             && bias.unsigned_abs() < 1 << 29
@@ -284,6 +285,11 @@ impl Requantizer {
 /// the carry out of `rem + 2^(r - 1) - (v < 0)` is 1 exactly when `rem > 2^(r - 1) - 1 +
 /// (v < 0)`), and adding the zero point before the shift as `zero 2^r` adds it after; for
 /// `r <= 22` none of it leaves the i32 range, so the clamp is the only saturation left.
+/// `v + hz` (`hz = 2^(r - 1) + zero 2^r`) is one rounding high multiply-add (`smmlar` on the
+/// Cortex-M), and with `m >= 0` (built only then) the sign of `v` is that of `2 acc` wherever
+/// it matters: `2 acc >= 0` gives `v >= 0`, `2 acc < 0` gives `v <= 0`, and at `v = 0` one less
+/// on `hz` does not cross a multiple of `2^r` (its low `r` bits are `2^(r - 1) >= 1`): the
+/// second high multiply that `v`'s own sign needs is saved.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Folded {
     b2: i32,
@@ -326,8 +332,9 @@ impl Folded {
     #[inline(always)]
     fn apply_with<const FLOOR: bool>(&self, dot: i32) -> i8 {
         let x2 = self.b2.wrapping_add(dot.wrapping_mul(2));
-        let v = ((i64::from(x2) * i64::from(self.m) + (1 << 31)) >> 32) as i32;
-        let y = ((v + self.hz + (v >> 31)) >> self.right).clamp(-128, 127);
+        // v + hz in one high multiply-add (`smmlar`), v's sign taken from x2's.
+        let v_hz = ((i64::from(x2) * i64::from(self.m) + (1 << 31)) >> 32) as i32 + self.hz;
+        let y = ((v_hz + (x2 >> 31)) >> self.right).clamp(-128, 127);
         if FLOOR {
             y.max(self.lo) as i8
         } else {
@@ -828,7 +835,8 @@ mod tests {
                 let bias = if rng.range(0, 3) == 0 { edge } else { rng.i32() >> rng.range(2, 31) };
                 let zsum = rng.i32() >> rng.range(6, 31);
                 let Some(f) = q.folded(bias, zsum) else {
-                    let out = m.shift >= 0 || m.shift < -22 || zsum.unsigned_abs() >= 1 << 26;
+                    let out =
+                        m.shift >= 0 || m.shift < -22 || m.m < 0 || zsum.unsigned_abs() >= 1 << 26;
                     assert!(out || bias.unsigned_abs() >= 1 << 29, "{m:?} {bias} {zsum}");
                     continue;
                 };
