@@ -563,8 +563,8 @@ fn mlp<O: Observer>(
     let (mut xv, mut xn) = ([0.0f32; C], [0.0f32; C]);
     let (mut xq, mut xnq) = ([0i8; MLP_BATCH * C], [0i8; MLP_BATCH * C]);
     let (mut hid, mut act) = ([0i8; MLP_BATCH * 4 * C], [0i8; MLP_BATCH * 4 * C]);
-    let (mut out, mut res) = ([0i8; MLP_BATCH * C], [0i8; C]);
-    let (xv, xn, res) = (xv.head_mut(c)?, xn.head_mut(c)?, res.head_mut(c)?);
+    let (mut out, mut res) = ([0i8; MLP_BATCH * C], [0i8; MLP_BATCH * C]);
+    let (xv, xn) = (xv.head_mut(c)?, xn.head_mut(c)?);
     let (rq1, rq2) =
         (cx.requant(&w.fc1, base + k::FC1, false), cx.requant(&w.fc2, base + k::FC2, false));
     let (x3_in, fc2_in) =
@@ -573,6 +573,7 @@ fn mlp<O: Observer>(
     for t0 in (0..l).step_by(MLP_BATCH) {
         let nb = MLP_BATCH.min(l - t0);
         let (xq, xnq, out) = (xq.head_mut(nb * c)?, xnq.head_mut(nb * c)?, out.head_mut(nb * c)?);
+        let res = res.head_mut(nb * c)?;
         let (hid, act) = (hid.head_mut(nb * 4 * c)?, act.head_mut(nb * 4 * c)?);
         for (j, (xq_j, xnq_j)) in xq.chunks_exact_mut(c).zip(xnq.chunks_exact_mut(c)).enumerate() {
             for ((o, v), row) in xq_j.iter_mut().zip(xv.iter_mut()).zip(x.chunks_exact(l)) {
@@ -587,18 +588,18 @@ fn mlp<O: Observer>(
         lut_q(gelu, hid, act);
         let fc2 = Pointwise { cin: 4 * c, cout: c, n: nb };
         linear_batch_q(fc2, act, zg, w.fc2.w, w.fc2.bias, rq2, out);
-        let per_position = xq
+        // X4 = X3 + FC2, element by element: the batch's positions at once.
+        add_q(&[x3_in.of(xq), fc2_in.of(out)], qx4.zero, false, res);
+        let per_position = xnq
             .chunks_exact(c)
-            .zip(xnq.chunks_exact(c))
             .zip(hid.chunks_exact(4 * c).zip(act.chunks_exact(4 * c)))
-            .zip(out.chunks_exact(c));
-        for (j, (((xq_j, xnq_j), (hid_j, act_j)), out_j)) in per_position.enumerate() {
+            .zip(out.chunks_exact(c).zip(res.chunks_exact(c)));
+        for (j, ((xnq_j, (hid_j, act_j)), (out_j, res_j))) in per_position.enumerate() {
             cx.report(base + k::LN2, xnq_j);
             cx.report(base + k::FC1, hid_j);
             cx.report(base + k::GELU, act_j);
             cx.report(base + k::FC2, out_j);
-            add_q(&[x3_in.of(xq_j), fc2_in.of(out_j)], qx4.zero, false, res);
-            for (row, &v) in x.chunks_exact_mut(l).zip(res.iter()) {
+            for (row, &v) in x.chunks_exact_mut(l).zip(res_j.iter()) {
                 if let Some(o) = row.get_mut(t0 + j) {
                     *o = v;
                 }

@@ -90,6 +90,23 @@ fn sum_lean(
     others: &[AddInput<'_>],
     (c, zero, lo): (i32, i32, i32),
 ) {
+    let fin = |s: i32| (zero + rdbpot(s, 16)).max(lo).min(127) as i8;
+    // Two summands (a tensor sum's usual case): one pass, no tile.
+    match (first, others) {
+        (Some(a), [b]) if b.q.len() >= out.len() => {
+            for (y, &v) in out.iter_mut().zip(b.q) {
+                *y = fin(c + i32::from(*y) * a + i32::from(v) * b.ratio);
+            }
+            return;
+        }
+        (None, [a, b]) if a.q.len() >= out.len() && b.q.len() >= out.len() => {
+            for ((y, &u), &v) in out.iter_mut().zip(a.q).zip(b.q) {
+                *y = fin(c + i32::from(u) * a.ratio + i32::from(v) * b.ratio);
+            }
+            return;
+        }
+        _ => {}
+    }
     let mut acc = [0i32; LEAN_TILE];
     for (t, out) in out.chunks_mut(LEAN_TILE).enumerate() {
         let (base, n) = (t * LEAN_TILE, out.len());
@@ -109,7 +126,7 @@ fn sum_lean(
             }
         }
         for (y, &s) in out.iter_mut().zip(acc.iter()) {
-            *y = (zero + rdbpot(s, 16)).max(lo).min(127) as i8;
+            *y = fin(s);
         }
     }
 }
