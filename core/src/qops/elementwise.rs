@@ -5,7 +5,7 @@
 pub use crate::ops::activation::Strided;
 
 use super::check_zero;
-use super::requant::{rdbpot, rdbpot_i64, QParams};
+use super::requant::{rdbpot_i64, QParams};
 
 /// One summand of [`add_q`]: an int8 tensor, its zero point and its ratio
 /// `A = round(s / s_y * 2^16)` ([`super::add_ratio`]).
@@ -90,7 +90,32 @@ fn sum_lean(
     others: &[AddInput<'_>],
     (c, zero, lo): (i32, i32, i32),
 ) {
-    let fin = |s: i32| (zero + rdbpot(s, 16)).max(lo).min(127) as i8;
+    if lo == -128 {
+        sum_lean_in::<false>(out, first, others, (c, zero, lo));
+    } else {
+        sum_lean_in::<true>(out, first, others, (c, zero, lo));
+    }
+}
+
+/// [`sum_lean`], the lower clamp applied when `FLOOR` (without it, right only for `lo = -128`:
+/// the int8 clamp covers it, one `ssat`). The sum has `|s| <= 255 sum_i |A_i| < 2^31 - 2^23`,
+/// so `rdbpot(s, 16)` is `(s + 2^15 - (s < 0)) >> 16` (the identity of
+/// [`super::requant::Folded`]'s docs: no i32 overflow on the way).
+#[inline(always)]
+fn sum_lean_in<const FLOOR: bool>(
+    out: &mut [i8],
+    first: Option<i32>,
+    others: &[AddInput<'_>],
+    (c, zero, lo): (i32, i32, i32),
+) {
+    let fin = |s: i32| {
+        let y = zero + ((s + (1 << 15) + (s >> 31)) >> 16);
+        if FLOOR {
+            y.max(lo).min(127) as i8
+        } else {
+            y.clamp(-128, 127) as i8
+        }
+    };
     // Two summands (a tensor sum's usual case): one pass, no tile.
     match (first, others) {
         (Some(a), [b]) if b.q.len() >= out.len() => {
