@@ -280,6 +280,7 @@ pub(super) fn run_gather(
         match (dot, k) {
             (Dot::Lanes, 0..=SMALL_K) => lanes::<_, SMALL_K>(&ctx, output, &mut gather),
             (Dot::Lanes, _) => lanes::<_, K_MAX>(&ctx, output, &mut gather),
+            (Dot::Packed, 0..=PACK_RUN) => packed4(&ctx, output, &mut gather),
             (Dot::Packed, 0..=SMALL_K) => packed::<_, SMALL_K>(&ctx, output, &mut gather),
             (Dot::Packed, _) => packed::<_, K_MAX>(&ctx, output, &mut gather),
             #[cfg(any(o3n_dot_pairs, test))]
@@ -505,6 +506,80 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
         a3 += x * i32::from(v3);
     }
     [a0, a1, a2, a3]
+}
+
+/// [`Dot::Packed`] for a reduction of at most [`PACK_RUN`] terms (one run): four positions per
+/// pass, `p, p + 1` packed in one word and `p + 2, p + 3` in the next, the two words of a term
+/// side by side, against one weight row at a time (two i64 accumulators, three pointers); the
+/// raw sums of [`TILE_POS`] positions, then their epilogue. Against [`packed`] (two positions
+/// against two rows, the same 22 instructions per 16 multiply-adds in the loop) it makes half
+/// the packed words a position and as many calls a multiply-add, 0.9 % of the pass on the
+/// Cortex-M7; for longer reductions (runs, the columns packed in place to save the stack of four
+/// column buffers) it lost 1.7 %.
+fn packed4<P: Fn(usize) -> usize>(
+    b: &Block<'_, P>,
+    out: &mut [i8],
+    gather: &mut impl FnMut(usize, &mut [i8]),
+) {
+    const N: usize = PACK_RUN;
+    let mut cols = [[0i8; N]; 4];
+    let mut pk = [[0i32; 2]; N];
+    let pk = pk.get_mut(..b.k).unwrap_or_default();
+    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
+    let mut p0 = 0;
+    while p0 < b.npos {
+        let n = TILE_POS.min(b.npos - p0);
+        // Quads of positions of the tile; the missing ones of a last short quad are zeros.
+        for t in (0..n).step_by(4) {
+            for (j, col) in cols.iter_mut().enumerate() {
+                let col = col.get_mut(..b.k).unwrap_or_default();
+                if t + j < n {
+                    gather(p0 + t + j, col);
+                } else {
+                    col.fill(0);
+                }
+            }
+            let [c0, c1, c2, c3] = &cols;
+            let quads = c0.iter().zip(c1).zip(c2.iter().zip(c3));
+            for (d, ((&x0, &x1), (&x2, &x3))) in pk.iter_mut().zip(quads) {
+                let word = |lo: i8, hi: i8| i32::from(lo) + (i32::from(hi) << 23);
+                *d = [word(x0, x1), word(x2, x3)];
+            }
+            for (o, w_o) in b.w.chunks_exact(b.k.max(1)).enumerate() {
+                for (j, v) in run_packed4(pk, w_o).into_iter().enumerate() {
+                    put(&mut tile, o, t + j, v);
+                }
+            }
+        }
+        b.flush(out, p0, n, &tile);
+        p0 += n;
+    }
+}
+
+/// `sum pk[i] w[i]` over one run (at most [`PACK_RUN`] terms) of [`packed4`]'s double words:
+/// the four positions' sums. Out of line, in chunks of four terms, the slices cut to one
+/// length first (as [`run_packed2`]).
+#[inline(never)]
+fn run_packed4(p: &[[i32; 2]], w: &[i8]) -> [i32; 4] {
+    let n = p.len().min(w.len());
+    let (p, w) = (p.get(..n).unwrap_or_default(), w.get(..n).unwrap_or_default());
+    let (mut a0, mut a1) = (0i64, 0i64);
+    let mut mac = |[p0, p1]: [i32; 2], x: i8| {
+        let x = i64::from(x);
+        a0 += x * i64::from(p0);
+        a1 += x * i64::from(p1);
+    };
+    let (mut pc, mut wc) = (p.chunks_exact(4), w.chunks_exact(4));
+    for (p, w) in (&mut pc).zip(&mut wc) {
+        for (&p, &x) in p.iter().zip(w) {
+            mac(p, x);
+        }
+    }
+    for (&p, &x) in pc.remainder().iter().zip(wc.remainder()) {
+        mac(p, x);
+    }
+    let ((l0, h0), (l1, h1)) = (unpack(a0), unpack(a1));
+    [l0, h0, l1, h1]
 }
 
 /// [`Dot::Packed`]: the columns of positions `p` and `p + 1` packed, two channels per pass
