@@ -342,7 +342,20 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                 let dst =
                     out.get_mut(base + p0 * s..).unwrap_or_default().iter_mut().step_by(s.max(1));
                 match ch.fold {
-                    Some(f) => dst.zip(row).for_each(|(y, &dot)| *y = f.apply(dot)),
+                    // (On the Cortex-M7, where the epilogue inlines into the strided loop well,
+                    // staging lost 0.1 %.)
+                    Some(f) if cfg!(o3n_dot_packed) => {
+                        dst.zip(row).for_each(|(y, &dot)| *y = f.apply(dot));
+                    }
+                    Some(f) => {
+                        // The dense epilogue into a staging row, then the strided copy: inlined
+                        // into the strided loop, the stage's constants spilled (18 instructions
+                        // an output on the Cortex-M55 against 12 so).
+                        let mut staged = [0i8; TILE_POS];
+                        let staged = staged.get_mut(..row.len()).unwrap_or_default();
+                        f.apply_slice(row, staged);
+                        dst.zip(staged.iter()).for_each(|(y, &v)| *y = v);
+                    }
                     None => dst.zip(row).for_each(|(y, &dot)| *y = ch.output(dot)),
                 }
                 continue;
