@@ -58,10 +58,10 @@ pub(super) fn pointwise_q_fast(
     if input.len() != shape.input_len() || shape.n == 0 {
         return false;
     }
-    if shape.cout <= BY_ROWS_MAX_COUT {
-        if dot == Dot::Packed {
-            return pointwise_q_by_row_pairs(shape, input, layer, output);
-        }
+    if dot == Dot::Packed && shape.cout <= BY_ROW_PAIRS_MAX_COUT {
+        return pointwise_q_by_row_pairs(shape, input, layer, output);
+    }
+    if dot != Dot::Packed && shape.cout <= BY_ROWS_MAX_COUT {
         return pointwise_q_by_rows(shape, input, layer, output);
     }
     let (n, zx) = (shape.n, layer.zx);
@@ -81,6 +81,10 @@ pub(super) fn pointwise_q_fast(
 /// since the tiles grew to 64 positions and 256 accumulators: against 8, M7 -0.2 %, M55
 /// -0.7 %; 32 lost on both.)
 const BY_ROWS_MAX_COUT: usize = 16;
+
+/// The same bound for [`pointwise_q_by_row_pairs`] on the packed dot (the Cortex-M7): every
+/// 1x1 of the `tiny` model (64 against 16: -0.2 % of the pass).
+const BY_ROW_PAIRS_MAX_COUT: usize = 64;
 
 /// The fast path of the layers with few output channels: per output channel and tile of
 /// positions, i32 sums `sum_c w[o, c] x[c, j]` over the contiguous input rows, four input
