@@ -263,6 +263,9 @@ pub(super) fn run_gather(
     let strided = (0..npos).all(|p| place(p) == p * step);
     let dense = span <= stride && strided && step == 1;
     let step = (strided && step > 0).then_some(step);
+    // One tile for every block: a block writes each sum it flushes (zeroing 8 KiB a block
+    // cost the wide layers as much as their small batches' dots).
+    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
     for (b, w_blk) in layer.weight.chunks(C_BLOCK * k).enumerate() {
         let o0 = b * C_BLOCK;
         let mut chans = [Chan::NONE; C_BLOCK];
@@ -278,15 +281,17 @@ pub(super) fn run_gather(
         // The column buffers sized to the layer's K (zeroing K_MAX bytes per call would cost
         // more than a small layer's dots).
         match (dot, k) {
-            (Dot::Lanes, 0..=SMALL_K) => lanes::<_, SMALL_K>(&ctx, output, &mut gather),
-            (Dot::Lanes, _) => lanes::<_, K_MAX>(&ctx, output, &mut gather),
-            (Dot::Packed, 0..=PACK_RUN) => packed4(&ctx, output, &mut gather),
-            (Dot::Packed, 0..=SMALL_K) => packed::<_, SMALL_K>(&ctx, output, &mut gather),
-            (Dot::Packed, _) => packed::<_, K_MAX>(&ctx, output, &mut gather),
+            (Dot::Lanes, 0..=SMALL_K) => lanes::<_, SMALL_K>(&ctx, output, &mut tile, &mut gather),
+            (Dot::Lanes, _) => lanes::<_, K_MAX>(&ctx, output, &mut tile, &mut gather),
+            (Dot::Packed, 0..=PACK_RUN) => packed4(&ctx, output, &mut tile, &mut gather),
+            (Dot::Packed, 0..=SMALL_K) => {
+                packed::<_, SMALL_K>(&ctx, output, &mut tile, &mut gather)
+            }
+            (Dot::Packed, _) => packed::<_, K_MAX>(&ctx, output, &mut tile, &mut gather),
             #[cfg(any(o3n_dot_pairs, test))]
-            (Dot::Pairs, 0..=SMALL_K) => pairs::<_, SMALL_K>(&ctx, output, &mut gather),
+            (Dot::Pairs, 0..=SMALL_K) => pairs::<_, SMALL_K>(&ctx, output, &mut tile, &mut gather),
             #[cfg(any(o3n_dot_pairs, test))]
-            (Dot::Pairs, _) => pairs::<_, K_MAX>(&ctx, output, &mut gather),
+            (Dot::Pairs, _) => pairs::<_, K_MAX>(&ctx, output, &mut tile, &mut gather),
         }
     }
     true
@@ -444,11 +449,12 @@ fn rows4(w4: &[i8], k: usize) -> Option<[&[i8]; 4]> {
 fn lanes<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
+    tile: &mut Tile,
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
     let mut col = [0i8; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
-    by_position(b, out, |p, t, tile| {
+    by_position(b, out, tile, |p, t, tile| {
         gather(p, col);
         four_rows(b, col, (t, tile), dot4, dot1);
     });
@@ -461,16 +467,16 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
 fn by_position<P: Fn(usize) -> usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
+    tile: &mut Tile,
     mut position: impl FnMut(usize, usize, &mut Tile),
 ) {
-    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
     let mut p0 = 0;
     while p0 < b.npos {
         let n = TILE_POS.min(b.npos - p0);
         for t in 0..n {
-            position(p0 + t, t, &mut tile);
+            position(p0 + t, t, tile);
         }
-        b.flush(out, p0, n, &tile);
+        b.flush(out, p0, n, tile);
         p0 += n;
     }
 }
@@ -532,13 +538,13 @@ pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
 fn packed4<P: Fn(usize) -> usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
+    tile: &mut Tile,
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
     const N: usize = PACK_RUN;
     let mut cols = [[0i8; N]; 4];
     let mut pk = [[0i32; 2]; N];
     let pk = pk.get_mut(..b.k).unwrap_or_default();
-    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
     let mut p0 = 0;
     while p0 < b.npos {
         let n = TILE_POS.min(b.npos - p0);
@@ -560,11 +566,11 @@ fn packed4<P: Fn(usize) -> usize>(
             }
             for (o, w_o) in b.w.chunks_exact(b.k.max(1)).enumerate() {
                 for (j, v) in run_packed4(pk, w_o).into_iter().enumerate() {
-                    put(&mut tile, o, t + j, v);
+                    put(tile, o, t + j, v);
                 }
             }
         }
-        b.flush(out, p0, n, &tile);
+        b.flush(out, p0, n, tile);
         p0 += n;
     }
 }
@@ -601,6 +607,7 @@ fn run_packed4(p: &[[i32; 2]], w: &[i8]) -> [i32; 4] {
 fn packed<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
+    tile: &mut Tile,
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
     let mut ca = [0i8; N];
@@ -609,7 +616,6 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
     let ca = ca.get_mut(..b.k).unwrap_or_default();
     let cb = cb.get_mut(..b.k).unwrap_or_default();
     let pk = pk.get_mut(..b.k).unwrap_or_default();
-    let mut tile: Tile = [[0; TILE_POS]; C_BLOCK];
     let mut p0 = 0;
     while p0 < b.npos {
         let n = TILE_POS.min(b.npos - p0);
@@ -630,20 +636,20 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
                 if let Some((w0, w1)) = w2.split_at_checked(b.k) {
                     let (lo, hi) = dot_packed2(pk, [w0, w1]);
                     for j in 0..2 {
-                        put(&mut tile, o + j, t, lo[j]);
-                        put(&mut tile, o + j, t + 1, hi[j]);
+                        put(tile, o + j, t, lo[j]);
+                        put(tile, o + j, t + 1, hi[j]);
                     }
                 }
                 o += 2;
             }
             for w_o in pairs.remainder().chunks_exact(b.k.max(1)) {
                 let (lo, hi) = dot_packed1(pk, w_o);
-                put(&mut tile, o, t, lo);
-                put(&mut tile, o, t + 1, hi);
+                put(tile, o, t, lo);
+                put(tile, o, t + 1, hi);
                 o += 1;
             }
         }
-        b.flush(out, p0, n, &tile);
+        b.flush(out, p0, n, tile);
         p0 += n;
     }
 }

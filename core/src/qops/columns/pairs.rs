@@ -21,13 +21,14 @@ pub(super) const MIN_K: usize = 64;
 pub(super) fn pairs<P: Fn(usize) -> usize, const N: usize>(
     b: &Block<'_, P>,
     out: &mut [i8],
+    tile: &mut super::Tile,
     gather: &mut impl FnMut(usize, &mut [i8]),
 ) {
     let mut col = [0i8; N];
     let mut wide = [0i16; N];
     let col = col.get_mut(..b.k).unwrap_or_default();
     let wide = wide.get_mut(..b.k).unwrap_or_default();
-    by_position(b, out, |p, t, tile| {
+    by_position(b, out, tile, |p, t, tile| {
         gather(p, col);
         for (w, &c) in wide.iter_mut().zip(col.iter()) {
             *w = i16::from(c);
