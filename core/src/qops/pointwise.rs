@@ -453,11 +453,11 @@ const PREPARED_ROWS: usize = 32;
 /// A small linear layer applied to many vectors, its weights laid out once for the build's
 /// dot: [`PreparedLinear::sums`] gives [`linear_q`]'s accumulators. On the packed dot (the
 /// Cortex-M7) the rows are packed in pairs, one i32 word `w[o, c] + w[o + 1, c] 2^23` per
-/// input, so that one `smlal` of an input value does both rows' multiply-adds (at most
-/// [`columns::PACK_RUN`] inputs: the low field's sum stays in `[-2^22, 2^22)`), the zero point
-/// folded out (`sum_c w x - zx sum_c w`, the same integer, `zx sum_c w` worked out once per
-/// row for the layer's input zero point `zx`); elsewhere, or for a layer above
-/// [`PREPARED_WORDS`] words or [`PREPARED_ROWS`] rows, [`linear_q`] on the rows as they are.
+/// input, so that one `smlal` of an input value does both rows' multiply-adds (at most 255
+/// inputs: the low field's sum stays in `[-2^22, 2^22)`), the zero point folded out (`sum_c w
+/// x - zx sum_c w`, the same integer, `zx sum_c w` worked out once per row for the layer's
+/// input zero point `zx`); elsewhere, or for a layer above 256 words (1 KiB) or 32 rows,
+/// [`linear_q`] on the rows as they are.
 pub struct PreparedLinear<'a> {
     weight: &'a [i8],
     cin: usize,
