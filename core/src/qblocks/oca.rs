@@ -160,7 +160,7 @@ fn aggregate<O: Observer>(
     let w_qkv = w_qkv.head_mut(3 * d * d)?;
     let (wq, wk) = (w.q.w.head(d * cin_qk)?, w.k.w.head(d * cin_qk)?);
     let rows_qk = wq.chunks_exact(cin_qk).chain(wk.chunks_exact(cin_qk));
-    for (dst, src) in w_qkv.chunks_exact_mut(d).zip(rows_qk) {
+    for (dst, src) in w_qkv.chunks_exact_mut(d.max(1)).zip(rows_qk) {
         dst.copy_from_slice(src.head(d)?);
     }
     w_qkv.span_mut(2 * d * d, d * d)?.copy_from_slice(w.v.w.head(d * d)?);
@@ -190,8 +190,12 @@ fn aggregate<O: Observer>(
         let nt = nv * nc;
         let (ln1, x1, ln2) = (ln1.head_mut(nt * d)?, x1.head_mut(nt * d)?, ln2.head_mut(nt * d)?);
         let (hid, f2, x2) = (hid.head_mut(nt * 2 * d)?, f2.head_mut(nt * d)?, x2.head_mut(nt * d)?);
-        let voxels = ln1.chunks_exact_mut(ncd).zip(x1.chunks_exact_mut(ncd));
-        for (vi, ((ln1_v, x1_v), ln2_v)) in voxels.zip(ln2.chunks_exact_mut(ncd)).enumerate() {
+        // (Voxels by index, not a zip of chunks: LLVM outlined that zip with its division,
+        // a panic path the no-panic link check found.)
+        for vi in 0..nv {
+            let at = vi * ncd;
+            let (ln1_v, x1_v, ln2_v) =
+                (ln1.span_mut(at, ncd)?, x1.span_mut(at, ncd)?, ln2.span_mut(at, ncd)?);
             let i = i0 + vi;
             let rows = tok.iter_mut().zip(&mut qv).zip(&mut kv).zip(&mut vv);
             for (l, ((((tok_l, qv_l), kv_l), vv_l), xnq)) in
