@@ -514,7 +514,8 @@ pub(super) fn dot1(x: &[i8], w: &[i8]) -> i32 {
 }
 
 /// `sum x[i] w_j[i]` for four rows `w_j`.
-#[inline(always)]
+#[cfg_attr(not(o3n_dot_packed), inline(never))]
+#[cfg_attr(o3n_dot_packed, inline(always))]
 pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
     let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
     for ((((&x, &v0), &v1), &v2), &v3) in x.iter().zip(w0).zip(w1).zip(w2).zip(w3) {

@@ -7,7 +7,7 @@
 pub use crate::ops::polar::PolarDw3x3;
 
 use super::requant::{Requant, Requantizer};
-use super::row::{finish, mac_wrap, three_taps, Stage, TILE};
+use super::row::{finish, mac_wrap, three_taps_outlined, Stage, TILE};
 use super::{any_zero, check_layer};
 
 /// int8 depthwise 3x3 conv on a polar map with clamped rings and wrapped azimuth:
@@ -106,12 +106,12 @@ fn polar_fast(
                     continue;
                 };
                 if s == 1 {
-                    three_taps(acc, [r0, r1, r2], [w0, w1, w2]);
+                    three_taps_outlined(acc, [r0, r1, r2], [w0, w1, w2]);
                 } else {
                     let taps = r0.iter().step_by(s).zip(r1.iter().step_by(s));
                     for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps.zip(r2.iter().step_by(s)))
                     {
-                        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+                        *a = *a + w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
                     }
                 }
             }

@@ -172,6 +172,14 @@ pub(super) fn three_taps(a_line: &mut [i32], rows: [&[i16]; 3], w: [i32; 3]) {
     three_taps_in::<{ cfg!(o3n_dot_packed) }>(a_line, rows, w);
 }
 
+/// [`three_taps`] out of line on every core: the polar depthwise conv's call. Inlined there,
+/// Helium's loop lost its tail predication (a `vpst` before every load and store, 16
+/// instructions per 4 values against 10).
+#[inline(never)]
+pub(super) fn three_taps_outlined(a_line: &mut [i32], rows: [&[i16]; 3], w: [i32; 3]) {
+    three_taps_in::<{ cfg!(o3n_dot_packed) }>(a_line, rows, w);
+}
+
 /// [`three_taps`], in chunks when `CHUNKED` (the same sums either way; a test compares the two).
 #[inline(always)]
 fn three_taps_in<const CHUNKED: bool>(
@@ -179,8 +187,10 @@ fn three_taps_in<const CHUNKED: bool>(
     [r0, r1, r2]: [&[i16]; 3],
     [w0, w1, w2]: [i32; 3],
 ) {
+    // The accumulator first: three multiply-accumulates (summing the products first took a
+    // multiply and an add more per value on the Cortex-M7; integer sums in any order).
     let tap = |a: &mut i32, v0: i16, v1: i16, v2: i16| {
-        *a += w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
+        *a = *a + w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
     };
     if !CHUNKED {
         for (((a, &v0), &v1), &v2) in a_line.iter_mut().zip(r0).zip(r1).zip(r2) {
