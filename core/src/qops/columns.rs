@@ -456,7 +456,7 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
     let col = col.get_mut(..b.k).unwrap_or_default();
     by_position(b, out, tile, |p, t, tile| {
         gather(p, col);
-        four_rows(b, col, (t, tile), dot4, dot1);
+        four_rows(b, col, (t, tile), dot4_block, dot1);
     });
 }
 
@@ -488,16 +488,14 @@ fn four_rows<P, X: ?Sized>(
     b: &Block<'_, P>,
     x: &X,
     (t, tile): (usize, &mut Tile),
-    dot4: impl Fn(&X, [&[i8]; 4]) -> [i32; 4],
+    dot4: impl Fn(&X, &[i8]) -> [i32; 4],
     dot1: impl Fn(&X, &[i8]) -> i32,
 ) {
     let mut quads = b.w.chunks_exact((4 * b.k).max(1));
     let mut o = 0;
     for w4 in &mut quads {
-        if let Some(rows) = rows4(w4, b.k) {
-            for (j, s) in dot4(x, rows).into_iter().enumerate() {
-                put(tile, o + j, t, s);
-            }
+        for (j, s) in dot4(x, w4).into_iter().enumerate() {
+            put(tile, o + j, t, s);
         }
         o += 4;
     }
@@ -513,9 +511,24 @@ pub(super) fn dot1(x: &[i8], w: &[i8]) -> i32 {
     x.iter().zip(w).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w))
 }
 
-/// `sum x[i] w_j[i]` for four rows `w_j`.
+/// [`dot4`] of the four rows of `w4` (`4 k` values, `k = x.len()`; zeros when shorter), the
+/// 1x1s' and the columns' dot on Helium. Out of line there: inlined into the conv loops, LLVM
+/// lost the loop's tail predication and built each iteration's lane mask on the stack (45
+/// instructions per 64 multiply-adds against 10). One block rather than four row slices: the
+/// caller passes two words instead of storing eight, and the rows' common length is `k`.
 #[cfg_attr(not(o3n_dot_packed), inline(never))]
 #[cfg_attr(o3n_dot_packed, inline(always))]
+pub(super) fn dot4_block(x: &[i8], w4: &[i8]) -> [i32; 4] {
+    let k = x.len();
+    let rows = (w4.get(..k), w4.get(k..2 * k), w4.get(2 * k..3 * k), w4.get(3 * k..4 * k));
+    let (Some(w0), Some(w1), Some(w2), Some(w3)) = rows else {
+        return [0; 4];
+    };
+    dot4(x, [w0, w1, w2, w3])
+}
+
+/// `sum x[i] w_j[i]` for four rows `w_j`.
+#[inline(always)]
 pub(super) fn dot4(x: &[i8], [w0, w1, w2, w3]: [&[i8]; 4]) -> [i32; 4] {
     let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
     for ((((&x, &v0), &v1), &v2), &v3) in x.iter().zip(w0).zip(w1).zip(w2).zip(w3) {
@@ -911,6 +924,9 @@ mod tests {
                 .map(|w| b.iter().zip(w).map(|(&x, &v)| x as i32 * v as i32).sum())
                 .collect();
             assert_eq!(dot4(&a, [&w[0], &w[1], &w[2], &w[3]]).to_vec(), want);
+            let block = w.concat();
+            assert_eq!(dot4_block(&a, &block).to_vec(), want);
+            assert_eq!(dot4_block(&a, &block[1..]), [0; 4], "a block short of 4 k");
             assert_eq!(dot1(&a, &w[3]), want[3]);
             let wide: Vec<i16> = a.iter().map(|&v| i16::from(v)).collect();
             assert_eq!(dot4_pairs(&wide, [&w[0], &w[1], &w[2], &w[3]]).to_vec(), want);

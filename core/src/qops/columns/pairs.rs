@@ -5,7 +5,7 @@
 //! pair them (`../shared/KERNELS.md`). Integer sums are exact, so the result is the other
 //! flavours' bit for bit; the values past the last whole chunk are summed one by one.
 
-use super::{by_position, four_rows, Block};
+use super::{by_position, four_rows, rows4, Block};
 
 /// The i32 lanes of one row's sum: the chunk of the reduction each step of the loop takes (two
 /// SSE2 registers of `pmaddwd` results).
@@ -33,7 +33,8 @@ pub(super) fn pairs<P: Fn(usize) -> usize, const N: usize>(
         for (w, &c) in wide.iter_mut().zip(col.iter()) {
             *w = i16::from(c);
         }
-        four_rows(b, wide, (t, tile), dot4_pairs, dot1_pairs);
+        let dot4 = |x: &[i16], w4: &[i8]| rows4(w4, b.k).map_or([0; 4], |rows| dot4_pairs(x, rows));
+        four_rows(b, wide, (t, tile), dot4, dot1_pairs);
     });
 }
 
