@@ -456,8 +456,32 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
     let col = col.get_mut(..b.k).unwrap_or_default();
     by_position(b, out, tile, |p, t, tile| {
         gather(p, col);
-        four_rows(b, col, (t, tile), dot4_block, dot1);
+        lanes_column(b.w, col, (t, tile));
     });
+}
+
+/// One column `x` against every row of `w` (`k = x.len()` values each) into column `t` of the
+/// tile, four rows at a time ([`dot4_block`]). Out of line on Helium with the dots inlined: one
+/// call a position instead of one per four rows (about 30 instructions of call and setup each,
+/// against 10 a loop iteration of 64 multiply-adds). Inlined into the conv loops, LLVM lost the
+/// dot loop's tail predication and built each iteration's lane mask on the stack (45
+/// instructions per 64 multiply-adds).
+#[cfg_attr(not(o3n_dot_packed), inline(never))]
+#[cfg_attr(o3n_dot_packed, inline(always))]
+fn lanes_column(w: &[i8], x: &[i8], (t, tile): (usize, &mut Tile)) {
+    let k = x.len();
+    let mut quads = w.chunks_exact((4 * k).max(1));
+    let mut o = 0;
+    for w4 in &mut quads {
+        for (j, s) in dot4_block(x, w4).into_iter().enumerate() {
+            put(tile, o + j, t, s);
+        }
+        o += 4;
+    }
+    for w_o in quads.remainder().chunks_exact(k.max(1)) {
+        put(tile, o, t, dot1(x, w_o));
+        o += 1;
+    }
 }
 
 /// The tile loop of the flavours with one column per position ([`Dot::Lanes`], `Dot::Pairs`):
@@ -483,6 +507,7 @@ fn by_position<P: Fn(usize) -> usize>(
 
 /// One column `x` against every weight row of the block, four rows at a time by `dot4` and the
 /// rest one by one by `dot1`, into column `t` of the tile.
+#[cfg(any(o3n_dot_pairs, test))]
 #[inline(always)]
 fn four_rows<P, X: ?Sized>(
     b: &Block<'_, P>,
@@ -511,13 +536,9 @@ pub(super) fn dot1(x: &[i8], w: &[i8]) -> i32 {
     x.iter().zip(w).fold(0i32, |a, (&x, &w)| a + i32::from(x) * i32::from(w))
 }
 
-/// [`dot4`] of the four rows of `w4` (`4 k` values, `k = x.len()`; zeros when shorter), the
-/// 1x1s' and the columns' dot on Helium. Out of line there: inlined into the conv loops, LLVM
-/// lost the loop's tail predication and built each iteration's lane mask on the stack (45
-/// instructions per 64 multiply-adds against 10). One block rather than four row slices: the
-/// caller passes two words instead of storing eight, and the rows' common length is `k`.
-#[cfg_attr(not(o3n_dot_packed), inline(never))]
-#[cfg_attr(o3n_dot_packed, inline(always))]
+/// [`dot4`] of the four rows of `w4` (`4 k` values, `k = x.len()`; zeros when shorter): the
+/// rows' common length is `k`, which the loop's trip count then is.
+#[inline(always)]
 pub(super) fn dot4_block(x: &[i8], w4: &[i8]) -> [i32; 4] {
     let k = x.len();
     let rows = (w4.get(..k), w4.get(k..2 * k), w4.get(2 * k..3 * k), w4.get(3 * k..4 * k));
