@@ -154,7 +154,7 @@ pub(super) fn conv3d_q_fast(
     };
     if cout_g == 1 {
         let layer = Layer { weight, bias, rq, zx };
-        if planes(layer, shape, input, output) {
+        if planes(layer, shape, input, output, dot == Dot::Packed) {
             return true;
         }
         if cin_g == 1 && groups > 1 {
@@ -250,20 +250,271 @@ const DW_PADDED: usize = 1024;
 /// stage's range.
 const PLANES_MAX_CIN: usize = 32;
 
+/// How [`planes`] holds its lines: the transposed input lines (`Z` of them per input plane, y
+/// padded), the accumulator lines (`Z` per output plane) and the three y taps between them.
+trait Lines {
+    /// A value of an input line.
+    type V: Copy;
+    /// An accumulator.
+    type A: Copy;
+    /// The zero of each.
+    const ZERO: (Self::V, Self::A);
+    /// Input channels summed into the accumulators before they are added to the plane's sums.
+    const CHANNELS: usize;
+    /// Accumulators per line for `ny` outputs (a line of input values is this plus the y
+    /// padding, `2 dy`).
+    fn acc_line(ny: usize) -> usize;
+    /// One input plane (`Y x Z`, z fastest) into its `Z` lines of `acc_line(ny) + 2 dy`, with
+    /// `scratch` (of `planes`, zeros at the first call, the same buffer every call).
+    fn transpose(
+        src: &[i8],
+        zx: i32,
+        ny_nz_dy: [usize; 3],
+        lines: &mut [Self::V],
+        scratch: &mut [i16],
+    );
+    /// One x tap's nine taps: for each z tap `tz` (weights `w[tz]`, one per y tap), every
+    /// accumulator line `k` whose input line `k + tz dz - dz` is inside gets `a[j] += w0 l[j] +
+    /// w1 l[j + dy] + w2 l[j + 2 dy]` from that line `l`.
+    fn taps(acc: &mut [Self::A], padded: &[Self::V], g: Geometry, w: [[i32; 3]; 3]);
+    /// The accumulators (`Z` lines) into the plane's sums (`Y x Z`): stored when `first`,
+    /// else added.
+    fn fold(acc: &[Self::A], ny_nz: [usize; 2], sums: &mut [i32], first: bool);
+}
+
+/// The lines as centred i16 values and i32 sums, one output a value.
+struct Plain;
+
+impl Lines for Plain {
+    type V = i16;
+    type A = i32;
+    const ZERO: (i16, i32) = (0, 0);
+    const CHANNELS: usize = PLANES_MAX_CIN;
+
+    fn acc_line(ny: usize) -> usize {
+        ny
+    }
+
+    #[inline(always)]
+    fn transpose(src: &[i8], zx: i32, ny_nz_dy: [usize; 3], lines: &mut [i16], _: &mut [i16]) {
+        transpose(src, zx, ny_nz_dy, lines);
+    }
+
+    #[inline(always)]
+    fn taps(acc: &mut [i32], padded: &[i16], g: Geometry, w: [[i32; 3]; 3]) {
+        let n = g.line;
+        g.lines(acc, padded, w, |a_line, l, w| {
+            let rows = (l.get(..n), l.get(g.dy..g.dy + n), l.get(2 * g.dy..2 * g.dy + n));
+            if let (Some(r0), Some(r1), Some(r2)) = rows {
+                three_taps(a_line, [r0, r1, r2], w);
+            }
+        });
+    }
+
+    #[inline(always)]
+    fn fold(acc: &[i32], ny_nz: [usize; 2], sums: &mut [i32], first: bool) {
+        if first {
+            untranspose(acc, ny_nz, sums);
+        } else {
+            let [ny, nz] = ny_nz;
+            for (z, line) in acc.chunks_exact(ny.max(1)).enumerate() {
+                for (j, &a) in line.iter().enumerate() {
+                    if let Some(s) = sums.get_mut(j * nz + z) {
+                        *s += a;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The lines packed for `smlal` (the Cortex-M7): line value `m` is `c(m) + c(m + H) 2^23` for
+/// the centred padded line `c` and `H = ceil(Y / 2)`, so that one i64 accumulator `q` sums
+/// the outputs `q` (its low 23 bits) and `q + H` (the rest) and each y tap is one
+/// multiply-accumulate for both. Exact while each field's sum stays inside `+-2^22`:
+/// [`PACKED_CHANNELS`] channels of 27 taps of `|c w| <= 255 * 128` reach 3,525,120.
+struct Packed;
+
+/// Input channels summed in [`Packed`]'s accumulators between two folds.
+const PACKED_CHANNELS: usize = 4;
+const _: () = assert!(PACKED_CHANNELS * 27 * 255 * 128 < 1 << 22);
+
+impl Lines for Packed {
+    type V = i32;
+    type A = i64;
+    const ZERO: (i32, i64) = (0, 0);
+    const CHANNELS: usize = PACKED_CHANNELS;
+
+    fn acc_line(ny: usize) -> usize {
+        ny.div_ceil(2)
+    }
+
+    #[inline(always)]
+    fn transpose(
+        src: &[i8],
+        zx: i32,
+        [ny, nz, dy]: [usize; 3],
+        lines: &mut [i32],
+        scratch: &mut [i16],
+    ) {
+        let h = Self::acc_line(ny);
+        let row = (h + 2 * dy).max(1);
+        // The centred lines first ([`Plain`]'s, `2 h + 2 dy` long: one zero more for an odd
+        // Y; only their middles written, the rest zeros from the start), then each packed
+        // value from two of their values `h` apart.
+        let crow = (2 * h + 2 * dy).max(1);
+        let centred = scratch.get_mut(..nz * crow).unwrap_or_default();
+        transpose_in(src, zx, [ny, nz, dy, crow], centred);
+        for (line, c) in lines.chunks_exact_mut(row).zip(centred.chunks_exact(crow)) {
+            let (lo, hi) = (c.get(..row).unwrap_or_default(), c.get(h..).unwrap_or_default());
+            for ((p, &l), &u) in line.iter_mut().zip(lo).zip(hi) {
+                *p = i32::from(l) + (i32::from(u) << 23);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn taps(acc: &mut [i64], padded: &[i32], g: Geometry, w: [[i32; 3]; 3]) {
+        let dy = g.dy;
+        g.lines(acc, padded, w, |a_line, l, w| match dy {
+            1 => packed_taps::<1>(a_line, l, w),
+            2 => packed_taps::<2>(a_line, l, w),
+            3 => packed_taps::<3>(a_line, l, w),
+            _ => {
+                let w = w.map(i64::from);
+                for (j, a) in a_line.iter_mut().enumerate() {
+                    let (v0, v1, v2) = (l.get(j), l.get(j + dy), l.get(j + 2 * dy));
+                    if let (Some(&v0), Some(&v1), Some(&v2)) = (v0, v1, v2) {
+                        *a =
+                            *a + i64::from(v0) * w[0] + i64::from(v1) * w[1] + i64::from(v2) * w[2];
+                    }
+                }
+            }
+        });
+    }
+
+    #[inline(always)]
+    fn fold(acc: &[i64], [ny, nz]: [usize; 2], sums: &mut [i32], first: bool) {
+        let h = Self::acc_line(ny);
+        let nz1 = nz.max(1);
+        for (z, line) in acc.chunks_exact(h.max(1)).enumerate() {
+            // Outputs (y, z) at `y nz + z`: y = q from the low fields, y = q + h the high ones.
+            let (first_h, rest) = sums.split_at_mut(sums.len().min(h * nz));
+            let lo = first_h.get_mut(z..).unwrap_or_default().iter_mut().step_by(nz1);
+            let hi = rest.get_mut(z..).unwrap_or_default().iter_mut().step_by(nz1);
+            // The low field, sign-extended from its 23 bits; the high one the rest.
+            let low = |a: i64| ((a as i32) << 9) >> 9;
+            if first {
+                line.iter().zip(lo).for_each(|(&a, s)| *s = low(a));
+                line.iter().zip(hi).for_each(|(&a, s)| *s = ((a - i64::from(low(a))) >> 23) as i32);
+            } else {
+                line.iter().zip(lo).for_each(|(&a, s)| *s += low(a));
+                line.iter()
+                    .zip(hi)
+                    .for_each(|(&a, s)| *s += ((a - i64::from(low(a))) >> 23) as i32);
+            }
+        }
+    }
+}
+
+/// The lines of one output plane's accumulators and one input plane's values in [`planes`].
+#[derive(Clone, Copy, Debug)]
+struct Geometry {
+    /// Accumulators per line ([`Lines::acc_line`]).
+    line: usize,
+    /// Values per input line (`line + 2 dy`).
+    yrow: usize,
+    /// The y and z dilations.
+    dy: usize,
+    dz: usize,
+}
+
+impl Geometry {
+    /// `tap(acc_line, input_line, w[tz])` for each z tap and each accumulator line whose input
+    /// line is inside (output z `k` reads input z `k + tz dz - dz`).
+    #[inline(always)]
+    fn lines<A, V>(
+        &self,
+        acc: &mut [A],
+        padded: &[V],
+        w: [[i32; 3]; 3],
+        mut tap: impl FnMut(&mut [A], &[V], [i32; 3]),
+    ) {
+        let dz = self.dz;
+        for (tz, wz) in w.into_iter().enumerate() {
+            let (k0, kk0) = if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
+            let lines = acc
+                .chunks_exact_mut(self.line.max(1))
+                .skip(k0)
+                .zip(padded.chunks_exact(self.yrow.max(1)).skip(kk0));
+            for (a_line, p_line) in lines {
+                tap(a_line, p_line, wz);
+            }
+        }
+    }
+}
+
+/// [`Packed`]'s three y taps on one line at the y dilation `D`, `a[q] += w0 l[q] +
+/// w1 l[q + D] + w2 l[q + 2 D]`, in blocks of [`PACKED_RUN`] accumulators against a window of known
+/// length (each value read at a fixed offset from one pointer, the block unrolled whole), then
+/// the rest one by one. Out of line, a call per line: inlined into [`planes`]' loop nest, as a
+/// plain loop over three row slices (which LLVM unrolled at run time), or with the line loop
+/// inside, the weights and pointers spilled (47 to 117 instructions per eight accumulators
+/// against 67 here).
+#[inline(never)]
+fn packed_taps<const D: usize>(a_line: &mut [i64], line: &[i32], [w0, w1, w2]: [i32; 3]) {
+    let (w0, w1, w2) = (i64::from(w0), i64::from(w1), i64::from(w2));
+    let tap = |a: &mut i64, l: &[i32], j: usize| {
+        if let (Some(&v0), Some(&v1), Some(&v2)) = (l.get(j), l.get(j + D), l.get(j + 2 * D)) {
+            *a = *a + i64::from(v0) * w0 + i64::from(v1) * w1 + i64::from(v2) * w2;
+        }
+    };
+    let mut chunks = a_line.chunks_exact_mut(PACKED_RUN);
+    let mut q0 = 0;
+    for a_run in &mut chunks {
+        let Some(l) = line.get(q0..q0 + PACKED_RUN + 2 * D) else { return };
+        for (j, a) in a_run.iter_mut().enumerate() {
+            tap(a, l, j);
+        }
+        q0 += PACKED_RUN;
+    }
+    let l = line.get(q0..).unwrap_or_default();
+    for (j, a) in chunks.into_remainder().iter_mut().enumerate() {
+        tap(a, l, j);
+    }
+}
+
+/// Accumulators per unrolled block of [`packed_taps`].
+const PACKED_RUN: usize = 8;
+
 /// The 3 x 3 x 3 convs of stride 1 (any dilation) with one output channel per group, by x
 /// planes, along y: the depthwise ones (ASPP's) and the dense ones to a single channel (OCA's
 /// head, 8 -> 1), whose column path gathers a whole column for every output value. Per output
-/// channel and output plane an i32 accumulator plane kept transposed (`Z x Y`, so a run is the
-/// 32 values of a y line rather than the 4 of a z row); per input channel of its group and x tap
-/// the input plane it reads, centred (`x - zx`) and transposed into i16 lines padded along y
-/// with zeros (a padded tap adds 0, as in the row kernel), held in one of three slots until
-/// another plane needs the slot (the output planes taken by residue mod the x dilation, so that
-/// a depthwise conv transposes each input plane about once); per z tap every output line
-/// inside gets its three y taps in one pass; the plane's sums moved back to the output's order
-/// before one epilogue for the plane. The same exact sums as the row kernel over the taps
-/// inside the input, in another order. `false` (nothing written) for any other layer, more than
-/// [`PLANES_MAX_CIN`] input channels per group, or a plane above [`DW_PLANE`] / [`DW_PADDED`].
-fn planes(
+/// channel and output plane accumulator lines kept transposed (`Z x Y`, so a run is the 32
+/// values of a y line rather than the 4 of a z row); per input channel of its group and x tap
+/// the input plane it reads, centred (`x - zx`) and transposed into lines padded along y with
+/// zeros (a padded tap adds 0, as in the row kernel), held in one of three slots until another
+/// plane needs the slot (the output planes taken by residue mod the x dilation, so that a
+/// depthwise conv transposes each input plane about once); per z tap every output line inside
+/// gets its three y taps in one pass; the plane's sums moved back to the output's order before
+/// one epilogue for the plane. The same exact sums as the row kernel over the taps inside the
+/// input, in another order. With `packed` (the packed dot's cores) the lines are [`Packed`]'s,
+/// two outputs a multiply-accumulate, else [`Plain`]'s. `false` (nothing written) for any
+/// other layer, more than [`PLANES_MAX_CIN`] input channels per group, or a plane above
+/// [`DW_PLANE`] / [`DW_PADDED`].
+fn planes(layer: Layer<'_>, shape: Conv3d, input: &[i8], output: &mut [i8], packed: bool) -> bool {
+    if packed {
+        planes_with::<Packed, { DW_PADDED / 2 }, { DW_PLANE / 2 }, DW_PADDED>(
+            layer, shape, input, output,
+        )
+    } else {
+        planes_with::<Plain, DW_PADDED, DW_PLANE, 0>(layer, shape, input, output)
+    }
+}
+
+/// [`planes`] with the lines `L`: `SLOT` input values per slot, `ACC` accumulators, `SCRATCH`
+/// values of [`Lines::transpose`]'s scratch.
+fn planes_with<L: Lines, const SLOT: usize, const ACC: usize, const SCRATCH: usize>(
     Layer { weight, bias, rq, zx }: Layer<'_>,
     shape: Conv3d,
     input: &[i8],
@@ -273,14 +524,18 @@ fn planes(
     let cin_g = shape.cin.checked_div(shape.groups).unwrap_or(0);
     let [nx, ny, nz] = shape.size;
     let [dx, dy, dz] = shape.dilation;
-    let (plane, yrow) = (ny * nz, ny + 2 * dy);
+    let plane = ny * nz;
+    let line = L::acc_line(ny);
+    let yrow = line + 2 * dy;
     let fits = shape.kernel == [3; 3]
         && shape.stride == [1; 3]
         && shape.groups == c
         && cin_g * c == shape.cin
         && cin_g <= PLANES_MAX_CIN
         && plane <= DW_PLANE
-        && nz * yrow <= DW_PADDED
+        && nz * line <= ACC
+        && nz * yrow <= SLOT
+        && (SCRATCH == 0 || nz * (2 * line + 2 * dy) <= SCRATCH)
         && weight.len() == 27 * shape.cin
         && bias.len() == c
         && input.len() == shape.cin * nx * plane
@@ -289,14 +544,16 @@ fn planes(
         return false;
     }
     let (zero, lo) = (rq.zero, rq.floor());
-    let mut acc = [0i32; DW_PLANE];
+    let (v0, a0) = L::ZERO;
+    let mut acc = [a0; ACC];
     let mut sums = [0i32; DW_PLANE];
-    let acc = acc.get_mut(..plane).unwrap_or_default();
+    let acc = acc.get_mut(..nz * line).unwrap_or_default();
     let sums = sums.get_mut(..plane).unwrap_or_default();
-    // Three transposed input planes. The y borders stay 0; a slot's line middles are rewritten
-    // when it takes another input plane. (Chunk sizes below floored at 1: nonzero after the
-    // check above, but not visibly so to the compiler.)
-    let mut slots = [[0i16; DW_PADDED]; 3];
+    // Three transposed input planes, each line rewritten when the slot takes another plane.
+    // (Chunk sizes below floored at 1: nonzero after the check above, but not visibly so to
+    // the compiler.)
+    let mut slots = [[v0; SLOT]; 3];
+    let mut scratch = [0i16; SCRATCH];
     let vol = nx * plane;
     let gvol = cin_g * vol;
     for (ch, w_o) in weight.chunks_exact(27 * cin_g).enumerate() {
@@ -318,8 +575,11 @@ fn planes(
         let order = (0..dx).flat_map(|r| (r..nx).step_by(dx.max(1)));
         for i in order {
             let Some(out_plane) = out.get_mut(i * plane..(i + 1) * plane) else { continue };
-            acc.fill(0);
-            for (c, (x, w)) in xg.chunks_exact(vol.max(1)).zip(w_o.chunks_exact(27)).enumerate() {
+            let per_channel = xg.chunks_exact(vol.max(1)).zip(w_o.chunks_exact(27));
+            for (c, (x, w)) in per_channel.enumerate() {
+                if c % L::CHANNELS == 0 {
+                    acc.fill(a0);
+                }
                 for tx in 0..3 {
                     let Some(xi) = tap_index(i, tx, 1, dx, dx, nx) else { continue };
                     let s = xi.checked_div(dx).unwrap_or(0) % 3;
@@ -329,39 +589,20 @@ fn planes(
                     let padded = slot.get_mut(..nz * yrow).unwrap_or_default();
                     if *tag != c * nx + xi {
                         *tag = c * nx + xi;
-                        transpose(
-                            x.get(xi * plane..(xi + 1) * plane).unwrap_or_default(),
-                            zx,
-                            [ny, nz, dy],
-                            padded,
-                        );
+                        let src = x.get(xi * plane..(xi + 1) * plane).unwrap_or_default();
+                        L::transpose(src, zx, [ny, nz, dy], padded, &mut scratch);
                     }
-                    for tz in 0..3 {
-                        let wt =
-                            |ty: usize| w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v));
-                        let (w0, w1, w2) = (wt(0), wt(1), wt(2));
-                        // Output z k reads input z k + tz dz - dz when inside.
-                        let (k0, kk0) =
-                            if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
-                        let lines = acc
-                            .chunks_exact_mut(ny.max(1))
-                            .skip(k0)
-                            .zip(padded.chunks_exact(yrow.max(1)).skip(kk0));
-                        for (a_line, p_line) in lines {
-                            let (Some(r0), Some(r1), Some(r2)) = (
-                                p_line.get(..ny),
-                                p_line.get(dy..dy + ny),
-                                p_line.get(2 * dy..2 * dy + ny),
-                            ) else {
-                                continue;
-                            };
-                            three_taps(a_line, [r0, r1, r2], [w0, w1, w2]);
-                        }
-                    }
+                    let wt = |ty: usize, tz: usize| {
+                        w.get((tx * 3 + ty) * 3 + tz).map_or(0, |&v| i32::from(v))
+                    };
+                    let w3 = core::array::from_fn(|tz| [wt(0, tz), wt(1, tz), wt(2, tz)]);
+                    let g = Geometry { line, yrow, dy, dz };
+                    L::taps(acc, padded, g, w3);
+                }
+                if (c + 1) % L::CHANNELS == 0 || c + 1 == cin_g {
+                    L::fold(acc, [ny, nz], sums, c < L::CHANNELS);
                 }
             }
-            // The plane's sums back in the output's order (y, then z), then one row.
-            untranspose(acc, [ny, nz], sums);
             match fold {
                 Some(f) => f.apply_slice(sums, out_plane),
                 None => q.apply_row(b, sums.iter().copied(), out_plane),
@@ -376,7 +617,14 @@ fn planes(
 /// on. The four lines of the `tiny` model's planes (`nz = 4`) are written side by side.
 #[inline(always)]
 fn transpose(src: &[i8], zx: i32, [ny, nz, dy]: [usize; 3], padded: &mut [i16]) {
-    let yrow = (ny + 2 * dy).max(1);
+    transpose_in(src, zx, [ny, nz, dy, ny + 2 * dy], padded);
+}
+
+/// [`transpose`] into lines of `yrow >= ny + 2 dy` (the values after the y padding untouched
+/// too).
+#[inline(always)]
+fn transpose_in(src: &[i8], zx: i32, [ny, nz, dy, yrow]: [usize; 4], padded: &mut [i16]) {
+    let yrow = yrow.max(1);
     let centred = |v: i8| (i32::from(v) - zx) as i16;
     if let (4, Some((l0, rest))) = (nz, padded.split_at_mut_checked(yrow)) {
         let (l1, rest) = rest.split_at_mut(yrow.min(rest.len()));
@@ -694,23 +942,38 @@ mod tests {
             let w = rng.i8s(s.weight_len());
             let mut want = vec![0x55; s.output_len()];
             conv3d_q_rows(s, &x, case.zx, &w, &case.bias, case.rq(), &mut want);
+            for packed in [false, true] {
+                let mut got = vec![0x33; s.output_len()];
+                let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
+                assert!(planes(layer, s, &x, &mut got, packed), "case {n} {packed}: {s:?}");
+                assert_eq!(got, want, "case {n} {packed}: {s:?}");
+            }
+        }
+        // The packed lines at their fields' extremes: every centred value -255 or 255 against
+        // weights of -128 (eight channels to one: two folds of four).
+        for (xv, zx) in [(-128i8, 127), (127, -128)] {
+            let s = Conv3d::dense(8, 1, [3, 5, 4], [3, 3, 3]);
+            let (x, w) = (vec![xv; s.input_len()], vec![-128i8; s.weight_len()]);
+            let case = QCase::random(&mut rng, 1, 27 * 8);
+            let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx };
+            let mut want = vec![0x55; s.output_len()];
+            conv3d_q_rows(s, &x, zx, &w, &case.bias, case.rq(), &mut want);
             let mut got = vec![0x33; s.output_len()];
-            let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: case.zx };
-            assert!(planes(layer, s, &x, &mut got), "case {n}: {s:?}");
-            assert_eq!(got, want, "case {n}: {s:?}");
+            assert!(planes(layer, s, &x, &mut got, true));
+            assert_eq!(got, want, "extremes {xv} {zx}");
         }
         // Outside it: a plane above DW_PLANE; 33 input channels to one; two output channels.
         let case = QCase::random(&mut rng, 1, 27);
         let layer = Layer { weight: &[0; 27], bias: &case.bias, rq: case.rq(), zx: 0 };
         let big = Conv3d::depthwise(1, [1, 16, 33], 1);
         let mut out = vec![0; big.output_len()];
-        assert!(!planes(layer, big, &vec![0; big.input_len()], &mut out));
+        assert!(!planes(layer, big, &vec![0; big.input_len()], &mut out, false));
         for s in [Conv3d::dense(33, 1, [2, 2, 2], [3; 3]), Conv3d::dense(2, 2, [2, 2, 2], [3; 3])] {
             let case = QCase::random(&mut rng, s.cout, 27 * s.cin);
             let w = vec![0; s.weight_len()];
             let layer = Layer { weight: &w, bias: &case.bias, rq: case.rq(), zx: 0 };
             let mut out = vec![0; s.output_len()];
-            assert!(!planes(layer, s, &vec![0; s.input_len()], &mut out), "{s:?}");
+            assert!(!planes(layer, s, &vec![0; s.input_len()], &mut out, true), "{s:?}");
         }
     }
 
