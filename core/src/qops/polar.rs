@@ -44,8 +44,10 @@ pub fn polar_dw3x3_q(
 const RING_MAX: usize = 512;
 
 /// [`polar_dw3x3_q`] one output ring at a time: its three input rings (clamped) centred
-/// (`x - zx`) into i16 rows wrap-padded by `d` bins either side, then every output bin gets the
-/// row's three taps in one pass. The same exact sums as the row kernel, in another order;
+/// (`x - zx`) into i16 rows wrap-padded by `d` bins either side (each input ring copied once
+/// per channel while the next output rings still read it: copying it for every output ring
+/// that reads it, through a chain of the three parts, took about 60 % of the kernel on the
+/// Cortex-M7), then every output bin gets the row's three taps in one pass. The same exact sums as the row kernel, in another order;
 /// `false` (nothing written) when the lengths are not exact or a padded ring is above
 /// [`RING_MAX`].
 fn polar_fast(
@@ -83,20 +85,29 @@ fn polar_fast(
         let b = bias.get(c).copied().unwrap_or(0);
         // 9 taps: |acc| <= 9 * 255 * 128 < 2^25, the folded stage's range.
         let fold = q.folded(b, 0);
+        // The ring each of the three padded rows holds: an output ring shares two of its input
+        // rings with the next (stride 1), each copied once.
+        let mut held = [usize::MAX; 3];
         for (i, out_row) in out_c.chunks_exact_mut(out_p).enumerate() {
             acc.fill(0);
-            for (dr, (wrow, row)) in wk.chunks_exact(3).zip(rows.iter_mut()).enumerate() {
-                let ring = (s * i + d * dr).saturating_sub(d).min(last);
-                let src = x.get(ring * p..(ring + 1) * p).unwrap_or_default();
-                // Padded bin b holds bin (b - d) mod P: the last d bins, the ring, the first d.
-                let parts = [src.get(p - d..), Some(src), src.get(..d)];
-                let mut dst = row.iter_mut();
-                for part in parts.into_iter().flatten() {
-                    // (The part first: zip stops on it without taking a slot of `dst`.)
-                    for (&v, o) in part.iter().zip(&mut dst) {
-                        *o = (i32::from(v) - zx) as i16;
+            let ring_of = |dr: usize| (s * i + d * dr).saturating_sub(d).min(last);
+            let needed = [ring_of(0), ring_of(1), ring_of(2)];
+            for (dr, wrow) in wk.chunks_exact(3).enumerate() {
+                let ring = ring_of(dr);
+                // The row holding the ring, else one holding none of this output's rings.
+                let slot = match held.iter().position(|&h| h == ring) {
+                    Some(j) => j,
+                    None => {
+                        let j = held.iter().position(|h| !needed.contains(h)).unwrap_or(dr);
+                        if let (Some(row), Some(h)) = (rows.get_mut(j), held.get_mut(j)) {
+                            let src = x.get(ring * p..(ring + 1) * p).unwrap_or_default();
+                            wrap_centred(src, zx, d, row);
+                            *h = ring;
+                        }
+                        j
                     }
-                }
+                };
+                let Some(row) = rows.get(slot) else { continue };
                 let w = |k: usize| wrow.get(k).map_or(0, |&v| i32::from(v));
                 let (w0, w1, w2) = (w(0), w(1), w(2));
                 let n = s * (out_p - 1) + 1;
@@ -122,6 +133,25 @@ fn polar_fast(
         }
     }
     true
+}
+
+/// A ring `src` (`P` bins) centred (`x - zx`) into `row` wrap-padded by `d` bins either side:
+/// padded bin `b` holds bin `(b - d) mod P` (the last `d` bins, the ring, the first `d`).
+#[inline(always)]
+fn wrap_centred(src: &[i8], zx: i32, d: usize, row: &mut [i16]) {
+    let p = src.len();
+    let centred = |v: i8| (i32::from(v) - zx) as i16;
+    let (Some(left), Some(first)) = (src.get(p.saturating_sub(d)..), src.get(..d.min(p))) else {
+        return;
+    };
+    let (l, rest) = row.split_at_mut(d.min(row.len()));
+    let (m, r) = rest.split_at_mut(p.min(rest.len()));
+    for ((o, &v), (o2, &v2)) in l.iter_mut().zip(left).zip(r.iter_mut().zip(first)) {
+        (*o, *o2) = (centred(v), centred(v2));
+    }
+    for (o, &v) in m.iter_mut().zip(src) {
+        *o = centred(v);
+    }
 }
 
 /// [`polar_dw3x3_q`] by tiles of i32 accumulators: the oracle of `polar_fast`, and the kernel
