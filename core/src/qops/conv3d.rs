@@ -375,22 +375,18 @@ impl Lines for Packed {
 
     #[inline(always)]
     fn taps(acc: &mut [i64], padded: &[i32], g: Geometry, w: [[i32; 3]; 3]) {
-        let dy = g.dy;
-        g.lines(acc, padded, w, |a_line, l, w| match dy {
-            1 => packed_taps::<1>(a_line, l, w),
-            2 => packed_taps::<2>(a_line, l, w),
-            3 => packed_taps::<3>(a_line, l, w),
-            _ => {
-                let w = w.map(i64::from);
-                for (j, a) in a_line.iter_mut().enumerate() {
-                    let (v0, v1, v2) = (l.get(j), l.get(j + dy), l.get(j + 2 * dy));
-                    if let (Some(&v0), Some(&v1), Some(&v2)) = (v0, v1, v2) {
-                        *a =
-                            *a + i64::from(v0) * w[0] + i64::from(v1) * w[1] + i64::from(v2) * w[2];
-                    }
-                }
+        let (dy, lines) = (g.dy, [g.line, g.yrow]);
+        for (tz, wz) in w.into_iter().enumerate() {
+            let (k0, kk0) = g.skip(tz);
+            let a = acc.get_mut(k0 * g.line..).unwrap_or_default();
+            let p = padded.get(kk0 * g.yrow..).unwrap_or_default();
+            match dy {
+                1 => packed_taps::<1>(a, p, lines, wz),
+                2 => packed_taps::<2>(a, p, lines, wz),
+                3 => packed_taps::<3>(a, p, lines, wz),
+                _ => packed_taps_any(a, p, [g.line, g.yrow, dy], wz),
             }
-        });
+        }
     }
 
     #[inline(always)]
@@ -430,6 +426,18 @@ struct Geometry {
 }
 
 impl Geometry {
+    /// The first accumulator line and the first input line of z tap `tz`: output z `k` reads
+    /// input z `k + tz dz - dz` when inside.
+    #[inline(always)]
+    fn skip(&self, tz: usize) -> (usize, usize) {
+        let dz = self.dz;
+        if tz * dz >= dz {
+            (0, tz * dz - dz)
+        } else {
+            (dz - tz * dz, 0)
+        }
+    }
+
     /// `tap(acc_line, input_line, w[tz])` for each z tap and each accumulator line whose input
     /// line is inside (output z `k` reads input z `k + tz dz - dz`).
     #[inline(always)]
@@ -440,9 +448,8 @@ impl Geometry {
         w: [[i32; 3]; 3],
         mut tap: impl FnMut(&mut [A], &[V], [i32; 3]),
     ) {
-        let dz = self.dz;
         for (tz, wz) in w.into_iter().enumerate() {
-            let (k0, kk0) = if tz * dz >= dz { (0, tz * dz - dz) } else { (dz - tz * dz, 0) };
+            let (k0, kk0) = self.skip(tz);
             let lines = acc
                 .chunks_exact_mut(self.line.max(1))
                 .skip(k0)
@@ -454,15 +461,31 @@ impl Geometry {
     }
 }
 
-/// [`Packed`]'s three y taps on one line at the y dilation `D`, `a[q] += w0 l[q] +
-/// w1 l[q + D] + w2 l[q + 2 D]`, in blocks of [`PACKED_RUN`] accumulators against a window of known
-/// length (each value read at a fixed offset from one pointer, the block unrolled whole), then
-/// the rest one by one. Out of line, a call per line: inlined into [`planes`]' loop nest, as a
-/// plain loop over three row slices (which LLVM unrolled at run time), or with the line loop
-/// inside, the weights and pointers spilled (47 to 117 instructions per eight accumulators
-/// against 67 here).
+/// [`Packed`]'s three y taps of one z tap at the y dilation `D`, on every accumulator line
+/// (`n` accumulators, from `acc`) and its input line (`yrow` values, from `padded`): `a[q] +=
+/// w0 l[q] + w1 l[q + D] + w2 l[q + 2 D]`, in blocks of [`PACKED_RUN`] accumulators against a
+/// window of known length (each value read at a fixed offset from one pointer, the block
+/// unrolled whole), then the rest one by one. Out of line, a call per z tap: inlined into
+/// [`planes`]' loop nest, as a plain loop over three row slices (which LLVM unrolled at run
+/// time), or with the three z taps inside, the weights and pointers spilled (47 to 117
+/// instructions per eight accumulators against 73 to 101 here); a call per line cost 40
+/// instructions of call and setup a line.
 #[inline(never)]
-fn packed_taps<const D: usize>(a_line: &mut [i64], line: &[i32], [w0, w1, w2]: [i32; 3]) {
+fn packed_taps<const D: usize>(
+    acc: &mut [i64],
+    padded: &[i32],
+    [n, yrow]: [usize; 2],
+    [w0, w1, w2]: [i32; 3],
+) {
+    let lines = acc.chunks_exact_mut(n.max(1)).zip(padded.chunks_exact(yrow.max(1)));
+    for (a_line, line) in lines {
+        packed_line::<D>(a_line, line, [w0, w1, w2]);
+    }
+}
+
+/// One line of [`packed_taps`].
+#[inline(always)]
+fn packed_line<const D: usize>(a_line: &mut [i64], line: &[i32], [w0, w1, w2]: [i32; 3]) {
     let (w0, w1, w2) = (i64::from(w0), i64::from(w1), i64::from(w2));
     let tap = |a: &mut i64, l: &[i32], j: usize| {
         if let (Some(&v0), Some(&v1), Some(&v2)) = (l.get(j), l.get(j + D), l.get(j + 2 * D)) {
@@ -481,6 +504,21 @@ fn packed_taps<const D: usize>(a_line: &mut [i64], line: &[i32], [w0, w1, w2]: [
     let l = line.get(q0..).unwrap_or_default();
     for (j, a) in chunks.into_remainder().iter_mut().enumerate() {
         tap(a, l, j);
+    }
+}
+
+/// [`packed_taps`] at any y dilation `dy` (none of the `tiny` model's planes: one value at a
+/// time, each range-checked).
+#[inline(never)]
+fn packed_taps_any(acc: &mut [i64], padded: &[i32], [n, yrow, dy]: [usize; 3], w: [i32; 3]) {
+    let w = w.map(i64::from);
+    for (a_line, l) in acc.chunks_exact_mut(n.max(1)).zip(padded.chunks_exact(yrow.max(1))) {
+        for (j, a) in a_line.iter_mut().enumerate() {
+            let (v0, v1, v2) = (l.get(j), l.get(j + dy), l.get(j + 2 * dy));
+            if let (Some(&v0), Some(&v1), Some(&v2)) = (v0, v1, v2) {
+                *a = *a + i64::from(v0) * w[0] + i64::from(v1) * w[1] + i64::from(v2) * w[2];
+            }
+        }
     }
 }
 
