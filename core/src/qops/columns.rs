@@ -471,16 +471,17 @@ fn lanes<P: Fn(usize) -> usize, const N: usize>(
 fn lanes_column(w: &[i8], x: &[i8], (t, tile): (usize, &mut Tile)) {
     let k = x.len();
     let mut quads = w.chunks_exact((4 * k).max(1));
-    let mut o = 0;
-    for w4 in &mut quads {
-        for (j, s) in dot4_block(x, w4).into_iter().enumerate() {
-            put(tile, o + j, t, s);
+    let mut tile_rows = tile.chunks_exact_mut(4);
+    for (w4, rows) in (&mut quads).zip(&mut tile_rows) {
+        for (row, s) in rows.iter_mut().zip(dot4_block(x, w4)) {
+            if let Some(a) = row.get_mut(t) {
+                *a = s;
+            }
         }
-        o += 4;
     }
-    for w_o in quads.remainder().chunks_exact(k.max(1)) {
-        put(tile, o, t, dot1(x, w_o));
-        o += 1;
+    let o = w.len().checked_div(4 * k).unwrap_or(0) * 4;
+    for (j, w_o) in quads.remainder().chunks_exact(k.max(1)).enumerate() {
+        put(tile, o + j, t, dot1(x, w_o));
     }
 }
 
