@@ -600,9 +600,10 @@ fn packed4<P: Fn(usize) -> usize>(
                 let word = |lo: i8, hi: i8| i32::from(lo) + (i32::from(hi) << 23);
                 *d = [word(x0, x1), word(x2, x3)];
             }
-            for (o, w_o) in b.w.chunks_exact(b.k.max(1)).enumerate() {
-                for (j, v) in run_packed4(pk, w_o).into_iter().enumerate() {
-                    put(tile, o, t + j, v);
+            // (t + 4 <= TILE_POS: t steps by 4 below n <= TILE_POS, a multiple of 4.)
+            for (w_o, row) in b.w.chunks_exact(b.k.max(1)).zip(tile.iter_mut()) {
+                if let Some(dst) = row.get_mut(t..t + 4) {
+                    dst.copy_from_slice(&run_packed4(pk, w_o));
                 }
             }
         }
@@ -667,22 +668,22 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
                 *d = i32::from(x) + (i32::from(y) << 23);
             }
             let mut pairs = b.w.chunks_exact((2 * b.k).max(1));
-            let mut o = 0;
-            for w2 in &mut pairs {
-                if let Some((w0, w1)) = w2.split_at_checked(b.k) {
+            let mut tile_rows = tile.chunks_exact_mut(2);
+            for (w2, rows) in (&mut pairs).zip(&mut tile_rows) {
+                if let (Some((w0, w1)), [r0, r1]) = (w2.split_at_checked(b.k), rows) {
                     let (lo, hi) = dot_packed2(pk, [w0, w1]);
-                    for j in 0..2 {
-                        put(tile, o + j, t, lo[j]);
-                        put(tile, o + j, t + 1, hi[j]);
+                    // (t + 2 <= TILE_POS: t steps by 2 below n <= TILE_POS, an even number.)
+                    if let (Some(d0), Some(d1)) = (r0.get_mut(t..t + 2), r1.get_mut(t..t + 2)) {
+                        d0.copy_from_slice(&[lo[0], hi[0]]);
+                        d1.copy_from_slice(&[lo[1], hi[1]]);
                     }
                 }
-                o += 2;
             }
-            for w_o in pairs.remainder().chunks_exact(b.k.max(1)) {
+            let o = b.w.len().checked_div(2 * b.k).unwrap_or(0) * 2;
+            for (j, w_o) in pairs.remainder().chunks_exact(b.k.max(1)).enumerate() {
                 let (lo, hi) = dot_packed1(pk, w_o);
-                put(tile, o, t, lo);
-                put(tile, o, t + 1, hi);
-                o += 1;
+                put(tile, o + j, t, lo);
+                put(tile, o + j, t + 1, hi);
             }
         }
         b.flush(out, p0, n, tile);
