@@ -287,7 +287,10 @@ fn pointwise_q_by_row_pairs(
 /// Four input rows of [`pointwise_q_by_row_pairs`] into a tile's packed sums: `acc[j] +=
 /// r0[j] p0 + r1[j] p1 + r2[j] p2 + r3[j] p3` in i64 over the shortest of the five slices, in
 /// chunks of four values cut to one length first (as [`four_rows_in`] on the Cortex-M7);
-/// `acc[j] = ..` (the first rows of a run, over whatever `acc` held) when `STORE`.
+/// `acc[j] = ..` (the first rows of a run, over whatever `acc` held) when `STORE`. Adding, each
+/// sum is read before its four values (52 instructions per four positions on the Cortex-M7
+/// against 60 with the products summed first and added to it: `smull`, three `smlal`, `adds`
+/// and `adc` where four `smlal` do).
 #[inline(always)]
 fn four_rows_packed<const STORE: bool>(acc: &mut [i64], [r0, r1, r2, r3]: [&[i8]; 4], p: [i32; 4]) {
     let [p0, p1, p2, p3] = p.map(i64::from);
@@ -306,8 +309,21 @@ fn four_rows_packed<const STORE: bool>(acc: &mut [i64], [r0, r1, r2, r3]: [&[i8]
     let (mut c2, mut c3) = (r2.chunks_exact(4), r3.chunks_exact(4));
     let chunks = (&mut ca).zip(&mut c0).zip(&mut c1).zip(&mut c2).zip(&mut c3);
     for ((((a, v0), v1), v2), v3) in chunks {
-        for ((((a, &v0), &v1), &v2), &v3) in a.iter_mut().zip(v0).zip(v1).zip(v2).zip(v3) {
-            mac(a, v0, v1, v2, v3);
+        if STORE {
+            for ((((a, &v0), &v1), &v2), &v3) in a.iter_mut().zip(v0).zip(v1).zip(v2).zip(v3) {
+                mac(a, v0, v1, v2, v3);
+            }
+            continue;
+        }
+        // Each sum read before its values: LLVM then chains the four multiply-adds onto it
+        // (four `smlal`) instead of adding a separate product sum to it.
+        for ((((a, v0), v1), v2), v3) in a.iter_mut().zip(v0).zip(v1).zip(v2).zip(v3) {
+            let s = *a;
+            *a = s
+                + i64::from(*v0) * p0
+                + i64::from(*v1) * p1
+                + i64::from(*v2) * p2
+                + i64::from(*v3) * p3;
         }
     }
     let tail = ca.into_remainder().iter_mut().zip(c0.remainder()).zip(c1.remainder());
