@@ -318,23 +318,67 @@ impl Folded {
         }
     }
 
-    /// [`Folded::apply_row`] over a slice of dot products. Out of line except on the cores of
-    /// the packed dot (the Cortex-M7): inlined into a kernel's loop nest, LLVM kept the
-    /// stage's constants on the stack and reloaded them for every value on the Cortex-M55.
-    #[cfg_attr(o3n_dot_packed, inline(always))]
-    #[cfg_attr(not(o3n_dot_packed), inline(never))]
+    /// [`Folded::apply_row`] over a slice of dot products, out of line. The right shift is made
+    /// a constant of the loop (one instantiation per shift, 1 to 22): LLVM then folds it into
+    /// the saturation (`ssat r, #8, r, asr #n`), one instruction a value less (7.5 to 6.25 a
+    /// value on the Cortex-M55). Inlined into a kernel's loop nest, LLVM kept the stage's
+    /// constants on the stack and reloaded them for every value on the Cortex-M55; with the
+    /// shifts' copies inlined the Cortex-M7's pass ran 0.9 % more than out of line.
+    #[inline(never)]
     pub fn apply_slice(&self, dots: &[i32], out: &mut [i8]) {
-        self.apply_row(dots.iter().copied(), out);
+        match self.right {
+            1 => self.slice_by::<1>(dots, out),
+            2 => self.slice_by::<2>(dots, out),
+            3 => self.slice_by::<3>(dots, out),
+            4 => self.slice_by::<4>(dots, out),
+            5 => self.slice_by::<5>(dots, out),
+            6 => self.slice_by::<6>(dots, out),
+            7 => self.slice_by::<7>(dots, out),
+            8 => self.slice_by::<8>(dots, out),
+            9 => self.slice_by::<9>(dots, out),
+            10 => self.slice_by::<10>(dots, out),
+            11 => self.slice_by::<11>(dots, out),
+            12 => self.slice_by::<12>(dots, out),
+            13 => self.slice_by::<13>(dots, out),
+            14 => self.slice_by::<14>(dots, out),
+            15 => self.slice_by::<15>(dots, out),
+            16 => self.slice_by::<16>(dots, out),
+            17 => self.slice_by::<17>(dots, out),
+            18 => self.slice_by::<18>(dots, out),
+            19 => self.slice_by::<19>(dots, out),
+            20 => self.slice_by::<20>(dots, out),
+            21 => self.slice_by::<21>(dots, out),
+            22 => self.slice_by::<22>(dots, out),
+            // (Never: `folded` builds only shifts from 1 to 22.)
+            _ => self.apply_row(dots.iter().copied(), out),
+        }
+    }
+
+    /// [`Folded::apply_row`] over a slice with the right shift `R` (the stage's own).
+    #[inline(always)]
+    fn slice_by<const R: u32>(&self, dots: &[i32], out: &mut [i8]) {
+        let pairs = out.iter_mut().zip(dots);
+        if self.lo == -128 {
+            pairs.for_each(|(y, &dot)| *y = self.apply_by::<false>(dot, R));
+        } else {
+            pairs.for_each(|(y, &dot)| *y = self.apply_by::<true>(dot, R));
+        }
     }
 
     /// [`Folded::apply`], the lower clamp applied when `FLOOR` (without it, right only for a
     /// lower clamp of -128).
     #[inline(always)]
     fn apply_with<const FLOOR: bool>(&self, dot: i32) -> i8 {
+        self.apply_by::<FLOOR>(dot, self.right)
+    }
+
+    /// [`Folded::apply_with`] with the right shift `right` (the stage's own).
+    #[inline(always)]
+    fn apply_by<const FLOOR: bool>(&self, dot: i32, right: u32) -> i8 {
         let x2 = self.b2.wrapping_add(dot.wrapping_mul(2));
         // v + hz in one high multiply-add (`smmlar`), v's sign taken from x2's.
         let v_hz = ((i64::from(x2) * i64::from(self.m) + (1 << 31)) >> 32) as i32 + self.hz;
-        let y = ((v_hz + (x2 >> 31)) >> self.right).clamp(-128, 127);
+        let y = ((v_hz + (x2 >> 31)) >> right).clamp(-128, 127);
         if FLOOR {
             y.max(self.lo) as i8
         } else {
@@ -841,7 +885,8 @@ mod tests {
                     continue;
                 };
                 folded += 1;
-                for _ in 0..16 {
+                let (mut dots, mut wants) = ([0i32; 16], [0i8; 16]);
+                for (d, w) in dots.iter_mut().zip(&mut wants) {
                     let lim = (1 << 25) - 1;
                     let e = match rng.range(0, 4) {
                         0 => rng.pick(&[lim, -lim, 0, 1, -1]),
@@ -864,7 +909,12 @@ mod tests {
                     let mut row = [0i8; 1];
                     f.apply_row([dot].into_iter(), &mut row);
                     assert_eq!(row[0], want, "row: {m:?} bias {bias} zsum {zsum} dot {dot}");
+                    (*d, *w) = (dot, want);
                 }
+                // The slice form: the shift a constant of its loop.
+                let mut got = [0i8; 16];
+                f.apply_slice(&dots, &mut got);
+                assert_eq!(got, wants, "slice: {m:?} bias {bias} zsum {zsum}");
             }
         }
         assert!(folded > 10_000 && ties > 10_000, "{folded} {ties}");
