@@ -344,14 +344,11 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             if let (false, Some(s)) = (self.dense, self.step) {
                 // Every s-th value from the tile's first position on (s >= 1: floored so that
                 // the compiler sees it too, as step_by panics on 0).
-                let dst =
-                    out.get_mut(base + p0 * s..).unwrap_or_default().iter_mut().step_by(s.max(1));
+                let dst = out.get_mut(base + p0 * s..).unwrap_or_default();
                 match ch.fold {
-                    // (On the Cortex-M7, where the epilogue inlines into the strided loop well,
-                    // staging lost 0.1 %.)
-                    Some(f) if cfg!(o3n_dot_packed) => {
-                        dst.zip(row).for_each(|(y, &dot)| *y = f.apply(dot));
-                    }
+                    // (The shift a constant of the strided loop: -0.5 % on the Cortex-M7,
+                    // +0.3 % on the Cortex-M55 against staging.)
+                    Some(f) if cfg!(o3n_dot_packed) => f.apply_strided(row, dst, s),
                     Some(f) => {
                         // The dense epilogue into a staging row, then the strided copy: inlined
                         // into the strided loop, the stage's constants spilled (18 instructions
@@ -359,9 +356,13 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                         let mut staged = [0i8; TILE_POS];
                         let staged = staged.get_mut(..row.len()).unwrap_or_default();
                         f.apply_slice(row, staged);
+                        let dst = dst.iter_mut().step_by(s.max(1));
                         dst.zip(staged.iter()).for_each(|(y, &v)| *y = v);
                     }
-                    None => dst.zip(row).for_each(|(y, &dot)| *y = ch.output(dot)),
+                    None => {
+                        let dst = dst.iter_mut().step_by(s.max(1));
+                        dst.zip(row).for_each(|(y, &dot)| *y = ch.output(dot));
+                    }
                 }
                 continue;
             }

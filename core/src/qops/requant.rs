@@ -326,42 +326,45 @@ impl Folded {
     /// shifts' copies inlined the Cortex-M7's pass ran 0.9 % more than out of line.
     #[inline(never)]
     pub fn apply_slice(&self, dots: &[i32], out: &mut [i8]) {
-        match self.right {
-            1 => self.slice_by::<1>(dots, out),
-            2 => self.slice_by::<2>(dots, out),
-            3 => self.slice_by::<3>(dots, out),
-            4 => self.slice_by::<4>(dots, out),
-            5 => self.slice_by::<5>(dots, out),
-            6 => self.slice_by::<6>(dots, out),
-            7 => self.slice_by::<7>(dots, out),
-            8 => self.slice_by::<8>(dots, out),
-            9 => self.slice_by::<9>(dots, out),
-            10 => self.slice_by::<10>(dots, out),
-            11 => self.slice_by::<11>(dots, out),
-            12 => self.slice_by::<12>(dots, out),
-            13 => self.slice_by::<13>(dots, out),
-            14 => self.slice_by::<14>(dots, out),
-            15 => self.slice_by::<15>(dots, out),
-            16 => self.slice_by::<16>(dots, out),
-            17 => self.slice_by::<17>(dots, out),
-            18 => self.slice_by::<18>(dots, out),
-            19 => self.slice_by::<19>(dots, out),
-            20 => self.slice_by::<20>(dots, out),
-            21 => self.slice_by::<21>(dots, out),
-            22 => self.slice_by::<22>(dots, out),
-            // (Never: `folded` builds only shifts from 1 to 22.)
-            _ => self.apply_row(dots.iter().copied(), out),
-        }
+        self.by_shift(Outputs { dots, out: out.iter_mut() });
     }
 
-    /// [`Folded::apply_row`] over a slice with the right shift `R` (the stage's own).
+    /// [`Folded::apply_slice`] into every `step`-th value of `out` from its first (`step`
+    /// floored at 1), as many as `dots` has (or `out` holds).
+    #[inline(never)]
+    pub fn apply_strided(&self, dots: &[i32], out: &mut [i8], step: usize) {
+        self.by_shift(Outputs { dots, out: out.iter_mut().step_by(step.max(1)) });
+    }
+
+    /// `run.at::<R>(self)` with the stage's right shift as the constant `R` (one arm per shift
+    /// from 1 to 22, the range [`Requantizer::folded`] builds).
     #[inline(always)]
-    fn slice_by<const R: u32>(&self, dots: &[i32], out: &mut [i8]) {
-        let pairs = out.iter_mut().zip(dots);
-        if self.lo == -128 {
-            pairs.for_each(|(y, &dot)| *y = self.apply_by::<false>(dot, R));
-        } else {
-            pairs.for_each(|(y, &dot)| *y = self.apply_by::<true>(dot, R));
+    fn by_shift(&self, run: impl ByShift) {
+        match self.right {
+            1 => run.at::<1>(self),
+            2 => run.at::<2>(self),
+            3 => run.at::<3>(self),
+            4 => run.at::<4>(self),
+            5 => run.at::<5>(self),
+            6 => run.at::<6>(self),
+            7 => run.at::<7>(self),
+            8 => run.at::<8>(self),
+            9 => run.at::<9>(self),
+            10 => run.at::<10>(self),
+            11 => run.at::<11>(self),
+            12 => run.at::<12>(self),
+            13 => run.at::<13>(self),
+            14 => run.at::<14>(self),
+            15 => run.at::<15>(self),
+            16 => run.at::<16>(self),
+            17 => run.at::<17>(self),
+            18 => run.at::<18>(self),
+            19 => run.at::<19>(self),
+            20 => run.at::<20>(self),
+            21 => run.at::<21>(self),
+            22 => run.at::<22>(self),
+            // (Never: not a folded stage's shift.)
+            _ => run.at::<0>(self),
         }
     }
 
@@ -383,6 +386,33 @@ impl Folded {
             y.max(self.lo) as i8
         } else {
             y as i8
+        }
+    }
+}
+
+/// A loop of [`Folded`] outputs run with the right shift as a constant (`R`; 0 for the
+/// stage's own at run time): LLVM folds a constant shift into the saturation (`ssat r, #8, r,
+/// asr #n`). (A closure called with the constant in each arm instead: LLVM merged the arms
+/// back into one call with the shift as a variable.)
+trait ByShift {
+    fn at<const R: u32>(self, f: &Folded);
+}
+
+/// [`Folded::apply_slice`]'s and [`Folded::apply_strided`]'s loop: `dots` into `out`'s values.
+struct Outputs<'a, I> {
+    dots: &'a [i32],
+    out: I,
+}
+
+impl<'a, I: Iterator<Item = &'a mut i8>> ByShift for Outputs<'a, I> {
+    #[inline(always)]
+    fn at<const R: u32>(self, f: &Folded) {
+        let right = if R == 0 { f.right } else { R };
+        let pairs = self.out.zip(self.dots);
+        if f.lo == -128 {
+            pairs.for_each(|(y, &dot)| *y = f.apply_by::<false>(dot, right));
+        } else {
+            pairs.for_each(|(y, &dot)| *y = f.apply_by::<true>(dot, right));
         }
     }
 }
@@ -915,6 +945,13 @@ mod tests {
                 let mut got = [0i8; 16];
                 f.apply_slice(&dots, &mut got);
                 assert_eq!(got, wants, "slice: {m:?} bias {bias} zsum {zsum}");
+                // Strided: every third value, the others untouched.
+                let mut strided = [99i8; 48];
+                f.apply_strided(&dots, &mut strided, 3);
+                for (i, &v) in strided.iter().enumerate() {
+                    let want = if i % 3 == 0 { wants[i / 3] } else { 99 };
+                    assert_eq!(v, want, "strided {i}: {m:?} bias {bias} zsum {zsum}");
+                }
             }
         }
         assert!(folded > 10_000 && ties > 10_000, "{folded} {ties}");
