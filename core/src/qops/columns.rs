@@ -699,11 +699,13 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
     }
 }
 
-/// The two fields of a packed run's sum `lo + hi 2^23`, `lo` in `[-2^22, 2^22)`.
+/// The two fields of a packed run's sum `lo + hi 2^23`, `lo` in `[-2^22, 2^22)`: `lo` the
+/// sign-extended low 23 bits, `hi = (acc + 2^22) >> 23` (`lo + 2^22` is in `[0, 2^23)`, so
+/// the floor is `hi`; one instruction less than `(acc - lo) >> 23` on the Cortex-M7).
 #[inline(always)]
 pub(super) fn unpack(acc: i64) -> (i32, i32) {
     let lo = (acc << 41) >> 41;
-    (lo as i32, ((acc - lo) >> 23) as i32)
+    (lo as i32, (acc.wrapping_add(1 << 22) >> 23) as i32)
 }
 
 /// `sum pk[i] w[i]` for two rows, as the two positions' sums.
@@ -914,6 +916,22 @@ mod tests {
                 let (lo, hi) = dot_packed2(&pk, [&ws, &ws]);
                 assert_eq!((lo, hi), ([want; 2], [want; 2]), "{x} {w} {len}");
             }
+        }
+    }
+
+    #[test]
+    fn unpack_takes_the_fields_apart() {
+        let mut rng = Rng::new(23);
+        let edges = [-(1 << 22), (1 << 22) - 1, -1, 0, 1];
+        for i in 0..20_000 {
+            let lo = if i < 400 { edges[i % 5] } else { rng.int(-(1 << 22), (1 << 22) - 1) };
+            let hi = if i < 400 {
+                [-(1 << 30), (1 << 30) - 1, -1, 0][i / 5 % 4]
+            } else {
+                rng.i32() >> 1
+            };
+            let acc = lo + (i64::from(hi) << 23);
+            assert_eq!(unpack(acc), (lo as i32, hi), "{lo} {hi}");
         }
     }
 
