@@ -633,9 +633,15 @@ pub(super) fn linear_batch_q_fast(
     }
     let zx = layer.zx;
     let zsum = |w: &[i8]| zx.wrapping_mul(w.iter().map(|&w| i32::from(w)).sum::<i32>());
+    // (Four bytes a step: a byte loop took five instructions a value on the Cortex-M55, a
+    // `memcpy` call more.)
     let gather = |p: usize, col: &mut [i8]| {
-        let x = input.get(p * cin..).unwrap_or_default();
-        for (c, &v) in col.iter_mut().zip(x) {
+        let x = input.get(p * cin..p * cin + col.len()).unwrap_or_default();
+        let (mut c4, mut x4) = (col.chunks_exact_mut(4), x.chunks_exact(4));
+        for (c, x) in (&mut c4).zip(&mut x4) {
+            c.copy_from_slice(x);
+        }
+        for (c, &v) in c4.into_remainder().iter_mut().zip(x4.remainder()) {
             *c = v;
         }
     };
