@@ -337,6 +337,8 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
         if !self.dense && self.step.is_none() {
             return self.flush_scattered(out, p0, n, tile);
         }
+        // (The staging row of the strided flush zeroed once a tile, not once a channel.)
+        let mut staging = [0i8; TILE_POS];
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
             let ch = *ch;
             let row = row.get(..n).unwrap_or_default();
@@ -353,8 +355,7 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                         // The dense epilogue into a staging row, then the strided copy: inlined
                         // into the strided loop, the stage's constants spilled (18 instructions
                         // an output on the Cortex-M55 against 12 so).
-                        let mut staged = [0i8; TILE_POS];
-                        let staged = staged.get_mut(..row.len()).unwrap_or_default();
+                        let staged = staging.get_mut(..row.len()).unwrap_or_default();
                         f.apply_slice(row, staged);
                         let dst = dst.iter_mut().step_by(s.max(1));
                         dst.zip(staged.iter()).for_each(|(y, &v)| *y = v);
@@ -401,6 +402,7 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
             *a = (self.place)(p0 + t);
         }
         let at = at.get(..n).unwrap_or_default();
+        let mut staging = [0i8; TILE_POS];
         for (o, (ch, row)) in self.chans.iter().zip(tile.iter()).enumerate() {
             let base = (self.o0 + o) * self.stride;
             let dsts = row.iter().zip(at);
@@ -408,8 +410,7 @@ impl<P: Fn(usize) -> usize> Block<'_, P> {
                 Some(f) => {
                     // The dense epilogue into a staging row, then the scattered copy (as the
                     // strided flush on the Cortex-M55; here on both boards: -0.1 %).
-                    let mut staged = [0i8; TILE_POS];
-                    let staged = staged.get_mut(..n).unwrap_or_default();
+                    let staged = staging.get_mut(..n).unwrap_or_default();
                     f.apply_slice(row.get(..n).unwrap_or_default(), staged);
                     for (&v, &a) in staged.iter().zip(at) {
                         if let Some(y) = out.get_mut(base + a) {
