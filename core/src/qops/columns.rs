@@ -673,9 +673,7 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
             } else {
                 cb.fill(0);
             }
-            for (d, (&x, &y)) in pk.iter_mut().zip(ca.iter().zip(cb.iter())) {
-                *d = i32::from(x) + (i32::from(y) << 23);
-            }
+            pack_pair(pk, ca, cb);
             let mut pairs = b.w.chunks_exact((2 * b.k).max(1));
             let mut tile_rows = tile.chunks_exact_mut(2);
             for (w2, rows) in (&mut pairs).zip(&mut tile_rows) {
@@ -697,6 +695,27 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
         }
         b.flush(out, p0, n, tile);
         p0 += n;
+    }
+}
+
+/// `pk[i] = x[i] + y[i] 2^23` over the shortest of the three, four values a step (as one zip
+/// LLVM re-derived the pointers every four values: 25 instructions per four against 17).
+#[inline(always)]
+fn pack_pair(pk: &mut [i32], x: &[i8], y: &[i8]) {
+    let word = |x: i8, y: i8| i32::from(x) + (i32::from(y) << 23);
+    let n = pk.len().min(x.len()).min(y.len());
+    let (Some(pk), Some(x), Some(y)) = (pk.get_mut(..n), x.get(..n), y.get(..n)) else {
+        return;
+    };
+    let (mut d4, mut x4, mut y4) = (pk.chunks_exact_mut(4), x.chunks_exact(4), y.chunks_exact(4));
+    for ((d, x), y) in (&mut d4).zip(&mut x4).zip(&mut y4) {
+        for ((d, &x), &y) in d.iter_mut().zip(x).zip(y) {
+            *d = word(x, y);
+        }
+    }
+    let tail = d4.into_remainder().iter_mut().zip(x4.remainder()).zip(y4.remainder());
+    for ((d, &x), &y) in tail {
+        *d = word(x, y);
     }
 }
 
