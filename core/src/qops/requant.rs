@@ -326,7 +326,22 @@ impl Folded {
     /// shifts' copies inlined the Cortex-M7's pass ran 0.9 % more than out of line.
     #[inline(never)]
     pub fn apply_slice(&self, dots: &[i32], out: &mut [i8]) {
-        self.by_shift(Outputs { dots, out: out.iter_mut() });
+        if cfg!(o3n_dot_packed) {
+            // (Four values a step: 25 instructions per four on the Cortex-M7 against 30 as one
+            // zip; on the Cortex-M55, whose zip runs in a low-overhead loop, +0.7 %.)
+            self.apply_quads(dots, out);
+        } else {
+            self.by_shift(Outputs { dots, out: out.iter_mut() });
+        }
+    }
+
+    /// [`Folded::apply_slice`] four values a step (the Cortex-M7's form; tested on every host).
+    #[inline(always)]
+    fn apply_quads(&self, dots: &[i32], out: &mut [i8]) {
+        let n = dots.len().min(out.len());
+        if let (Some(dots), Some(out)) = (dots.get(..n), out.get_mut(..n)) {
+            self.by_shift(Quads { dots, out });
+        }
     }
 
     /// [`Folded::apply_slice`] into every `step`-th value of `out` from its first (`step`
@@ -396,6 +411,31 @@ impl Folded {
 /// back into one call with the shift as a variable.)
 trait ByShift {
     fn at<const R: u32>(self, f: &Folded);
+}
+
+/// [`Folded::apply_slice`]'s loop, four values a step (cut to one length first).
+struct Quads<'a> {
+    dots: &'a [i32],
+    out: &'a mut [i8],
+}
+
+impl ByShift for Quads<'_> {
+    #[inline(always)]
+    fn at<const R: u32>(self, f: &Folded) {
+        let right = if R == 0 { f.right } else { R };
+        let (mut d4, mut o4) = (self.dots.chunks_exact(4), self.out.chunks_exact_mut(4));
+        if f.lo == -128 {
+            for (d, o) in (&mut d4).zip(&mut o4) {
+                o.iter_mut().zip(d).for_each(|(y, &dot)| *y = f.apply_by::<false>(dot, right));
+            }
+        } else {
+            for (d, o) in (&mut d4).zip(&mut o4) {
+                o.iter_mut().zip(d).for_each(|(y, &dot)| *y = f.apply_by::<true>(dot, right));
+            }
+        }
+        let tail = o4.into_remainder().iter_mut().zip(d4.remainder());
+        tail.for_each(|(y, &dot)| *y = f.apply_by::<true>(dot, right));
+    }
 }
 
 /// [`Folded::apply_slice`]'s and [`Folded::apply_strided`]'s loop: `dots` into `out`'s values.
@@ -945,6 +985,10 @@ mod tests {
                 let mut got = [0i8; 16];
                 f.apply_slice(&dots, &mut got);
                 assert_eq!(got, wants, "slice: {m:?} bias {bias} zsum {zsum}");
+                // Four at a time, with a tail of three.
+                let mut quads = [0i8; 15];
+                f.apply_quads(&dots, &mut quads);
+                assert_eq!(quads[..], wants[..15], "quads: {m:?} bias {bias} zsum {zsum}");
                 // Strided: every third value, the others untouched.
                 let mut strided = [99i8; 48];
                 f.apply_strided(&dots, &mut strided, 3);
