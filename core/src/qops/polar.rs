@@ -119,8 +119,10 @@ fn polar_fast(
                 if s == 1 {
                     three_taps_outlined(acc, [r0, r1, r2], [w0, w1, w2]);
                 } else {
-                    let taps = r0.iter().step_by(s).zip(r1.iter().step_by(s));
-                    for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps.zip(r2.iter().step_by(s)))
+                    // (s = 2, the only other stride `fits` lets through, as a constant: with the
+                    // variable LLVM no longer saw it nonzero, and kept step_by's panic.)
+                    let taps = r0.iter().step_by(2).zip(r1.iter().step_by(2));
+                    for (a, ((&v0, &v1), &v2)) in acc.iter_mut().zip(taps.zip(r2.iter().step_by(2)))
                     {
                         *a = *a + w0 * i32::from(v0) + w1 * i32::from(v1) + w2 * i32::from(v2);
                     }
