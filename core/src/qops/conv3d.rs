@@ -398,10 +398,9 @@ impl Lines for Packed {
             let (first_h, rest) = sums.split_at_mut(sums.len().min(h * nz));
             let lo = first_h.get_mut(z..).unwrap_or_default().iter_mut().step_by(nz1);
             let hi = rest.get_mut(z..).unwrap_or_default().iter_mut().step_by(nz1);
-            // The low field, sign-extended from its 23 bits; the high one the rest (as
-            // `columns::unpack`: `(a + 2^22) >> 23`).
-            let low = |a: i64| ((a as i32) << 9) >> 9;
-            let high = |a: i64| (a.wrapping_add(1 << 22) >> 23) as i32;
+            // The two fields as the packed dot's ([`columns::unpack`]).
+            let low = |a: i64| columns::unpack(a).0;
+            let high = |a: i64| columns::unpack(a).1;
             if first {
                 line.iter().zip(lo).for_each(|(&a, s)| *s = low(a));
                 line.iter().zip(hi).for_each(|(&a, s)| *s = high(a));
