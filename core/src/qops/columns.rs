@@ -606,8 +606,7 @@ fn packed4<P: Fn(usize) -> usize>(
             let [c0, c1, c2, c3] = &cols;
             let quads = c0.iter().zip(c1).zip(c2.iter().zip(c3));
             for (d, ((&x0, &x1), (&x2, &x3))) in pk.iter_mut().zip(quads) {
-                let word = |lo: i8, hi: i8| i32::from(lo) + (i32::from(hi) << 23);
-                *d = [word(x0, x1), word(x2, x3)];
+                *d = [pack(x0, x1), pack(x2, x3)];
             }
             // (t + 4 <= TILE_POS: t steps by 4 below n <= TILE_POS, a multiple of 4.)
             for (w_o, row) in b.w.chunks_exact(b.k.max(1)).zip(tile.iter_mut()) {
@@ -702,7 +701,6 @@ fn packed<P: Fn(usize) -> usize, const N: usize>(
 /// LLVM re-derived the pointers every four values: 25 instructions per four against 17).
 #[inline(always)]
 fn pack_pair(pk: &mut [i32], x: &[i8], y: &[i8]) {
-    let word = |x: i8, y: i8| i32::from(x) + (i32::from(y) << 23);
     let n = pk.len().min(x.len()).min(y.len());
     let (Some(pk), Some(x), Some(y)) = (pk.get_mut(..n), x.get(..n), y.get(..n)) else {
         return;
@@ -710,13 +708,19 @@ fn pack_pair(pk: &mut [i32], x: &[i8], y: &[i8]) {
     let (mut d4, mut x4, mut y4) = (pk.chunks_exact_mut(4), x.chunks_exact(4), y.chunks_exact(4));
     for ((d, x), y) in (&mut d4).zip(&mut x4).zip(&mut y4) {
         for ((d, &x), &y) in d.iter_mut().zip(x).zip(y) {
-            *d = word(x, y);
+            *d = pack(x, y);
         }
     }
     let tail = d4.into_remainder().iter_mut().zip(x4.remainder()).zip(y4.remainder());
     for ((d, &x), &y) in tail {
-        *d = word(x, y);
+        *d = pack(x, y);
     }
+}
+
+/// The packed word `lo + hi 2^23` of two values ([`unpack`] takes a run's sum of them apart).
+#[inline(always)]
+pub(super) fn pack(lo: i8, hi: i8) -> i32 {
+    i32::from(lo) + (i32::from(hi) << 23)
 }
 
 /// The two fields of a packed run's sum `lo + hi 2^23`, `lo` in `[-2^22, 2^22)`: `lo` the

@@ -230,7 +230,7 @@ fn pointwise_q_by_row_pairs(
             for (r, (ra, rb)) in runs.enumerate() {
                 let packed = packed.get_mut(..ra.len()).unwrap_or_default();
                 for ((p, &a), &b) in packed.iter_mut().zip(ra).zip(rb) {
-                    *p = i32::from(a) + (i32::from(b) << 23);
+                    *p = columns::pack(a, b);
                 }
                 let acc = acc.get_mut(..len).unwrap_or_default();
                 let c0 = r * columns::PACK_RUN;
@@ -506,7 +506,7 @@ impl<'a> PreparedLinear<'a> {
                 let (w0, w1) = pair.split_at(cin.min(pair.len()));
                 for (c, word) in words.iter_mut().enumerate() {
                     let (a, b) = (w0.get(c).copied().unwrap_or(0), w1.get(c).copied().unwrap_or(0));
-                    *word = i32::from(a) + (i32::from(b) << 23);
+                    *word = columns::pack(a, b);
                 }
             }
             for (z, row) in p.zsum.iter_mut().zip(weight.chunks_exact(cin)) {
